@@ -1,0 +1,5 @@
+"""Heuristic and network policies."""
+from marl_api.policies.base import ConstantPolicy, Policy
+from marl_api.policies.nearest_fly import NearestFlyPolicy
+
+__all__ = ["Policy", "ConstantPolicy", "NearestFlyPolicy"]

@@ -1,0 +1,6 @@
+"""Batched problems behind the `Problem` contract."""
+from marl_api.problems.base import Problem
+from marl_api.problems.spiders_flies import SpidersAndFlies
+from marl_api.problems.team_game import TeamGame
+
+__all__ = ["Problem", "SpidersAndFlies", "TeamGame"]

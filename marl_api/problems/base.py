@@ -1,0 +1,81 @@
+"""The `Problem` contract (DESIGN.md section 4): a batched dynamic system x' = f(x, u, w).
+
+A problem holds no randomness of its own: the disturbance `w` is an argument of `step`, drawn by
+the caller from uniform numbers (`disturbance_from_uniform`). This is what lets the Q-factor engine
+use common random numbers across candidate controls, reproduce any stream from a seed, and
+compute exact expectations over a finite support (`disturbance_support`).
+"""
+from __future__ import annotations
+
+import abc
+
+import torch
+
+
+class Problem(abc.ABC):
+    """A cooperative m-agent problem with shared state, shared cost and discount alpha.
+
+    States are tensors `[*batch, *state_shape]`; a joint control is `long[*batch, m]` with
+    component l in `U^l(x) = {u : control_mask(x)[..., l, u]}`; a disturbance is
+    `[*batch, *disturbance_shape]`. Terminal states are absorbing and cost-free.
+    """
+
+    num_agents: int
+    num_controls: int
+    discount: float
+    state_shape: tuple[int, ...]
+    state_dtype: torch.dtype = torch.long
+    disturbance_shape: tuple[int, ...] = ()
+
+    @abc.abstractmethod
+    def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """`n` states drawn from the problem's initial distribution."""
+
+    @abc.abstractmethod
+    def control_mask(self, x: torch.Tensor) -> torch.Tensor:
+        """`bool[*batch, m, q]`: which controls each agent may apply at x (the sets U^l(x))."""
+
+    @abc.abstractmethod
+    def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
+        """Map uniforms in [0, 1) of shape `[*batch, *disturbance_shape]` to disturbances."""
+
+    @abc.abstractmethod
+    def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(f(x, u, w), g(x, u, w))`; deterministic given w; terminal x stays put at cost 0."""
+
+    @abc.abstractmethod
+    def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
+        """`bool[*batch]`."""
+
+    @abc.abstractmethod
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """`float[*batch, F]`: the input of value and policy networks."""
+
+    @abc.abstractmethod
+    def base_policy(self):
+        """The problem's heuristic, a `Policy` mapping `x[*batch]` to `long[*batch, m]`."""
+
+    @abc.abstractmethod
+    def config(self) -> dict:
+        """Constructor arguments that rebuild this problem (used in reports and checkpoints)."""
+
+    def disturbance_support(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """`(values[W, *disturbance_shape], probabilities[W])` when the support is finite, else None."""
+        return None
+
+    def sample_disturbance(self, batch_shape: tuple[int, ...], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Disturbances for `batch_shape` independent stages."""
+        shape = tuple(batch_shape) + tuple(self.disturbance_shape)
+        return self.disturbance_from_uniform(torch.rand(shape, generator=generator))
+
+    @property
+    def is_deterministic(self) -> bool:
+        """True when the disturbance support has one element: then one sample is exact.
+
+        Problems with a large support override this so that the support is never built."""
+        support = self.disturbance_support()
+        return support is not None and support[1].numel() == 1
+
+    @property
+    def num_features(self) -> int:
+        return self.features(self.initial_states(1, torch.Generator().manual_seed(0))).shape[-1]

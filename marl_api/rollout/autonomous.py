@@ -1,0 +1,28 @@
+"""Autonomous multiagent rollout (eqs. 10, 24): every agent minimises at the same time.
+
+Agent l minimises `Q_mu(x, (mu^^1(x), ..., mu^^{l-1}(x), u^l, mu^{l+1}(x), ..., mu^m(x)))`, where the
+signaling policy mu^ stands in for the rollout controls of the agents before it. With the base
+policy as signaling policy it may be worse than the base policy (Examples 3, 4).
+"""
+from __future__ import annotations
+
+import torch
+
+from marl_api.rollout.base import RolloutController, argmin_prefer
+
+
+class AutonomousRollout(RolloutController):
+    def __init__(self, problem, base_policy, signaling_policy=None, **settings):
+        super().__init__(problem, base_policy, **settings)
+        self.signaling_policy = base_policy if signaling_policy is None else signaling_policy
+
+    def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        q, m = self.problem.num_controls, self.problem.num_agents
+        base = self.base_policy(x)
+        signal = self.signaling_policy(x)
+        before = torch.arange(m).unsqueeze(1) > torch.arange(m)  # [agent l, component j]: j < l
+        context = torch.where(before, signal.unsqueeze(1), base.unsqueeze(1))  # [B, l, m]
+        candidates = self.one_agent_candidates(context, torch.arange(m))
+        mask = self.problem.control_mask(x)
+        mean = self.q(x, candidates, mask.reshape(len(x), m * q), seed).reshape(len(x) * m, q)
+        return argmin_prefer(mean, base.reshape(-1)).reshape(len(x), m)

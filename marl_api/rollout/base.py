@@ -1,0 +1,64 @@
+"""What every rollout controller shares: the base policy, the Q-factor settings, the work counter,
+and the tie rule (ties go to the base policy's control, DESIGN.md section 2)."""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from marl_api.problems import validation
+from marl_api.rollout.qfactors import Work, q_factors
+
+
+def argmin_prefer(mean: torch.Tensor, preferred: torch.Tensor) -> torch.Tensor:
+    """Index of the smallest entry of each row of `mean[B, C]`; `preferred[B]` wins a tie, and
+    otherwise the lowest index does."""
+    low = mean.amin(-1, keepdim=True)
+    ties = mean == low
+    first = ties.long().argmax(-1)
+    keep = ties.gather(-1, preferred.unsqueeze(-1)).squeeze(-1)
+    return torch.where(keep, preferred, first)
+
+
+class RolloutController:
+    """A controller `controller(x[B], generator) -> u[B, m]` built on `q_factors`.
+
+    Each call draws one seed from `generator`; every Q-factor of that call uses it, so all the
+    minimisations of one decision see common random numbers.
+    """
+
+    def __init__(self, problem, base_policy: Callable, samples: int = 16, truncation: int | None = None,
+                 terminal_cost: Callable | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000):
+        self.problem = problem
+        self.base_policy = base_policy
+        self.samples = validation.positive_int("samples", samples)
+        self.truncation = None if truncation is None else validation.nonnegative_int("truncation", truncation)
+        if self.truncation is None and problem.discount < 1.0:
+            raise ValueError(f"truncation=None needs a problem that terminates; discount={problem.discount} < 1: give a truncation")
+        self.terminal_cost = terminal_cost
+        self.max_batch = validation.positive_int("max_batch", max_batch)
+        self.max_steps = validation.positive_int("max_steps", max_steps)
+        self.work = Work()
+
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        seed = int(torch.randint(1 << 31, (1,), generator=generator))
+        u = self.decide(x, seed)
+        self.work.decisions += len(x)
+        return u
+
+    def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        raise NotImplementedError
+
+    def q(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int) -> torch.Tensor:
+        return q_factors(self.problem, x, candidates, self.base_policy, samples=self.samples,
+                         truncation=self.truncation, terminal_cost=self.terminal_cost, seed=seed, valid=valid,
+                         max_batch=self.max_batch, max_steps=self.max_steps, work=self.work).mean
+
+    def one_agent_candidates(self, context: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        """`[B, A * q, m]`: for the a-th agent of `agents[A]`, the joint controls `context[B, a]`
+        with that agent's component replaced by each of the q controls in turn."""
+        q = self.problem.num_controls
+        candidates = context.repeat_interleave(q, dim=1)
+        rows = torch.arange(len(agents) * q)
+        candidates[:, rows, agents.repeat_interleave(q)] = torch.arange(q).repeat(len(agents))
+        return candidates

@@ -1,0 +1,61 @@
+"""Multiagent (one-agent-at-a-time) rollout, eq. 8, with agent-order optimisation (Section II-E)
+and multipass (Section IV-B).
+
+Agent l minimises `Q_mu(x, (u~^1, ..., u~^{l-1}, u^l, mu^{l+1}(x), ..., mu^m(x)))`: `m q` Q-factors
+a decision where standard rollout needs `q^m`, and the cost improvement of Proposition 1 holds.
+"""
+from __future__ import annotations
+
+import torch
+
+from marl_api.problems import validation
+from marl_api.rollout.base import RolloutController, argmin_prefer
+
+
+class MultiagentRollout(RolloutController):
+    """`order`: None (1..m), a permutation of the agents, or "optimized" (at each step the
+    remaining agent with the smallest Q-factor goes next: q m(m+1)/2 Q-factors). `passes=k`
+    repeats the round k times, each starting from the previous round's controls."""
+
+    def __init__(self, problem, base_policy, order=None, passes: int = 1, **settings):
+        super().__init__(problem, base_policy, **settings)
+        m = problem.num_agents
+        if order is None:
+            order = list(range(m))
+        if order != "optimized":
+            if isinstance(order, str) or sorted(int(a) for a in order) != list(range(m)):
+                raise ValueError(f"order must be None, 'optimized' or a permutation of 0..{m - 1}, got {order!r}")
+            order = [int(a) for a in order]
+        self.order = order
+        self.passes = validation.positive_int("passes", passes)
+
+    def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        u = self.base_policy(x).clone()
+        mask = self.problem.control_mask(x)
+        for _ in range(self.passes):
+            if self.order == "optimized":
+                self._optimized_round(x, u, mask, seed)
+            else:
+                self._round(x, u, mask, seed)
+        return u
+
+    def _round(self, x, u, mask, seed):
+        for agent in self.order:
+            candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent]))
+            mean = self.q(x, candidates, mask[:, agent], seed)
+            u[:, agent] = argmin_prefer(mean, u[:, agent])
+
+    def _optimized_round(self, x, u, mask, seed):
+        q, m = self.problem.num_controls, self.problem.num_agents
+        agents = torch.arange(m)
+        done = torch.zeros(len(x), m, dtype=torch.bool)
+        for _ in range(m):
+            candidates = self.one_agent_candidates(u.unsqueeze(1).expand(-1, m, -1), agents)
+            valid = (mask & ~done.unsqueeze(-1)).reshape(len(x), m * q)
+            mean = self.q(x, candidates, valid, seed)
+            first = (~done).long().argmax(-1)  # ties: keep the current controls, first remaining agent
+            pick = argmin_prefer(mean, first * q + u.gather(1, first[:, None]).squeeze(1))
+            agent, control = pick // q, pick % q
+            rows = torch.arange(len(x))
+            u[rows, agent] = control
+            done[rows, agent] = True

@@ -1,0 +1,117 @@
+"""The Q-factor engine (DESIGN.md section 4): Monte Carlo Q-factors of a base policy, all batched.
+
+    Q_mu(x, u) = E{ g(x, u, w_0) + sum_{t=1..T} alpha^t g(x_t, mu(x_t), w_t) + alpha^(T+1) J~(x_{T+1}) }
+
+(eq. 5 with the truncation of Section II-F). Every (state, candidate, sample) trajectory advances in
+one batch; a trajectory that reaches a terminal state leaves the batch; `max_batch` bounds how
+many trajectories are held at once, so memory follows `max_batch`, not candidates x samples.
+Disturbances come from counter-based streams keyed by (seed, state content, sample, stage):
+the candidates of a state share them (common random numbers), and results do not depend on the
+batching, the chunking or the position of a state in the batch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import torch
+
+from marl_api import streams
+
+
+@dataclass
+class Work:
+    """Work done: Q-factors computed, agent-steps simulated (one agent for one stage), decisions."""
+
+    q_factors: int = 0
+    agent_steps: int = 0
+    decisions: int = 0
+
+    def add(self, other: "Work") -> None:
+        self.q_factors += other.q_factors
+        self.agent_steps += other.agent_steps
+        self.decisions += other.decisions
+
+
+class QFactors(NamedTuple):
+    mean: torch.Tensor    # float64[B, C]; +inf where a candidate is not valid
+    stderr: torch.Tensor  # float64[B, C]; 0 with one sample
+
+
+def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: Callable, samples: int = 1,
+              truncation: int | None = None, terminal_cost: Callable | None = None, seed: int = 0,
+              valid: torch.Tensor | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000,
+              work: Work | None = None) -> QFactors:
+    """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
+
+    `truncation=T` simulates T base-policy stages after the first and adds `alpha^(T+1) J~`
+    (`terminal_cost`, zero if None); `truncation=None` simulates until termination and raises if a
+    trajectory is still running after `max_steps` stages. `valid[B, C]` marks the candidates to
+    compute. For a problem whose disturbance support has one element one sample is exact, and
+    `samples` is taken as 1.
+    """
+    B, C, m = candidates.shape
+    if B != x.shape[0] or m != problem.num_agents:
+        raise ValueError(f"candidates of shape {tuple(candidates.shape)} do not match {B} states of {problem.num_agents} agents")
+    if samples < 1 or max_batch < 1:
+        raise ValueError(f"samples and max_batch must be >= 1, got samples={samples}, max_batch={max_batch}")
+    if truncation is None and problem.discount < 1.0:
+        raise ValueError("a discounted problem (discount < 1) never terminates: give a truncation")
+    if truncation is not None and truncation < 0:
+        raise ValueError(f"truncation must be >= 0 or None, got {truncation}")
+    n = 1 if problem.is_deterministic else samples
+    pairs = (valid if valid is not None else torch.ones(B, C, dtype=torch.bool)).nonzero()
+    keys = streams.state_keys(x, len(problem.state_shape), seed)
+    total = torch.zeros(len(pairs) * n, dtype=torch.float64)
+    steps = 0
+    for start in range(0, len(total), max_batch):
+        rows = torch.arange(start, min(start + max_batch, len(total)))
+        pair, sample = pairs[rows // n], rows % n
+        chunk_keys = streams.combine(keys[pair[:, 0]], sample)
+        costs, chunk_steps = _simulate(problem, x[pair[:, 0]], candidates[pair[:, 0], pair[:, 1]], base_policy,
+                                       chunk_keys, truncation, terminal_cost, max_steps)
+        total[rows] = costs
+        steps += chunk_steps
+    per_pair = total.reshape(len(pairs), n)
+    mean = torch.full((B, C), float("inf"), dtype=torch.float64)
+    stderr = torch.zeros(B, C, dtype=torch.float64)
+    mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
+    if n > 1:
+        stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n ** 0.5
+    if work is not None:
+        work.q_factors += len(pairs)
+        work.agent_steps += steps * m
+    return QFactors(mean, stderr)
+
+
+def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_steps):
+    """Costs of trajectories that apply `u` first and then the base policy; and stages simulated."""
+    deterministic = problem.is_deterministic
+    if deterministic:
+        values, _ = problem.disturbance_support()
+        fixed = values[0]
+    cost = torch.zeros(len(x), dtype=torch.float64)
+    index = torch.arange(len(x))
+    horizon = max_steps if truncation is None else truncation + 1
+    alpha = problem.discount
+    steps = 0
+    for t in range(horizon):
+        if t > 0:
+            u = base_policy(x)
+        if deterministic:
+            w = fixed.expand(len(x), *fixed.shape)
+        else:
+            w = problem.disturbance_from_uniform(streams.uniforms(keys, t, problem.disturbance_shape))
+        x, g = problem.step(x, u, w)
+        steps += len(x)
+        cost.index_add_(0, index, g.to(torch.float64) * alpha ** t)
+        alive = ~problem.is_terminal(x)
+        if not alive.all():
+            x, keys, index = x[alive], keys[alive], index[alive]
+        if len(x) == 0:
+            return cost, steps
+    if truncation is None:
+        raise RuntimeError(f"{len(x)} trajectories of the base policy did not terminate within max_steps={max_steps}")
+    if terminal_cost is not None:
+        cost.index_add_(0, index, terminal_cost(x).to(torch.float64) * alpha ** horizon)
+    return cost, steps
