@@ -1,0 +1,141 @@
+"""Paired evaluation of controllers (DESIGN.md section 4).
+
+Every controller starts from the same initial states and meets the same disturbance stream: the
+disturbance of episode e at stage t is a pure function of (seed, e, t). All episodes of a
+controller advance together in one batch; an episode leaves the batch when it terminates or when
+`max_steps` stages have passed. Paired differences to a reference controller then have far
+smaller intervals than the difference of two independent means.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+from scipy import stats
+
+from marl_api import streams
+from marl_api.rollout.base import RolloutController
+
+
+@dataclass
+class PairedDifference:
+    vs: str
+    mean: float
+    ci95: tuple[float, float]
+
+
+@dataclass
+class ControllerResult:
+    costs: torch.Tensor          # float64[N]: the (discounted) cost of each episode
+    terminated: float            # fraction of episodes that reached a terminal state
+    q_factors_per_decision: float
+    agent_steps_per_decision: float
+    ms_per_decision: float       # controller time / decisions (amortised over the batch)
+    paired_diff: PairedDifference | None = None
+
+    @property
+    def mean(self) -> float:
+        return float(self.costs.mean())
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return interval95(self.costs)
+
+    def to_json(self) -> dict:
+        out = {"mean_cost": self.mean, "ci95": list(self.ci95), "terminated": self.terminated,
+               "q_factors_per_decision": self.q_factors_per_decision,
+               "agent_steps_per_decision": self.agent_steps_per_decision,
+               "ms_per_decision": self.ms_per_decision}
+        if self.paired_diff is not None:
+            d = self.paired_diff
+            out["paired_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": list(d.ci95)}
+        return out
+
+
+class EvaluationReport(dict):
+    """`{controller name: ControllerResult}`, with the settings that produced it."""
+
+    def __init__(self, results: dict, episodes: int, seed: int, max_steps: int, reference: str):
+        super().__init__(results)
+        self.episodes, self.seed, self.max_steps, self.reference = episodes, seed, max_steps, reference
+
+    def to_json(self, problem_config: dict | None = None) -> dict:
+        return {"problem": problem_config or {}, "episodes": self.episodes, "seed": self.seed,
+                "max_steps": self.max_steps, "controllers": {k: v.to_json() for k, v in self.items()}}
+
+    def table(self) -> str:
+        head = (f"{'controller':<20}{'mean cost':>11}{'95% interval':>20}{'vs ' + self.reference:>26}"
+                f"{'terminated':>12}{'Q/decision':>12}{'ms/decision':>13}")
+        rows = [head, "-" * len(head)]
+        for name, r in self.items():
+            lo, hi = r.ci95
+            d = r.paired_diff
+            diff = "" if d is None or name == self.reference else f"{d.mean:+.3f} [{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]"
+            rows.append(f"{name:<20}{r.mean:>11.3f}{f'[{lo:.3f}, {hi:.3f}]':>20}{diff:>26}"
+                        f"{r.terminated:>12.3f}{r.q_factors_per_decision:>12.1f}{r.ms_per_decision:>13.3f}")
+        return "\n".join(rows)
+
+
+def interval95(values: torch.Tensor) -> tuple[float, float]:
+    """Student-t 95% interval of the mean of `values` (nan with fewer than two values)."""
+    n = len(values)
+    mean = float(values.mean())
+    if n < 2:
+        return (math.nan, math.nan)
+    half = float(stats.t.ppf(0.975, n - 1)) * float(values.std()) / math.sqrt(n)
+    return (mean - half, mean + half)
+
+
+def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps: int = 200, seed: int = 0,
+             reference: str | None = None) -> EvaluationReport:
+    """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
+    same episodes; report costs, intervals and paired differences to `reference` (default: "base"
+    when present, else the first controller)."""
+    if not controllers:
+        raise ValueError("controllers is empty: give at least one")
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    reference = reference or ("base" if "base" in controllers else next(iter(controllers)))
+    if reference not in controllers:
+        raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
+    results = {name: run_episodes(problem, c, initial_states, max_steps, seed) for name, c in controllers.items()}
+    base_costs = results[reference].costs
+    for r in results.values():
+        diff = r.costs - base_costs
+        r.paired_diff = PairedDifference(reference, float(diff.mean()), interval95(diff))
+    return EvaluationReport(results, len(initial_states), seed, max_steps, reference)
+
+
+def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
+    """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
+    n = len(initial_states)
+    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), torch.arange(n))
+    generator = torch.Generator().manual_seed(seed)
+    is_rollout = isinstance(controller, RolloutController)
+    work_before = (controller.work.q_factors, controller.work.agent_steps) if is_rollout else (0, 0)
+    x = initial_states.clone()
+    index = torch.arange(n)
+    costs = torch.zeros(n, dtype=torch.float64)
+    final = initial_states.clone()
+    decisions, seconds = 0, 0.0
+    for t in range(max_steps):
+        alive = ~problem.is_terminal(x)
+        x, index = x[alive], index[alive]
+        if len(x) == 0:
+            break
+        start = time.perf_counter()
+        u = controller(x, generator) if is_rollout else controller(x)
+        seconds += time.perf_counter() - start
+        decisions += len(x)
+        w = problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
+        x, g = problem.step(x, u, w)
+        costs.index_add_(0, index, g.to(torch.float64) * problem.discount ** t)
+        final[index] = x
+    q_work = controller.work.q_factors - work_before[0] if is_rollout else 0
+    step_work = controller.work.agent_steps - work_before[1] if is_rollout else 0
+    per = max(decisions, 1)
+    return ControllerResult(costs=costs, terminated=float(problem.is_terminal(final).double().mean()),
+                            q_factors_per_decision=q_work / per, agent_steps_per_decision=step_work / per,
+                            ms_per_decision=1000.0 * seconds / per)
