@@ -1,14 +1,19 @@
 """Spiders and flies (the paper's Examples 1, 2, 4, 7) on a line or a grid.
 
-State: `int16[m + f, d]`, the cells of the m spiders then of the f flies; a caught fly has every
-coordinate -1. Controls: on a grid 0 stay, 1 +row, 2 -row, 3 +col, 4 -col; on a line 0 left,
-1 right (Example 2), or with `stay=True` 0 stay, 1 left, 2 right. Moves are clamped at the border.
+State: `int16[m + f]`, the cells of the m spiders then of the f flies, a cell numbered
+`row * cols + col` on a grid and by its position on a line; a caught fly has cell -1. Controls: on a
+grid 0 stay, 1 +row, 2 -row, 3 +col, 4 -col; on a line 0 left, 1 right (Example 2), or with
+`stay=True` 0 stay, 1 left, 2 right. Moves are clamped at the border.
 
 A stage: the spiders move; every fly on a spider's cell is caught; the surviving flies move
-(`stationary`, `random`: one of the 5 grid moves or 3 line moves uniformly, `evasive`: to the
+(`stationary`; `random`: one of the 5 grid moves or 3 line moves uniformly; `evasive`: to the
 neighbouring cell farthest from the nearest spider, ties at random); a fly that lands on a
 spider's cell is caught. Stage cost `time`: 1 while a fly is alive (the paper); `moves`: the
 number of spiders whose cell changed. The state with every fly caught is terminal.
+
+Moves, distances and the base policy's directions are lookup tables over cells, so a stage is a
+few gathers and comparisons (DESIGN.md section 6). Every table has one extra last row (and column)
+for the caught-fly cell -1, which indexing with -1 reaches.
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ LINE_FLY_MOVES = [(0,), (-1,), (1,)]
 # number of fly moves, so `w % n` is uniform on n choices.
 DISTURBANCE_LEVELS = 60
 MAX_SUPPORT = 1_000_000
+FAR = 1 << 14  # the distance to a caught fly
 
 
 class SpidersAndFlies(Problem):
@@ -43,36 +49,66 @@ class SpidersAndFlies(Problem):
         for i, s in enumerate(size):
             validation.positive_int(f"size[{i}]", s)
         self.size = size
+        self.dim = len(size)
+        self.num_cells = size[0] * (size[1] if self.dim == 2 else 1)
+        if self.num_cells >= FAR:
+            raise ValueError(f"size={size!r} has {self.num_cells} cells; at most {FAR - 1} are supported")
         self.num_spiders = validation.positive_int("spiders", spiders)
         self.num_flies = validation.positive_int("flies", flies)
-        cells = 1
-        for s in size:
-            cells *= s
-        if self.num_spiders + self.num_flies > cells:
-            raise ValueError(f"spiders + flies = {spiders + flies} exceeds the {cells} cells of size={size!r}")
+        if self.num_spiders + self.num_flies > self.num_cells:
+            raise ValueError(f"spiders + flies = {spiders + flies} exceeds the {self.num_cells} cells of size={size!r}")
         self.fly_motion = validation.choice("fly_motion", fly_motion, {"stationary", "random", "evasive"})
         self.stage_cost = validation.choice("stage_cost", stage_cost, {"time", "moves"})
         if stay is None:
-            stay = len(size) == 2
-        if not isinstance(stay, bool) or (len(size) == 2 and not stay):
+            stay = self.dim == 2
+        if not isinstance(stay, bool) or (self.dim == 2 and not stay):
             raise ValueError(f"stay must be a bool, and True on a grid (its controls include stay), got {stay!r}")
         self.stay = stay
-        self.dim = len(size)
-        moves = GRID_MOVES if self.dim == 2 else LINE_MOVES[self.stay]
-        self.moves = torch.tensor(moves, dtype=self.state_dtype)
-        self.fly_moves = torch.tensor(GRID_MOVES if self.dim == 2 else LINE_FLY_MOVES, dtype=self.state_dtype)
-        self.upper = torch.tensor(size, dtype=self.state_dtype) - 1
+        moves = GRID_MOVES if self.dim == 2 else LINE_MOVES[stay]
         self.num_agents = self.num_spiders
         self.num_controls = len(moves)
-        self.state_shape = (self.num_spiders + self.num_flies, self.dim)
+        self.state_shape = (self.num_spiders + self.num_flies,)
         self.disturbance_shape = (self.num_flies,)
-        self.spider_start = self._positions("spider_start", spider_start, self.num_spiders)
-        self.fly_start = self._positions("fly_start", fly_start, self.num_flies)
+        self._build_tables(moves, GRID_MOVES if self.dim == 2 else LINE_FLY_MOVES)
+        self.spider_start = self._cells("spider_start", spider_start, self.num_spiders)
+        self.fly_start = self._cells("fly_start", fly_start, self.num_flies)
         if self.fly_start is not None:
             self._check_flies(self.fly_start, self.spider_start)
 
+    def _build_tables(self, moves, fly_moves) -> None:
+        upper = torch.tensor(self.size) - 1
+        coords = torch.tensor(list(itertools.product(*[range(s) for s in self.size])))  # [cells, d]
+        self.coords = torch.cat([coords, torch.full((1, self.dim), -1)])  # the caught cell last
+
+        def moved(table):
+            to = (coords.unsqueeze(1) + torch.tensor(table)).clamp(min=0)
+            to = torch.minimum(to, upper)
+            return torch.cat([self._index(to), torch.full((1, len(table)), -1)]).to(self.state_dtype)
+
+        self.move_table = moved(moves)          # [cells + 1, q]
+        self.fly_move_table = moved(fly_moves)  # [cells + 1, fly moves]
+        offset = coords.unsqueeze(0) - coords.unsqueeze(1)  # [from, to, d]
+        distance = offset.abs().sum(-1)
+        self.distance = torch.full((self.num_cells + 1, self.num_cells + 1), FAR, dtype=torch.long)
+        self.distance[:-1, :-1] = distance
+        # The base policy's tie rule as a key: on a line a fly to the right wins a tie (Example 2).
+        tie = (offset[..., 0] < 0).long() if self.dim == 1 else torch.zeros_like(distance)
+        self.nearest_key = self.distance * 2
+        self.nearest_key[:-1, :-1] += tie
+        if self.dim == 1:
+            left, right = (1, 2) if self.stay else (0, 1)
+            toward = torch.where(offset[..., 0] > 0, right, left)
+        else:  # along the axis on which the target is farther, rows first on a tie
+            rows = offset[..., 0].abs() >= offset[..., 1].abs()
+            toward = torch.where(rows, torch.where(offset[..., 0] > 0, 1, 2), torch.where(offset[..., 1] > 0, 3, 4))
+        self.toward = torch.zeros(self.num_cells + 1, self.num_cells + 1, dtype=torch.long)
+        self.toward[:-1, :-1] = toward
+
+    def _index(self, p: torch.Tensor) -> torch.Tensor:
+        return p[..., 0] * self.size[1] + p[..., 1] if self.dim == 2 else p[..., 0]
+
     # -- construction helpers -------------------------------------------------------------
-    def _positions(self, name: str, positions, count: int) -> torch.Tensor | None:
+    def _cells(self, name: str, positions, count: int) -> torch.Tensor | None:
         if positions is None:
             return None
         t = torch.as_tensor(positions, dtype=torch.long)
@@ -80,68 +116,65 @@ class SpidersAndFlies(Problem):
             t = t.unsqueeze(-1)
         if t.shape != (count, self.dim):
             raise ValueError(f"{name} must hold {count} positions of {self.dim} coordinates, got {positions!r}")
-        bad = (t < 0) | (t > self.upper.long())
-        if bad.any():
+        if ((t < 0) | (t >= torch.tensor(self.size))).any():
             raise ValueError(f"{name} has a position outside size={self.size!r}: {positions!r}")
-        return t.to(self.state_dtype)
+        return self._index(t).to(self.state_dtype)
 
     def _check_flies(self, flies: torch.Tensor, spiders: torch.Tensor | None) -> None:
-        if len({tuple(p) for p in flies.tolist()}) < len(flies):
-            raise ValueError(f"flies must start on distinct cells, got {flies.tolist()}")
+        if len(set(flies.tolist())) < len(flies):
+            raise ValueError(f"flies must start on distinct cells, got {self.coords[flies.long()].tolist()}")
         if spiders is not None:
-            under = {tuple(p) for p in flies.tolist()} & {tuple(p) for p in spiders.tolist()}
+            under = set(flies.tolist()) & set(spiders.tolist())
             if under:
-                raise ValueError(f"a fly starts under a spider at {sorted(under)}")
+                raise ValueError(f"a fly starts under a spider at {self.coords[sorted(under)].tolist()}")
 
     def config(self) -> dict:
+        def positions(cells):
+            return None if cells is None else self.coords[cells.long()].tolist()
+
         return {"name": "spiders_flies", "size": list(self.size), "spiders": self.num_spiders,
                 "flies": self.num_flies, "fly_motion": self.fly_motion, "stage_cost": self.stage_cost,
-                "stay": self.stay,
-                "spider_start": None if self.spider_start is None else self.spider_start.tolist(),
-                "fly_start": None if self.fly_start is None else self.fly_start.tolist()}
+                "stay": self.stay, "spider_start": positions(self.spider_start), "fly_start": positions(self.fly_start)}
 
     def make_state(self, spiders, flies) -> torch.Tensor:
-        """One state from positions; a fly given as None is already caught."""
-        s = self._positions("spiders", spiders, self.num_spiders)
+        """One state from positions (coordinates, or plain ints on a line); a fly given as None is
+        already caught."""
+        s = self._cells("spiders", spiders, self.num_spiders)
         if len(flies) != self.num_flies:
             raise ValueError(f"flies must hold {self.num_flies} positions, got {flies!r}")
-        alive = [p for p in flies if p is not None]
-        f = torch.full((self.num_flies, self.dim), -1, dtype=self.state_dtype)
+        f = torch.full((self.num_flies,), -1, dtype=self.state_dtype)
+        alive = [i for i, p in enumerate(flies) if p is not None]
         if alive:
-            positions = self._positions("flies", alive, len(alive))
-            self._check_flies(positions, s)
-            f[[i for i, p in enumerate(flies) if p is not None]] = positions
-        return torch.cat([s, f], dim=0)
+            cells = self._cells("flies", [flies[i] for i in alive], len(alive))
+            self._check_flies(cells, s)
+            f[alive] = cells
+        return torch.cat([s, f])
+
+    def positions(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(spiders long[*, m, d], flies long[*, f, d])` coordinates; a caught fly's are -1."""
+        c = self.coords[x.long()]
+        return c[..., : self.num_spiders, :], c[..., self.num_spiders:, :]
 
     # -- the Problem contract --------------------------------------------------------------
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         n = validation.positive_int("n", n)
-        cells = torch.tensor(list(itertools.product(*[range(s) for s in self.size])), dtype=self.state_dtype)
         if self.spider_start is not None:
-            spiders = self.spider_start.expand(n, -1, -1)
+            spiders = self.spider_start.long().expand(n, -1)
         else:  # uniform over the cells, or over the cells free of the given flies
-            keys = torch.rand(n, self.num_spiders, len(cells), generator=generator)
+            keys = torch.rand(n, self.num_spiders, self.num_cells, generator=generator)
             if self.fly_start is not None:
-                keys[:, :, self._cell_index(self.fly_start)] = 2.0
-            spiders = cells[keys.argmin(-1)]
+                keys[:, :, self.fly_start.long()] = 2.0
+            spiders = keys.argmin(-1)
         if self.fly_start is not None:
-            flies = self.fly_start.expand(n, -1, -1)
+            flies = self.fly_start.long().expand(n, -1)
         else:  # distinct cells not under a spider: the f smallest keys, spider cells excluded
-            spider_cells = self._cell_index(spiders)
-            keys = torch.rand(n, len(cells), generator=generator)
-            keys.scatter_(1, spider_cells, 2.0)
-            flies = cells[keys.topk(self.num_flies, dim=1, largest=False).indices]
-        return torch.cat([spiders, flies], dim=1).contiguous()
-
-    def _cell_index(self, p: torch.Tensor) -> torch.Tensor:
-        index = p[..., 0].long()
-        for i in range(1, self.dim):
-            index = index * self.size[i] + p[..., i].long()
-        return index
+            keys = torch.rand(n, self.num_cells, generator=generator)
+            keys.scatter_(1, spiders, 2.0)
+            flies = keys.topk(self.num_flies, dim=1, largest=False).indices
+        return torch.cat([spiders, flies], dim=1).to(self.state_dtype)
 
     def control_mask(self, x: torch.Tensor) -> torch.Tensor:
-        batch = x.shape[:-2]
-        return torch.ones(*batch, self.num_agents, self.num_controls, dtype=torch.bool)
+        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
 
     def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
         return (uniform * DISTURBANCE_LEVELS).long().clamp_(max=DISTURBANCE_LEVELS - 1)
@@ -153,7 +186,7 @@ class SpidersAndFlies(Problem):
     def disturbance_support(self):
         if self.fly_motion == "stationary":
             return torch.zeros(1, self.num_flies, dtype=torch.long), torch.ones(1, dtype=torch.float64)
-        levels = len(self.fly_moves) if self.fly_motion == "random" else DISTURBANCE_LEVELS
+        levels = self.fly_move_table.shape[1] if self.fly_motion == "random" else DISTURBANCE_LEVELS
         if levels ** self.num_flies > MAX_SUPPORT:
             raise ValueError(f"the disturbance support of {self.num_flies} {self.fly_motion} flies has "
                              f"{levels ** self.num_flies} elements, more than {MAX_SUPPORT}: too large for exact DP")
@@ -161,55 +194,45 @@ class SpidersAndFlies(Problem):
         return values, torch.full((len(values),), 1.0 / len(values), dtype=torch.float64)
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return (x[..., self.num_spiders:, 0] < 0).all(-1)
-
-    def _clamp(self, p: torch.Tensor) -> torch.Tensor:
-        return torch.minimum(p.clamp(min=0), self.upper)
+        return (x[..., self.num_spiders:] < 0).all(-1)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
         m = self.num_spiders
-        spiders, flies = x[..., :m, :], x[..., m:, :]
-        alive = flies[..., 0] >= 0
+        spiders, flies = x[..., :m].long(), x[..., m:].long()
+        alive = flies >= 0
         live = alive.any(-1)
-        moved = self._clamp(spiders + self.moves[u])
-        moved = torch.where(live[..., None, None], moved, spiders)
-        alive = alive & ~self._on_spider(flies, moved)
+        moved = torch.where(live.unsqueeze(-1), self.move_table[spiders, u].long(), spiders)
+        alive &= ~_on_spider(flies, moved)
         if self.fly_motion != "stationary":
-            flown = self._fly(flies, moved, w)
-            alive = alive & ~self._on_spider(flown, moved)
-            flies = flown
-        flies = torch.where(alive.unsqueeze(-1), flies, torch.full_like(flies, -1))
+            flies = self._fly(flies, moved, w)
+            alive &= ~_on_spider(flies, moved)
+        flies = torch.where(alive, flies, -1)
         if self.stage_cost == "time":
             cost = live.to(torch.float32)
         else:
-            cost = (moved != spiders).any(-1).sum(-1).to(torch.float32)
-        return torch.cat([moved, flies], dim=-2), cost
-
-    @staticmethod
-    def _on_spider(flies: torch.Tensor, spiders: torch.Tensor) -> torch.Tensor:
-        return (flies.unsqueeze(-2) == spiders.unsqueeze(-3)).all(-1).any(-1)
+            cost = (moved != spiders).sum(-1).to(torch.float32)
+        return torch.cat([moved, flies], dim=-1).to(self.state_dtype), cost
 
     def _fly(self, flies: torch.Tensor, spiders: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        n_moves = len(self.fly_moves)
+        n_moves = self.fly_move_table.shape[1]
         if self.fly_motion == "random":
-            return self._clamp(flies + self.fly_moves[w % n_moves])
-        options = self._clamp(flies.unsqueeze(-2) + self.fly_moves)  # [*, f, n_moves, d]
-        gap = (options.unsqueeze(-2) - spiders.unsqueeze(-3).unsqueeze(-3)).abs().sum(-1).amin(-1)
+            return self.fly_move_table[flies, w % n_moves].long()
+        options = self.fly_move_table[flies].long()  # [*, f, n_moves]
+        gap = self.distance[options.unsqueeze(-1), spiders[..., None, None, :]].amin(-1)
         best = gap == gap.amax(-1, keepdim=True)
-        rank = best.long().cumsum(-1)
         pick = (w % best.sum(-1)).unsqueeze(-1) + 1
-        choice = (best & (rank == pick)).long().argmax(-1)
-        return options.gather(-2, choice[..., None, None].expand(*choice.shape, 1, self.dim)).squeeze(-2)
+        choice = (best & (best.long().cumsum(-1) == pick)).long().argmax(-1, keepdim=True)
+        return options.gather(-1, choice).squeeze(-1)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Spider cells, fly cells with alive flags, and spider-to-fly offsets, scaled to [-1, 1]."""
-        m = self.num_spiders
-        scale = self.upper.clamp(min=1).to(torch.float32)
-        spiders = x[..., :m, :].to(torch.float32) / scale
-        alive = (x[..., m:, :1] >= 0).to(torch.float32)
-        flies = x[..., m:, :].to(torch.float32) / scale * alive
+        spiders, flies = self.positions(x)
+        scale = (torch.tensor(self.size) - 1).clamp(min=1).to(torch.float32)
+        alive = (flies[..., :1] >= 0).to(torch.float32)
+        spiders = spiders.to(torch.float32) / scale
+        flies = flies.to(torch.float32) / scale * alive
         offsets = (flies.unsqueeze(-3) - spiders.unsqueeze(-2)) * alive.unsqueeze(-3)
-        batch = x.shape[:-2]
+        batch = x.shape[:-1]
         return torch.cat([spiders.reshape(*batch, -1), flies.reshape(*batch, -1),
                           alive.reshape(*batch, -1), offsets.reshape(*batch, -1)], dim=-1)
 
@@ -219,3 +242,8 @@ class SpidersAndFlies(Problem):
     def __repr__(self) -> str:
         return (f"SpidersAndFlies(size={self.size}, spiders={self.num_spiders}, flies={self.num_flies}, "
                 f"fly_motion={self.fly_motion!r}, stage_cost={self.stage_cost!r})")
+
+
+def _on_spider(flies: torch.Tensor, spiders: torch.Tensor) -> torch.Tensor:
+    """`bool[*, f]`: which flies share a cell with a spider (a caught fly, -1, never does)."""
+    return (flies.unsqueeze(-1) == spiders.unsqueeze(-2)).any(-1)
