@@ -44,13 +44,14 @@ class ControllerResult:
         return interval95(self.costs)
 
     def to_json(self) -> dict:
-        out = {"mean_cost": self.mean, "ci95": list(self.ci95), "terminated": self.terminated,
+        """The eval.json entry; an interval that needs two episodes is null with one."""
+        out = {"mean_cost": self.mean, "ci95": _finite(self.ci95), "terminated": self.terminated,
                "q_factors_per_decision": self.q_factors_per_decision,
                "agent_steps_per_decision": self.agent_steps_per_decision,
                "ms_per_decision": self.ms_per_decision}
         if self.paired_diff is not None:
             d = self.paired_diff
-            out["paired_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": list(d.ci95)}
+            out["paired_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": _finite(d.ci95)}
         return out
 
 
@@ -66,16 +67,20 @@ class EvaluationReport(dict):
                 "max_steps": self.max_steps, "controllers": {k: v.to_json() for k, v in self.items()}}
 
     def table(self) -> str:
-        head = (f"{'controller':<20}{'mean cost':>11}{'95% interval':>20}{'vs ' + self.reference:>26}"
-                f"{'terminated':>12}{'Q/decision':>12}{'ms/decision':>13}")
+        head = (f"{'controller':<20} {'mean cost':>10} {'95% interval':>22} {'vs ' + self.reference:>28} "
+                f"{'terminated':>10} {'Q/decision':>10} {'ms/decision':>11}")
         rows = [head, "-" * len(head)]
         for name, r in self.items():
             lo, hi = r.ci95
             d = r.paired_diff
             diff = "" if d is None or name == self.reference else f"{d.mean:+.3f} [{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]"
-            rows.append(f"{name:<20}{r.mean:>11.3f}{f'[{lo:.3f}, {hi:.3f}]':>20}{diff:>26}"
-                        f"{r.terminated:>12.3f}{r.q_factors_per_decision:>12.1f}{r.ms_per_decision:>13.3f}")
+            rows.append(f"{name:<20} {r.mean:>10.3f} {f'[{lo:.3f}, {hi:.3f}]':>22} {diff:>28} "
+                        f"{r.terminated:>10.3f} {r.q_factors_per_decision:>10.1f} {r.ms_per_decision:>11.3f}")
         return "\n".join(rows)
+
+
+def _finite(interval: tuple[float, float]) -> list[float] | None:
+    return None if any(math.isnan(v) for v in interval) else list(interval)
 
 
 def interval95(values: torch.Tensor) -> tuple[float, float]:

@@ -111,11 +111,15 @@ class SpidersAndFlies(Problem):
     def _cells(self, name: str, positions, count: int) -> torch.Tensor | None:
         if positions is None:
             return None
-        t = torch.as_tensor(positions, dtype=torch.long)
+        try:
+            t = torch.as_tensor(positions)
+        except (TypeError, ValueError, RuntimeError):  # ragged or not numbers: refused below
+            t = torch.empty(0)
         if self.dim == 1 and t.dim() == 1:
             t = t.unsqueeze(-1)
-        if t.shape != (count, self.dim):
-            raise ValueError(f"{name} must hold {count} positions of {self.dim} coordinates, got {positions!r}")
+        if t.shape != (count, self.dim) or t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+            raise ValueError(f"{name} must hold {count} positions of {self.dim} integer coordinates, got {positions!r}")
+        t = t.long()
         if ((t < 0) | (t >= torch.tensor(self.size))).any():
             raise ValueError(f"{name} has a position outside size={self.size!r}: {positions!r}")
         return self._index(t).to(self.state_dtype)

@@ -5,6 +5,8 @@ The state is `long[1]`: 0 before the agents act, 1 (terminal) after. Applying `u
 """
 from __future__ import annotations
 
+import numbers
+
 import torch
 
 from marl_api.policies.base import ConstantPolicy
@@ -26,8 +28,11 @@ class TeamGame(Problem):
         self.costs = table
         self.num_agents = table.dim()
         self.num_controls = table.shape[0]
-        base = [0] * self.num_agents if base is None else list(base)
-        if len(base) != self.num_agents or any(not 0 <= int(b) < self.num_controls for b in base):
+        if base is None:
+            base = [0] * self.num_agents
+        base = base.tolist() if isinstance(base, torch.Tensor) else list(base)
+        if len(base) != self.num_agents or any(isinstance(b, bool) or not isinstance(b, numbers.Integral)
+                                               or not 0 <= b < self.num_controls for b in base):
             raise ValueError(f"base must hold {self.num_agents} controls in [0, {self.num_controls}), got {base!r}")
         self.base = [int(b) for b in base]
 
@@ -36,6 +41,7 @@ class TeamGame(Problem):
         """A game with integer costs in [0, levels) (ties are common, which tests the tie rules)."""
         agents = validation.positive_int("agents", agents)
         controls = validation.positive_int("controls", controls)
+        levels = validation.positive_int("levels", levels)
         costs = torch.randint(levels, (controls,) * agents, generator=generator)
         base = torch.randint(controls, (agents,), generator=generator)
         return cls(costs, base=base.tolist())

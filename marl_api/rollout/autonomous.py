@@ -14,6 +14,8 @@ from marl_api.rollout.base import RolloutController, argmin_prefer
 class AutonomousRollout(RolloutController):
     def __init__(self, problem, base_policy, signaling_policy=None, **settings):
         super().__init__(problem, base_policy, **settings)
+        if signaling_policy is not None and not callable(signaling_policy):
+            raise TypeError(f"signaling_policy must be None or a policy (a callable x -> u), got {signaling_policy!r}")
         self.signaling_policy = base_policy if signaling_policy is None else signaling_policy
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:

@@ -29,6 +29,10 @@ class RolloutController:
 
     def __init__(self, problem, base_policy: Callable, samples: int = 16, truncation: int | None = None,
                  terminal_cost: Callable | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000):
+        if not callable(base_policy):
+            raise TypeError(f"base_policy must be a policy (a callable x -> u), got {base_policy!r}")
+        if terminal_cost is not None and not callable(terminal_cost):
+            raise TypeError(f"terminal_cost must be None or a callable x -> J~(x), got {terminal_cost!r}")
         self.problem = problem
         self.base_policy = base_policy
         self.samples = validation.positive_int("samples", samples)

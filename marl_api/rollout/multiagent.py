@@ -6,6 +6,9 @@ a decision where standard rollout needs `q^m`, and the cost improvement of Propo
 """
 from __future__ import annotations
 
+import numbers
+from collections.abc import Sequence
+
 import torch
 
 from marl_api.problems import validation
@@ -23,9 +26,13 @@ class MultiagentRollout(RolloutController):
         if order is None:
             order = list(range(m))
         if order != "optimized":
-            if isinstance(order, str) or sorted(int(a) for a in order) != list(range(m)):
+            agents = order.tolist() if isinstance(order, torch.Tensor) else order
+            is_permutation = isinstance(agents, Sequence) and not isinstance(agents, str) and all(
+                isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in agents
+            ) and sorted(agents) == list(range(m))
+            if not is_permutation:
                 raise ValueError(f"order must be None, 'optimized' or a permutation of 0..{m - 1}, got {order!r}")
-            order = [int(a) for a in order]
+            order = [int(a) for a in agents]
         self.order = order
         self.passes = validation.positive_int("passes", passes)
 

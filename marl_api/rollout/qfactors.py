@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple
 import torch
 
 from marl_api import streams
+from marl_api.problems import validation
 
 
 @dataclass
@@ -50,15 +51,23 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
     compute. For a problem whose disturbance support has one element one sample is exact, and
     `samples` is taken as 1.
     """
+    if candidates.dim() != 3 or candidates.shape[0] != x.shape[0] or candidates.shape[2] != problem.num_agents:
+        raise ValueError(f"candidates must have shape [B, C, m] = [{x.shape[0]}, C, {problem.num_agents}] "
+                         f"for {x.shape[0]} states of {problem.num_agents} agents, got {tuple(candidates.shape)}")
     B, C, m = candidates.shape
-    if B != x.shape[0] or m != problem.num_agents:
-        raise ValueError(f"candidates of shape {tuple(candidates.shape)} do not match {B} states of {problem.num_agents} agents")
-    if samples < 1 or max_batch < 1:
-        raise ValueError(f"samples and max_batch must be >= 1, got samples={samples}, max_batch={max_batch}")
+    q = problem.num_controls
+    if candidates.numel() and (int(candidates.min()) < 0 or int(candidates.max()) >= q):
+        raise ValueError(f"candidates must hold controls in [0, {q}), got values in "
+                         f"[{int(candidates.min())}, {int(candidates.max())}]")
+    if valid is not None and tuple(valid.shape) != (B, C):
+        raise ValueError(f"valid must have the shape [B, C] = [{B}, {C}] of the candidates, got {tuple(valid.shape)}")
+    samples = validation.positive_int("samples", samples)
+    max_batch = validation.positive_int("max_batch", max_batch)
+    max_steps = validation.positive_int("max_steps", max_steps)
     if truncation is None and problem.discount < 1.0:
-        raise ValueError("a discounted problem (discount < 1) never terminates: give a truncation")
-    if truncation is not None and truncation < 0:
-        raise ValueError(f"truncation must be >= 0 or None, got {truncation}")
+        raise ValueError(f"a discounted problem (discount={problem.discount} < 1) never terminates: give a truncation")
+    if truncation is not None:
+        truncation = validation.nonnegative_int("truncation", truncation)
     n = 1 if problem.is_deterministic else samples
     pairs = (valid if valid is not None else torch.ones(B, C, dtype=torch.bool)).nonzero()
     keys = streams.state_keys(x, len(problem.state_shape), seed)

@@ -1,0 +1,31 @@
+# marl-eval: paired evaluation of controllers on common episodes (marl_api/cli/eval.py).
+# Each group holds one concern; every file is checked against its schema (marl_api/cli/schema.py).
+defaults:
+  - /schema/marl_eval@_here_
+  - problem: spiders_flies_grid
+  - rollout: default
+  - eval: default
+  - _self_
+
+# Controllers to evaluate, in table order: base, standard, multiagent, multiagent_ordered,
+# autonomous, optimal; with a checkpoint, also those of the trained run.
+controllers: [base, multiagent, standard]
+# A trained run (folder or checkpoint file) whose controllers to evaluate; null: none.
+checkpoint: null
+
+hydra:
+  job:
+    name: marl-eval
+  help:
+    app_name: marl-eval
+    header: |
+      marl-eval: paired evaluation of controllers on the same episodes and disturbance streams.
+      Prints a table and writes eval.json in the run folder (hydra.run.dir).
+
+        marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
+
+      Controllers: base, standard, multiagent, multiagent_ordered, autonomous, optimal (exact DP,
+      small problems only); with checkpoint=<trained run>, also that run's controllers.
+      Groups schema/* hold the schemas the other files are checked against.
+    footer: |
+      Powered by Hydra (https://hydra.cc); use --hydra-help for Hydra's own options.

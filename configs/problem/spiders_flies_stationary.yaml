@@ -1,0 +1,11 @@
+# A 10x10 grid, 3 spiders, 6 flies that stay put; the stage cost is the number of spiders that
+# move (`moves`), so the spiders should share the flies out. Initial cells are random.
+defaults:
+  - /schema/problem/spiders_flies@_here_
+  - _self_
+
+size: [10, 10]
+spiders: 3
+flies: 6
+fly_motion: stationary
+stage_cost: moves

@@ -1,0 +1,1 @@
+"""Hydra entry points (`marl-eval`), their config schemas, checks and builders."""

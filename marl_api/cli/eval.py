@@ -1,0 +1,94 @@
+"""`marl-eval` (also `python -m marl_api.cli.eval`): paired evaluation of controllers from the
+command line (issue 2, item 7; DESIGN.md section 4, "Evaluation").
+
+    marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
+
+composes `configs/eval.yaml` (groups `problem`, `rollout`, `eval`), checks every value, builds
+the problem and the controllers, evaluates them on the same `eval.episodes` initial states and
+disturbance streams, prints the table and writes `eval.json` in the Hydra run folder. With
+`checkpoint=<run or file>` the problem and the controllers come from a trained run
+(`marl_api.training.load.checkpoint_controllers`). A bad value stops the command before any work
+with a message that names its key.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from marl_api.cli import schema
+from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
+from marl_api.cli.validate import ConfigError, check_controllers, check_eval, check_keys, check_problem, check_rollout
+from marl_api.evaluation import EvaluationReport, evaluate
+
+log = logging.getLogger(__name__)
+schema.register()
+
+
+def validate(cfg: DictConfig) -> None:
+    """Every check that needs no problem: keys, ranges, controller names (known names are checked
+    here only without a checkpoint: a trained run has names of its own)."""
+    check_keys(cfg)
+    check_controllers(cfg.controllers, None if cfg.checkpoint is not None else CONTROLLER_NAMES)
+    check_rollout(cfg.rollout)
+    check_eval(cfg.eval, cfg.controllers)
+    if cfg.checkpoint is None:
+        check_problem(cfg.problem)
+
+
+def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
+    """The problem and the named controllers of a trained run, from the trainer's loader."""
+    try:
+        load = importlib.import_module("marl_api.training.load")
+    except ModuleNotFoundError as err:
+        raise ConfigError(f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), "
+                          f"which is not installed: {err}") from err
+    return load.checkpoint_controllers(checkpoint, names, rollout)
+
+
+def prepare(cfg: DictConfig) -> tuple:
+    """`(problem, controllers, initial_states)` for `cfg`, every check done first."""
+    validate(cfg)
+    names = list(cfg.controllers)
+    generator = torch.Generator().manual_seed(cfg.eval.seed)
+    if cfg.checkpoint is not None:
+        log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
+        problem, controllers = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+        return problem, controllers, problem.initial_states(cfg.eval.episodes, generator)
+    problem = build_problem(cfg.problem)
+    initial_states = problem.initial_states(cfg.eval.episodes, generator)
+    return problem, build_controllers(problem, names, cfg.rollout, initial_states), initial_states
+
+
+def run(cfg: DictConfig, out_dir: Path) -> EvaluationReport:
+    """Evaluate, print the table and write `out_dir/eval.json`."""
+    problem, controllers, initial_states = prepare(cfg)
+    log.info("evaluating %s on %r, %d episodes, seed %d", list(controllers), problem,
+             cfg.eval.episodes, cfg.eval.seed)
+    report = evaluate(problem, controllers, initial_states, max_steps=cfg.eval.max_steps, seed=cfg.eval.seed,
+                      reference=cfg.eval.reference)
+    print(report.table(), flush=True)
+    path = out_dir / "eval.json"
+    path.write_text(json.dumps(report.to_json(problem.config()), indent=2) + "\n")
+    log.info("wrote %s", path)
+    return report
+
+
+@hydra.main(config_path="../configs", config_name="eval", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """The console script: `run` in the Hydra run folder; a `ConfigError` exits with its message."""
+    log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
+    try:
+        run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    except ConfigError as err:
+        raise SystemExit(f"marl-eval: error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()
