@@ -1,0 +1,16 @@
+# marl-export: a trained run as torch.export programs and metadata.json (marl_api/cli/export.py).
+defaults:
+  - /schema/marl_export@_here_
+  - override hydra/job_logging: stdout
+  - _self_
+
+checkpoint: ???   # a run folder (its newest good checkpoint) or a checkpoint file
+out: ???          # the folder to write
+format: torch     # torch: .pt2 programs; onnx: also .onnx files (needs onnx and onnxscript)
+
+hydra:
+  run:
+    dir: ${out}
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,35 @@
+# marl-train: approximate multiagent policy iteration (marl_api/cli/train.py, DESIGN.md section 5).
+# Each group holds one concern; every file is checked against its schema (marl_api/cli/schema.py,
+# marl_api/cli/train_schema.py). `trainer` comes last: a preset (trainer=smoke) may set any key.
+defaults:
+  - /schema/marl_train@_here_
+  - problem: spiders_flies_grid
+  - rollout: default
+  - eval: default
+  - policy: default
+  - value: default
+  - _self_
+  - trainer: default
+
+# The rollouts of the improvement phase and of the evaluation: 8 Monte Carlo samples, 10 stages of
+# the base policy after the first, then the terminal cost J~_k (Sections II-F, IV-F).
+rollout:
+  samples: 8
+  truncation: 10
+
+# Every iteration's controllers are evaluated on the same 1000 episodes (seed 0).
+eval:
+  episodes: 1000
+
+name: null       # the run folder is checkpoints/<name>; null: checkpoints/<date>_<time>
+resume: null     # a run folder or checkpoint to continue, with the run's own config
+progress: true   # tqdm bars per phase (shown only on a terminal)
+
+hydra:
+  run:
+    dir: ${marl_run_dir:${resume},${name},${now:%Y-%m-%d_%H-%M-%S}}
+  sweep:
+    dir: checkpoints/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,15 @@
+# @package _global_
+# The default run: 2 iterations of approximate multiagent PI on the default problem, within
+# 10 minutes on 2 cores.
+trainer:
+  iterations: 2
+  states: 60000        # states sampled an iteration
+  trajectories: 10000  # episodes of mu^k they are sampled from
+  horizon: 60          # stages of each of those episodes at most
+  exploration: 0.1     # chance that an agent's control is random while sampling
+  chunk: 4096          # states a rollout call (one progress step)
+  terminal_cost: true  # J~_k as the terminal cost of truncated rollout
+  seed: 0
+  keep_last: 3         # checkpoints kept
+  threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count
+  gif: true            # animate one evaluation episode of the final controllers

@@ -1,0 +1,137 @@
+"""`marl-train` (also `python -m marl_api.cli.train`): approximate multiagent policy iteration from
+the command line (issue 3; DESIGN.md section 5; `marl_api.training.loop`).
+
+    marl-train                                  # the default run: 10x10 grid, 3 spiders, 6 flies
+    marl-train trainer=smoke                    # two iterations on a 4x4 grid, in seconds
+    marl-train policy=reformulated problem=team_game_ex5 ...
+    marl-train -m trainer.seed=0,1,2            # a sweep, one run folder a job
+    marl-train resume=checkpoints/<run>         # continue a run (folder or checkpoint file)
+
+composes `configs/train.yaml` (groups `problem`, `policy`, `value`, `rollout`, `trainer`, `eval`),
+checks every value before any work (a bad one stops the command with a message naming its key),
+and trains in the run folder `checkpoints/<name or date_time>`. `resume=` takes the run's own
+config from its newest good checkpoint (or from `config.yaml` before the first one); overrides
+given with it apply on top, except those that change the problem or the networks' shapes.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import DictConfig, OmegaConf
+
+from marl_api.cli import schema, train_schema
+from marl_api.cli.build import build_problem
+from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
+from marl_api.training import checkpoint, state
+from marl_api.training.checkpoint import CheckpointError
+from marl_api.training.loop import TrainingDiverged, train
+
+log = logging.getLogger(__name__)
+schema.register()
+train_schema.register()
+# Keys a resumed run may not change: its problem, and the shapes of its networks.
+FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.heuristic_input",
+                   "value.hidden")
+GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
+
+
+def run_dir(resume, name, now) -> str:
+    """The Hydra run folder: the resumed run's, `checkpoints/<name>`, or `checkpoints/<now>`."""
+    if resume is not None:
+        path = Path(resume)
+        return str(path.parent if path.is_file() else path)
+    return str(Path("checkpoints") / (name if name is not None else now))
+
+
+OmegaConf.register_new_resolver("marl_run_dir", run_dir, replace=True)
+
+
+def validate(cfg: DictConfig) -> None:
+    """The checks that need no problem (keys, ranges, choices)."""
+    check_keys(cfg)
+    check_problem(cfg.problem)
+    check_rollout(cfg.rollout)
+    check_eval(cfg.eval, ["base"])
+    train_schema.check_training(cfg)
+
+
+def prepare(cfg: DictConfig):
+    """The problem of `cfg`, every check done first."""
+    validate(cfg)
+    problem = build_problem(cfg.problem)
+    check_rollout_for(problem, cfg.rollout)
+    return problem
+
+
+def typed_config(container: dict) -> DictConfig:
+    """A saved config (a plain dict) back on its schemas, so that it is checked as when composed."""
+    cfg = OmegaConf.structured(train_schema.TrainConfig)
+    problem_schema = schema.PROBLEM_SCHEMAS.get(container["problem"].get("name"), schema.ProblemConfig)
+    cfg.problem = OmegaConf.merge(OmegaConf.structured(problem_schema), container["problem"])
+    return OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
+
+
+def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]) -> DictConfig:
+    """The run's config `saved`, with the command line's overrides (other than `resume`) applied
+    from the composed config; a group choice or a key in `FIXED_ON_RESUME` is refused."""
+    cfg = saved.copy()
+    for override in OverridesParser.create().parse_overrides(overrides):
+        key = override.key_or_group
+        if key == "resume":
+            continue
+        if key in GROUPS:
+            raise ConfigError(f"resume: {key}={override.value()} chooses a config group; a resumed run keeps its "
+                              f"own config: override single keys (e.g. trainer.iterations=4)")
+        if any(key == fixed or key.startswith(fixed + ".") for fixed in FIXED_ON_RESUME):
+            raise ConfigError(f"resume: {key} cannot change on resume (it changes the problem or the networks' "
+                              f"shapes); start a new run instead")
+        OmegaConf.update(cfg, key, OmegaConf.select(composed, key), force_add=False)
+    cfg.resume = None
+    return cfg
+
+
+def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
+    """`(cfg, problem, run folder, trainer state)` for a new run or a resumed one."""
+    if cfg.resume is None:
+        problem = prepare(cfg)
+        if checkpoint.checkpoints(out_dir):
+            raise ConfigError(f"{out_dir} already holds a run: continue it with resume={out_dir}, or choose another "
+                              f"name=")
+        checkpoint.write_atomic(out_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
+        return cfg, problem, out_dir, state.fresh(problem, cfg)
+    check_keys(cfg)
+    folder, path, saved = checkpoint.resolve(cfg.resume, say=log.warning)
+    if saved is None:
+        if not (folder / "config.yaml").is_file():
+            raise CheckpointError(f"resume={cfg.resume}: {folder} has no checkpoint and no config.yaml")
+        log.info("resume: %s has no checkpoint yet; starting it from iteration 0", folder)
+        run_cfg = typed_config(OmegaConf.to_container(OmegaConf.load(folder / "config.yaml")))
+    else:
+        log.info("resume: from %s (iteration %d done)", path, saved["iteration"])
+        run_cfg = typed_config(saved["config"])
+    run_cfg = resumed_config(run_cfg, cfg, overrides)
+    problem = prepare(run_cfg)
+    checkpoint.write_atomic(folder / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(run_cfg)))
+    trainer_state = state.fresh(problem, run_cfg) if saved is None else state.from_checkpoint(problem, run_cfg, saved)
+    return run_cfg, problem, folder, trainer_state
+
+
+@hydra.main(config_path="../configs", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """The console script; a config, checkpoint or divergence error exits with its message."""
+    hydra_cfg = HydraConfig.get()
+    try:
+        cfg, problem, folder, trainer_state = start(cfg, Path(hydra_cfg.runtime.output_dir),
+                                                    list(hydra_cfg.overrides.task))
+        log.info("training on %r in %s", problem, folder)
+        train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
+    except (ConfigError, CheckpointError, TrainingDiverged) as err:
+        raise SystemExit(f"marl-train: error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()

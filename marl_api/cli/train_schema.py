@@ -1,0 +1,155 @@
+"""Dataclass schemas of `marl-train` (DESIGN.md section 7), registered in Hydra's ConfigStore.
+
+The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
+the schemas of `marl_api.cli.schema`. The defaults below are the default run (`marl-train` with no
+arguments: 10x10 grid, 3 spiders, 6 random flies), tuned to finish in under 10 minutes on 2 cores.
+Ranges and choices that types cannot express are checked by `check_training`.
+"""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from marl_api.cli.schema import EvalSettings, ProblemConfig, RolloutConfig
+from marl_api.cli.validate import ConfigError
+
+
+@dataclass
+class PolicyConfig:
+    """The policy networks mu^{k+1} (Section IV-D) and their distillation.
+
+    `sharing`: `separate` (one MLP an agent) or `shared` (one MLP with an agent one-hot);
+    `reformulated`: agent l also sees u^1..u^{l-1} (Section IV-E), improved after prefixes whose
+    components are random with probability `prefix_exploration`; `heuristic_input`: the input
+    also holds one-hots of the problem's heuristic controls mu^0(x); `hidden`: layer widths;
+    Adam with `lr` and `weight_decay`, `epochs` passes over the sampled states in minibatches of
+    `batch_size`."""
+
+    sharing: str = "separate"
+    reformulated: bool = False
+    prefix_exploration: float = 0.0
+    heuristic_input: bool = True
+    hidden: List[int] = field(default_factory=lambda: [64, 64])
+    lr: float = 4e-3
+    weight_decay: float = 0.0
+    epochs: int = 40
+    batch_size: int = 1024
+
+
+@dataclass
+class ValueConfig:
+    """The value network J~_k: an MLP of widths `hidden` fitted (Adam, `lr`, `weight_decay`,
+    `epochs`, `batch_size`) to Monte Carlo costs-to-go of mu^k, each the mean of `samples`
+    trajectories of `truncation + 1` stages."""
+
+    hidden: List[int] = field(default_factory=lambda: [64, 64])
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    epochs: int = 10
+    batch_size: int = 256
+    samples: int = 4
+    truncation: int = 100
+
+
+@dataclass
+class TrainerConfig:
+    """The loop (Fig. 7). `iterations` of policy iteration; per iteration `states` states sampled
+    from `trajectories` episodes of mu^k of at most `horizon` stages, each agent's control random
+    with probability `exploration`; rollout in chunks of `chunk` states; `terminal_cost`: use
+    J~_k as the terminal cost of truncated rollout (else zero); every phase's randomness comes from
+    `seed` (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
+    threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
+    results need the same thread count); `gif`: animate one evaluation episode at the end."""
+
+    iterations: int = 2
+    states: int = 60000
+    trajectories: int = 10000
+    horizon: int = 60
+    exploration: float = 0.1
+    chunk: int = 4096
+    terminal_cost: bool = True
+    seed: int = 0
+    keep_last: int = 3
+    threads: int = 1
+    gif: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """`marl-train`: approximate multiagent PI on `problem`, in the run folder
+    `checkpoints/<name>` (default: the date and time); `resume`: a run folder or checkpoint to
+    continue with its own config; `progress`: tqdm bars (only on a terminal)."""
+
+    problem: ProblemConfig = MISSING
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    eval: EvalSettings = field(default_factory=EvalSettings)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    value: ValueConfig = field(default_factory=ValueConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    name: Optional[str] = None
+    resume: Optional[str] = None
+    progress: bool = True
+
+
+def register() -> None:
+    """Store the schemas in Hydra's ConfigStore (idempotent); call before composing."""
+    store = ConfigStore.instance()
+    store.store(group="schema/policy", name="policy", node=PolicyConfig)
+    store.store(group="schema/value", name="value", node=ValueConfig)
+    store.store(group="schema/trainer", name="trainer", node=TrainerConfig)
+    store.store(group="schema", name="marl_train", node=TrainConfig)
+
+
+def _integer(key: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise ConfigError(f"{key} must be an integer >= {low}, got {value!r}")
+
+
+def _positive(key: str, value) -> None:
+    if not float(value) > 0.0 or value != value:
+        raise ConfigError(f"{key} must be > 0, got {value!r}")
+
+
+def _unit(key: str, value) -> None:
+    if not 0.0 <= float(value) <= 1.0:
+        raise ConfigError(f"{key} must lie in [0, 1], got {value!r}")
+
+
+def check_training(cfg) -> None:
+    """Ranges and choices of the `policy`, `value` and `trainer` groups, and what they need of
+    `rollout`."""
+    p, v, t = cfg.policy, cfg.value, cfg.trainer
+    if p.sharing not in ("separate", "shared"):
+        raise ConfigError(f"policy.sharing must be 'separate' or 'shared', got {p.sharing!r}")
+    for group, node in (("policy", p), ("value", v)):
+        if len(node.hidden) == 0:
+            raise ConfigError(f"{group}.hidden is empty: give at least one layer width")
+        for i, width in enumerate(node.hidden):
+            _integer(f"{group}.hidden[{i}]", width, 1)
+        _positive(f"{group}.lr", node.lr)
+        if node.weight_decay < 0:
+            raise ConfigError(f"{group}.weight_decay must be >= 0, got {node.weight_decay!r}")
+        _integer(f"{group}.epochs", node.epochs, 1)
+        _integer(f"{group}.batch_size", node.batch_size, 1)
+    _unit("policy.prefix_exploration", p.prefix_exploration)
+    if p.prefix_exploration > 0 and not p.reformulated:
+        raise ConfigError("policy.prefix_exploration > 0 needs policy.reformulated=true (it explores the "
+                          "prefixes u^1..u^{l-1} that only the reformulated input sees)")
+    if p.reformulated and cfg.rollout.order is not None:
+        raise ConfigError(f"rollout.order={cfg.rollout.order!r} with policy.reformulated=true: the reformulated "
+                          f"problem (Section IV-E) takes the agents in their order 0..m-1; set rollout.order=null")
+    if p.reformulated and cfg.rollout.passes != 1:
+        raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
+    _integer("value.samples", v.samples, 1)
+    _integer("value.truncation", v.truncation, 0)
+    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last"):
+        _integer(f"trainer.{key}", t[key], 1)
+    _integer("trainer.threads", t.threads, 0)
+    _unit("trainer.exploration", t.exploration)
+    if cfg.eval.reference not in (None, "base"):
+        raise ConfigError(f"eval.reference must be null or 'base' in marl-train (differences are paired against "
+                          f"mu^k), got {cfg.eval.reference!r}")

@@ -1,0 +1,64 @@
+"""An animated GIF of one evaluation episode of the final controllers on the grid (or the line).
+
+The episode is evaluation episode 0: its initial state and disturbance stream are those of
+`marl_api.evaluation.run_episodes` with the run's evaluation seed, and a rollout controller gets
+the same generator, so the frames replay what the evaluation scored.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+
+from marl_api import streams  # noqa: E402
+from marl_api.rollout.base import RolloutController  # noqa: E402
+
+
+def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> list[torch.Tensor]:
+    """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
+    key = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), torch.arange(1))
+    generator = torch.Generator().manual_seed(seed)
+    x, states = x0.unsqueeze(0), [x0]
+    for t in range(max_steps):
+        if problem.is_terminal(x).all():
+            break
+        u = controller(x, generator) if isinstance(controller, RolloutController) else controller(x)
+        w = problem.disturbance_from_uniform(streams.uniforms(key, t, problem.disturbance_shape))
+        x, _ = problem.step(x, u, w)
+        states.append(x[0])
+    return states
+
+
+def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: int = 3) -> None:
+    """One panel a controller; spiders as coloured discs, surviving flies as black crosses."""
+    rows, cols = problem.size if problem.dim == 2 else (1, problem.size[0])
+    m = problem.num_spiders
+    figure, axes = plt.subplots(1, len(episodes), figsize=(3.2 * len(episodes), 3.4), squeeze=False)
+    frames = max(len(states) for states in episodes.values())
+
+    def draw(t: int):
+        for axis, (name, states) in zip(axes[0], episodes.items()):
+            spiders, flies = problem.positions(states[min(t, len(states) - 1)])
+            if problem.dim == 1:  # a line is drawn as one row
+                spiders, flies = (torch.cat([torch.zeros_like(p), p], dim=-1) for p in (spiders, flies))
+            axis.clear()
+            axis.set_xlim(-0.5, cols - 0.5)
+            axis.set_ylim(rows - 0.5, -0.5)
+            axis.set_xticks([c - 0.5 for c in range(cols + 1)])  # grid lines between the cells
+            axis.set_yticks([r - 0.5 for r in range(rows + 1)])
+            axis.tick_params(labelbottom=False, labelleft=False, length=0)
+            axis.grid(True, linewidth=0.5)
+            axis.set_aspect("equal")
+            flies = flies[flies[:, -1] >= 0]
+            axis.scatter(flies[:, 1], flies[:, 0], marker="x", color="black", s=50)
+            axis.scatter(spiders[:, 1], spiders[:, 0], c=range(m), cmap="tab10", vmin=0, vmax=9, s=120)
+            axis.set_title(f"{name}: stage {min(t, len(states) - 1)}", fontsize=9)
+
+    animation = FuncAnimation(figure, draw, frames=frames + 2)
+    animation.save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(figure)

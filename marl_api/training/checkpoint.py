@@ -1,0 +1,109 @@
+"""Checkpoints of a training run (DESIGN.md section 5; Stable-Baselines3's save and load).
+
+`<run>/iter_0003.pt` is written at the end of iteration 3 and holds what iteration 4 needs to run
+as if the process had never stopped (format `FORMAT`):
+
+- `iteration`: the last completed iteration k; `config`: the composed config (a plain dict);
+- `networks`: state dicts of `policy` (mu^{k+1}), `value` (J~_k) and `base` (mu^k; None while
+  mu^k is the problem's heuristic), `optimizers`: those of `policy` and `value`;
+- `generators`: the run's `seed` and the global torch generator state; every phase draws from a
+  generator derived from (seed, iteration, phase) (`seeding`), so this is all the random state;
+- `metrics`: one entry an iteration so far; `versions`: marl_api and torch.
+
+A checkpoint is written to `<name>.tmp` and renamed with `os.replace`, then `latest` (a text file
+naming it) is replaced the same way, and only then are checkpoints beyond `keep_last` removed, so
+the last good checkpoint never goes before the new one is complete. Everything loads with
+`torch.load(weights_only=True)`.
+"""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import torch
+
+import marl_api
+
+FORMAT = "marl_api.train/1"
+KEYS = ("format", "iteration", "config", "networks", "optimizers", "generators", "metrics", "versions")
+NAME = re.compile(r"^iter_(\d{4,})\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be read (truncated, corrupt, or not a marl_api checkpoint)."""
+
+
+def checkpoint_name(iteration: int) -> str:
+    return f"iter_{iteration:04d}.pt"
+
+
+def versions() -> dict:
+    return {"marl_api": marl_api.__version__, "torch": str(torch.__version__)}
+
+
+def write_atomic(path: Path, write) -> None:
+    """`write(tmp_path)`, then rename over `path`."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save(run_dir: Path, state: dict, keep_last: int) -> Path:
+    """Write `state` as the checkpoint of its iteration, point `latest` at it, rotate."""
+    path = run_dir / checkpoint_name(state["iteration"])
+    write_atomic(path, lambda tmp: torch.save(state, tmp))
+    write_atomic(run_dir / "latest", lambda tmp: tmp.write_text(path.name + "\n"))
+    for old in checkpoints(run_dir)[:-keep_last]:
+        old.unlink()
+    return path
+
+
+def load(path: Path) -> dict:
+    """The checkpoint at `path`; `CheckpointError` naming it when it is unreadable."""
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... on a bad file
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointError(f"checkpoint {path} is unreadable (truncated or corrupt): {reason}") from error
+    if not isinstance(state, dict) or any(k not in state for k in KEYS) or state["format"] != FORMAT:
+        raise CheckpointError(f"checkpoint {path} is not a {FORMAT} checkpoint")
+    return state
+
+
+def checkpoints(run_dir: Path) -> list[Path]:
+    """The run's checkpoint files, oldest first."""
+    found = [p for p in Path(run_dir).iterdir() if NAME.match(p.name)]
+    return sorted(found, key=lambda p: int(NAME.match(p.name).group(1)))
+
+
+def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
+    """The newest readable checkpoint of a run, saying which newer ones were skipped and why."""
+    for path in reversed(checkpoints(run_dir)):
+        try:
+            return path, load(path)
+        except CheckpointError as error:
+            say(f"{error}; falling back to an older checkpoint")
+    return None
+
+
+def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, dict | None]:
+    """`(run_dir, checkpoint, state)` for a run folder or a checkpoint file.
+
+    A folder gives its newest good checkpoint (None, None when it has none yet); a file gives
+    itself, or when it is unreadable the newest good checkpoint of its folder, saying so."""
+    target = Path(target)
+    if target.is_dir():
+        found = newest_good(target, say)
+        return (target, *found) if found else (target, None, None)
+    if not target.is_file():
+        raise FileNotFoundError(f"no run folder or checkpoint at {target}")
+    try:
+        return target.parent, target, load(target)
+    except CheckpointError as error:
+        say(f"{error}; falling back to the newest good checkpoint of {target.parent}")
+    found = newest_good(target.parent, say)
+    if found is None:
+        raise CheckpointError(f"no readable checkpoint in {target.parent}")
+    return (target.parent, *found)
+

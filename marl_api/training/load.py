@@ -1,0 +1,91 @@
+"""A trained run's controllers, for `marl-eval checkpoint=<run folder or file>` (issue 3, item 8).
+
+From the newest good checkpoint of a run (or the file given), with iteration k done:
+
+- `base`: the problem's heuristic mu^0; `multiagent`: its multiagent rollout (eq. 8);
+- `policy`: the distilled mu^{k+1}; `policy_multiagent`: multiagent rollout with `policy` as base;
+- `autonomous`: autonomous rollout (eq. 24) with base mu^k and signaling policy mu^{k+1};
+- `autonomous_base`: autonomous rollout with base mu^k as its own signaling policy (eq. 10).
+
+The rollouts take `rollout`'s samples, truncation, order and passes. J~_k, fitted to the cost of
+mu^k, is the terminal cost of the rollouts whose base policy is mu^k (when the run used one);
+the others have none.
+"""
+from __future__ import annotations
+
+import logging
+from typing import NamedTuple
+
+from omegaconf import OmegaConf
+
+from marl_api.cli.build import build_problem
+from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
+from marl_api.policies.networks import NetworkPolicy, TerminalCost
+from marl_api.rollout import AutonomousRollout, MultiagentRollout
+from marl_api.training import checkpoint
+from marl_api.training.state import policy_network, value_network
+
+log = logging.getLogger(__name__)
+NAMES = ("base", "multiagent", "policy", "policy_multiagent", "autonomous", "autonomous_base")
+
+
+class Trained(NamedTuple):
+    """A checkpoint's problem and policies: mu^0 (`heuristic`), mu^k (`base`), mu^{k+1} (`policy`,
+    its network `policy_net`), J~_k (`value_net`, `terminal_cost` when the run used it)."""
+
+    problem: object
+    config: dict
+    heuristic: object
+    base: object
+    policy: NetworkPolicy
+    policy_net: object
+    value_net: object
+    terminal_cost: object
+
+
+def trained(saved: dict) -> Trained:
+    """Rebuild the problem and the networks of a loaded checkpoint."""
+    cfg = saved["config"]
+    problem = build_problem(cfg["problem"])
+    policy_cfg, value_cfg = OmegaConf.create(cfg["policy"]), OmegaConf.create(cfg["value"])
+    policy_net = policy_network(problem, policy_cfg)
+    policy_net.load_state_dict(saved["networks"]["policy"])
+    value_net = value_network(problem, value_cfg)
+    value_net.load_state_dict(saved["networks"]["value"])
+    heuristic = problem.base_policy()
+    if saved["networks"]["base"] is None:
+        base = heuristic
+    else:
+        base_net = policy_network(problem, policy_cfg)
+        base_net.load_state_dict(saved["networks"]["base"])
+        base = NetworkPolicy(problem, base_net)
+    terminal_cost = TerminalCost(problem, value_net) if cfg["trainer"]["terminal_cost"] else None
+    return Trained(problem, cfg, heuristic, base, NetworkPolicy(problem, policy_net), policy_net, value_net,
+                   terminal_cost)
+
+
+def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
+    """`(problem, {name: controller})` of the run at `target`, in the order of `names`."""
+    check_controllers(names, NAMES)
+    check_rollout(rollout_cfg)
+    _, path, saved = checkpoint.resolve(target, say=log.warning)
+    if saved is None:
+        raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
+    run = trained(saved)
+    problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
+    check_rollout_for(problem, rollout_cfg)
+    order = rollout_cfg.order if rollout_cfg.order is None or isinstance(rollout_cfg.order, str) else list(rollout_cfg.order)
+    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation, "max_batch": rollout_cfg.max_batch}
+    multiagent = {"order": order, "passes": rollout_cfg.passes}
+    build = {
+        "base": lambda: run.heuristic,
+        "multiagent": lambda: MultiagentRollout(problem, run.heuristic, **multiagent, **settings,
+                                                terminal_cost=value if base is run.heuristic else None),
+        "policy": lambda: policy,
+        "policy_multiagent": lambda: MultiagentRollout(problem, policy, **multiagent, **settings),
+        "autonomous": lambda: AutonomousRollout(problem, base, signaling_policy=policy, terminal_cost=value,
+                                                **settings),
+        "autonomous_base": lambda: AutonomousRollout(problem, base, terminal_cost=value, **settings),
+    }
+    log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])
+    return problem, {name: build[name]() for name in names}

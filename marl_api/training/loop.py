@@ -1,0 +1,133 @@
+"""The approximate multiagent policy iteration loop (DESIGN.md section 5, Fig. 7, Section IV-D).
+
+Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
+
+1. sample states from trajectories of mu^k (`sample`);
+2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`);
+3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k (`improve`);
+4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`);
+5. paired evaluation on the fixed evaluation episodes (`assess`), log, checkpoint.
+
+Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
+checkpoint it started from is the same, bit for bit, as the first time.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torch.utils.tensorboard import SummaryWriter
+
+from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
+from marl_api.problems import SpidersAndFlies
+from marl_api.rollout.qfactors import Work
+from marl_api.training import animation, checkpoint, outputs
+from marl_api.training.assess import assess, evaluation_states, iteration_controllers
+from marl_api.training.distil import accuracy, distil
+from marl_api.training.improve import multiagent_controls, reformulated_controls
+from marl_api.training.sample import sample_states
+from marl_api.training.seeding import phase_generator
+from marl_api.training.state import TrainerState, to_checkpoint
+from marl_api.training.value import cost_to_go, fit_value
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or infinite; the run stops and its last good checkpoint stays."""
+
+
+def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
+    if not math.isfinite(loss):
+        good = checkpoint.checkpoints(run_dir)
+        kept = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
+        raise TrainingDiverged(f"{name} became {loss} at iteration {iteration}; stopping ({kept})")
+
+
+def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar):
+    """One iteration; returns its metrics entry and its evaluated controllers."""
+    seed, heuristic = cfg.trainer.seed, problem.base_policy()
+    seconds, work = {}, Work()
+    clock = time.perf_counter()
+
+    def lap(phase: str) -> None:
+        nonlocal clock
+        seconds[phase] = time.perf_counter() - clock
+        clock = time.perf_counter()
+
+    state.base = None if k == 0 else copy.deepcopy(state.policy)
+    base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
+    x = sample_states(problem, base, cfg.trainer.states, cfg.trainer.trajectories, cfg.trainer.horizon,
+                      cfg.trainer.exploration, phase_generator(seed, k, "sample"))
+    lap("sample")
+
+    generator = phase_generator(seed, k, "value")
+    targets = cost_to_go(problem, base, x, cfg.value.samples, cfg.value.truncation, generator,
+                         cfg.rollout.max_batch, work)
+    value_loss = fit_value(state.value, state.value_optimizer, problem.features(x), targets, cfg.value.epochs,
+                           cfg.value.batch_size, generator, bar)
+    check_finite("the value loss", value_loss, k, run_dir)
+    terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
+    lap("value")
+
+    generator = phase_generator(seed, k, "improve")
+    if cfg.policy.reformulated:
+        controls, previous = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost,
+                                                   cfg.policy.prefix_exploration, cfg.trainer.chunk, generator,
+                                                   bar, work)
+    else:
+        controls = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, cfg.trainer.chunk,
+                                       generator, bar, work)
+        previous = controls
+    lap("improve")
+
+    features, mask = policy_features(problem, x, cfg.policy.heuristic_input), problem.control_mask(x)
+    policy_loss = distil(state.policy, state.policy_optimizer, features, mask, controls, previous,
+                         cfg.policy.epochs, cfg.policy.batch_size, phase_generator(seed, k, "distil"), bar)
+    check_finite("the policy loss", policy_loss, k, run_dir)
+    agent_accuracy = accuracy(state.policy, features, mask, controls, previous)
+    lap("distil")
+
+    controllers = iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout,
+                                        terminal_cost, heuristic if k > 0 else None)
+    _, evaluation = assess(problem, controllers, eval_states, cfg.eval)
+    lap("eval")
+    entry = {"iteration": k, "states": len(x),
+             "train": {"value_loss": value_loss, "policy_loss": policy_loss, "policy_accuracy": agent_accuracy},
+             "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
+             "eval": evaluation, "time": seconds}
+    return entry, controllers
+
+
+def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[dict]:
+    """Run iterations `state.iteration + 1 .. trainer.iterations - 1` in `run_dir`; the metrics."""
+    run_dir = Path(run_dir)
+    if cfg.trainer.threads > 0:
+        torch.set_num_threads(cfg.trainer.threads)
+    first = state.iteration + 1
+    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=first if first > 0 else None)
+    if first == 0:
+        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
+    bar = outputs.progress_bars(cfg.progress)
+    eval_states = evaluation_states(problem, cfg.eval)
+    controllers = None
+    if first >= cfg.trainer.iterations:
+        say(f"all {cfg.trainer.iterations} iterations are done; raise trainer.iterations to go on")
+    for k in range(first, cfg.trainer.iterations):
+        entry, controllers = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar)
+        state.iteration = k
+        state.metrics.append(entry)
+        outputs.log_iteration(writer, entry)
+        checkpoint.save(run_dir, to_checkpoint(state, cfg), cfg.trainer.keep_last)
+        outputs.write_metrics(run_dir, state.metrics)
+        outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
+        say(outputs.iteration_table(entry))
+    writer.close()
+    if controllers is not None and cfg.trainer.gif and isinstance(problem, SpidersAndFlies):
+        episodes = {name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed,
+                                            cfg.eval.max_steps)
+                    for name in ("base", "multiagent", "policy", "autonomous")}
+        animation.save_gif(problem, episodes, run_dir / "episode.gif")
+    return state.metrics

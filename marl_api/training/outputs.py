@@ -1,0 +1,88 @@
+"""What a run writes besides checkpoints: TensorBoard events, `metrics.jsonl`, the learning curve,
+and tqdm progress bars.
+
+A metrics entry (one an iteration) holds `iteration`, `states` (sampled), `train` (`value_loss`,
+`policy_loss`, `policy_accuracy` per agent), `work` (`q_factors`, `agent_steps` of the iteration's
+training phases), `eval` (per controller the evaluation's JSON, see `assess`) and `time`
+(seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ between
+two runs with the same config.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from marl_api.training.checkpoint import write_atomic  # noqa: E402
+
+
+def progress_bars(enabled: bool):
+    """`bar(iterable, desc)`: a tqdm bar, silent when `enabled` is false or stderr is no terminal."""
+    quiet = not enabled or not sys.stderr.isatty()
+
+    def bar(iterable, desc: str):
+        return tqdm(iterable, desc=desc, disable=quiet, leave=False)
+
+    return bar
+
+
+def log_iteration(writer, entry: dict) -> None:
+    """TensorBoard scalars of one iteration, at step `iteration`."""
+    k = entry["iteration"]
+    for name, result in entry["eval"].items():
+        writer.add_scalar(f"eval/{name}/mean_cost", result["mean_cost"], k)
+    writer.add_scalar("train/value_loss", entry["train"]["value_loss"], k)
+    writer.add_scalar("train/policy_loss", entry["train"]["policy_loss"], k)
+    for agent, value in enumerate(entry["train"]["policy_accuracy"]):
+        writer.add_scalar(f"train/policy_accuracy/agent_{agent}", value, k)
+    for phase, seconds in entry["time"].items():
+        writer.add_scalar(f"time/{phase}_s", seconds, k)
+    for key, value in entry["work"].items():
+        writer.add_scalar(f"work/{key}", value, k)
+    writer.flush()
+
+
+def write_metrics(run_dir: Path, metrics: list[dict]) -> None:
+    """`metrics.jsonl`, one line an iteration, rewritten whole (so a resumed run never repeats one)."""
+    lines = "".join(json.dumps(entry) + "\n" for entry in metrics)
+    write_atomic(run_dir / "metrics.jsonl", lambda tmp: tmp.write_text(lines))
+
+
+def plot_learning_curve(metrics: list[dict], path: Path) -> None:
+    """Mean cost of each controller per iteration, with its 95% interval."""
+    figure, axes = plt.subplots(figsize=(8, 4.5))
+    names = list(dict.fromkeys(name for entry in metrics for name in entry["eval"]))
+    for name in names:
+        rows = [(e["iteration"], e["eval"][name]) for e in metrics if name in e["eval"]]
+        its = [k for k, _ in rows]
+        means = [r["mean_cost"] for _, r in rows]
+        errors = [[r["mean_cost"] - r["ci95"][0] for _, r in rows], [r["ci95"][1] - r["mean_cost"] for _, r in rows]]
+        axes.errorbar(its, means, yerr=errors, marker="o", capsize=3, label=name)
+    axes.set_xlabel("iteration k")
+    axes.set_ylabel("mean cost (95% interval)")
+    axes.set_xticks(sorted({e["iteration"] for e in metrics}))
+    axes.set_title("approximate multiagent policy iteration")
+    axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    figure.tight_layout()
+    write_atomic(path, lambda tmp: figure.savefig(tmp, format="png", dpi=110))
+    plt.close(figure)
+
+
+def iteration_table(entry: dict) -> str:
+    """One iteration's evaluation as a text table (mean, interval, paired difference to `base`)."""
+    head = f"{'controller':<17}{'mean cost':>10}{'95% interval':>19}{'vs base (paired)':>27}{'terminated':>11}"
+    rows = [f"iteration {entry['iteration']}", head]
+    for name, r in entry["eval"].items():
+        d = r["paired_diff"]
+        diff = "" if name == "base" else f"{d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+        lo, hi = r["ci95"]
+        rows.append(f"{name:<17}{r['mean_cost']:>10.3f}{f'[{lo:.3f}, {hi:.3f}]':>19}{diff:>27}{r['terminated']:>11.3f}")
+    d = entry["eval"]["autonomous"]["paired_diff_vs_autonomous_base"]
+    rows.append(f"autonomous - autonomous_base: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]")
+    return "\n".join(rows)

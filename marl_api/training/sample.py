@@ -1,0 +1,35 @@
+"""Phase 1 of an iteration (Fig. 7): states sampled from trajectories of the base policy mu^k.
+
+`trajectories` episodes start from random initial states and advance together; at each stage
+every agent applies mu^k's control, or with probability `exploration` a control drawn uniformly
+from U^l(x). The non-terminal states visited are pooled and `states` of them drawn without
+replacement (all of them when fewer were visited).
+"""
+from __future__ import annotations
+
+import torch
+
+
+def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """`long[B, m]`: for each agent a control drawn uniformly from its valid ones (`mask[B, m, q]`)."""
+    keys = torch.rand(mask.shape, generator=generator).masked_fill(~mask, 2.0)
+    return keys.argmin(-1)
+
+
+def sample_states(problem, policy, states: int, trajectories: int, horizon: int, exploration: float,
+                  generator: torch.Generator) -> torch.Tensor:
+    """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration."""
+    x = problem.initial_states(trajectories, generator)
+    visited = []
+    for _ in range(horizon):
+        x = x[~problem.is_terminal(x)]
+        if len(x) == 0:
+            break
+        visited.append(x)
+        u = policy(x)
+        explore = torch.rand(u.shape, generator=generator) < exploration
+        u = torch.where(explore, random_controls(problem.control_mask(x), generator), u)
+        x, _ = problem.step(x, u, problem.sample_disturbance((len(x),), generator))
+    pool = torch.cat(visited)
+    keep = torch.randperm(len(pool), generator=generator)[:states]
+    return pool[keep.sort().values]

@@ -1,0 +1,76 @@
+"""The trainer's state between iterations: networks, optimisers, metrics, and their checkpoint form.
+
+`policy` holds mu^{k+1} after iteration k (mu^k before it), `value` J~_k, `base` a frozen copy of
+mu^k (None while mu^k is the problem's heuristic). Networks are built from the config; their
+initial weights come from the generator of (seed, iteration 0, "init").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from omegaconf import OmegaConf
+
+from marl_api.policies.networks import PolicyNetwork, ValueNetwork
+from marl_api.training import checkpoint, seeding
+
+
+@dataclass
+class TrainerState:
+    policy: PolicyNetwork
+    value: ValueNetwork
+    policy_optimizer: torch.optim.Optimizer
+    value_optimizer: torch.optim.Optimizer
+    base: PolicyNetwork | None = None
+    iteration: int = -1  # the last completed iteration
+    metrics: list = field(default_factory=list)
+
+
+def policy_network(problem, policy_cfg) -> PolicyNetwork:
+    return PolicyNetwork(problem.num_features, problem.num_agents, problem.num_controls, list(policy_cfg.hidden),
+                         sharing=policy_cfg.sharing, reformulated=policy_cfg.reformulated,
+                         heuristic_input=policy_cfg.heuristic_input)
+
+
+def value_network(problem, value_cfg) -> ValueNetwork:
+    return ValueNetwork(problem.num_features, list(value_cfg.hidden))
+
+
+def fresh(problem, cfg) -> TrainerState:
+    """Networks with their seeded initial weights and new Adam optimisers."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seeding.phase_seed(cfg.trainer.seed, 0, "init"))
+        policy, value = policy_network(problem, cfg.policy), value_network(problem, cfg.value)
+    return TrainerState(policy=policy, value=value,
+                        policy_optimizer=torch.optim.Adam(policy.parameters(), lr=cfg.policy.lr,
+                                                          weight_decay=cfg.policy.weight_decay),
+                        value_optimizer=torch.optim.Adam(value.parameters(), lr=cfg.value.lr,
+                                                         weight_decay=cfg.value.weight_decay))
+
+
+def to_checkpoint(state: TrainerState, cfg) -> dict:
+    return {"format": checkpoint.FORMAT, "iteration": state.iteration,
+            "config": OmegaConf.to_container(cfg, resolve=True),
+            "networks": {"policy": state.policy.state_dict(), "value": state.value.state_dict(),
+                         "base": None if state.base is None else state.base.state_dict()},
+            "optimizers": {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()},
+            "generators": {"seed": cfg.trainer.seed, "torch": torch.get_rng_state()},
+            "metrics": state.metrics, "versions": checkpoint.versions()}
+
+
+def from_checkpoint(problem, cfg, saved: dict) -> TrainerState:
+    """The state a checkpoint holds, on networks built from `cfg` (the run's own config)."""
+    state = fresh(problem, cfg)
+    state.policy.load_state_dict(saved["networks"]["policy"])
+    state.value.load_state_dict(saved["networks"]["value"])
+    state.policy_optimizer.load_state_dict(saved["optimizers"]["policy"])
+    state.value_optimizer.load_state_dict(saved["optimizers"]["value"])
+    for optimizer, group_cfg in ((state.policy_optimizer, cfg.policy), (state.value_optimizer, cfg.value)):
+        for group in optimizer.param_groups:  # a resumed run may change these (marl_api.cli.train)
+            group["lr"], group["weight_decay"] = group_cfg.lr, group_cfg.weight_decay
+    if saved["networks"]["base"] is not None:
+        state.base = policy_network(problem, cfg.policy)
+        state.base.load_state_dict(saved["networks"]["base"])
+    torch.set_rng_state(saved["generators"]["torch"])
+    state.iteration, state.metrics = saved["iteration"], list(saved["metrics"])
+    return state

@@ -1,0 +1,249 @@
+"""Autonomous rollout decisions from a `marl-export` folder, with plain torch (no marl_api import).
+
+    python scripts/deploy_autonomous.py checkpoints/<run>/export [--samples 8] [--truncation 10] [--episodes 64]
+
+What a deployed robot does (the paper's Section V, eq. 24). Robot l knows the shared state x and
+computes, without waiting for the others:
+
+1. the signaling controls mu^^1(x), ..., mu^^{l-1}(x) of the robots before it, from their exported
+   signaling networks (`signaling_agent_<j>.pt2`), and the base controls mu^{l+1}(x), ..., mu^m(x)
+   of the robots after it (`base_policy.pt2`, or the heuristic when the base is mu^0);
+2. for each of its own valid controls u^l, a Monte Carlo Q-factor: apply
+   (mu^^1(x), .., u^l, .., mu^m(x)), then T stages of the base policy, then the terminal cost J~
+   (`value.pt2`), averaged over samples; all candidates of a state see the same disturbances
+   (common random numbers);
+3. the control with the smallest Q-factor (ties: the base policy's).
+
+Step 2 needs a simulator, and the networks need the problem's features (and, with
+`heuristic_input`, its heuristic's controls). Neither is in the export, which holds only what was
+learned: a robot brings the model of its own world. For spiders and flies this script carries that
+model, written here from the problem's documented rules (`SpidersFlies`: cells, moves, captures,
+random or stationary flies, the nearest-fly heuristic, the features), and checks it against the
+features the trainer computed (`example.pt`) before it trusts it. Its disturbances come from
+`torch.rand`, not from marl_api's counter-based streams, so its decisions agree with
+`marl_api.rollout.AutonomousRollout` up to Monte Carlo noise, not bit for bit. Autonomous rollout
+is only as good as the model a robot carries; on a real robot `SpidersFlies.step` is replaced by
+the robot's own simulator, and the exported networks stay as they are.
+
+All robots are computed here in one process and one batch, as they would be in parallel. Then
+the decisions are played in closed loop on the model, from the example states, beside the base
+policy and the distilled policy on the same disturbances, and the mean costs printed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+GRID_MOVES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]  # stay, +row, -row, +col, -col
+LINE_MOVES = {False: [(-1,), (1,)], True: [(0,), (-1,), (1,)]}
+LINE_FLY_MOVES = [(0,), (-1,), (1,)]
+DISTURBANCE_LEVELS = 60  # a fly's disturbance is an integer in [0, 60), its move w % (number of moves)
+FAR = 1 << 14
+
+
+class SpidersFlies:
+    """The spiders-and-flies model: state `int16[B, m + f]`, the cells (row * cols + col) of the
+    spiders then of the flies, -1 for a caught fly."""
+
+    def __init__(self, config: dict):
+        if config["fly_motion"] not in ("random", "stationary"):
+            raise SystemExit(f"this example models random and stationary flies, not {config['fly_motion']!r}")
+        self.size = list(config["size"])
+        self.m, self.f = config["spiders"], config["flies"]
+        self.stay, self.stage_cost, self.fly_motion = config["stay"], config["stage_cost"], config["fly_motion"]
+        grid = len(self.size) == 2
+        self.moves = torch.tensor(GRID_MOVES if grid else LINE_MOVES[self.stay])
+        self.fly_moves = torch.tensor(GRID_MOVES if grid else LINE_FLY_MOVES)
+        self.upper = torch.tensor(self.size) - 1
+
+    def coords(self, cells: torch.Tensor) -> torch.Tensor:
+        """`long[*, d]` coordinates of cells; -1 everywhere for a caught fly."""
+        cells = cells.long()
+        c = torch.stack([cells // self.size[1], cells % self.size[1]], -1) if len(self.size) == 2 else cells[..., None]
+        return torch.where(cells[..., None] >= 0, c, -1)
+
+    def cells(self, coords: torch.Tensor) -> torch.Tensor:
+        return coords[..., 0] * self.size[1] + coords[..., 1] if len(self.size) == 2 else coords[..., 0]
+
+    def terminal(self, x: torch.Tensor) -> torch.Tensor:
+        return (x[:, self.m:] < 0).all(-1)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Spider cells, fly cells with alive flags, spider-to-fly offsets, scaled (as the trainer's)."""
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        scale = self.upper.clamp(min=1).float()
+        alive = (flies[..., :1] >= 0).float()
+        s, fl = spiders.float() / scale, flies.float() / scale * alive
+        offsets = (fl[:, None] - s[:, :, None]) * alive[:, None]
+        return torch.cat([s.flatten(1), fl.flatten(1), alive.flatten(1), offsets.flatten(1)], -1)
+
+    def heuristic(self, x: torch.Tensor) -> torch.Tensor:
+        """Each spider one step toward its nearest surviving fly (Manhattan; the first fly on a tie;
+        along the axis where it is farther, rows on a tie; on a line right on a tie; 0 when none)."""
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        alive = flies[..., 0] >= 0
+        offset = flies[:, None] - spiders[:, :, None]  # [B, m, f, d]
+        dist = offset.abs().sum(-1).masked_fill(~alive[:, None], FAR)
+        if len(self.size) == 1:
+            right = ((dist == dist.amin(-1, keepdim=True)) & (offset[..., 0] > 0)).any(-1)
+            return torch.where(right, 2 if self.stay else 1, 1 if self.stay else 0)
+        target = offset.gather(2, dist.argmin(-1)[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        along_rows = target[..., 0].abs() >= target[..., 1].abs()
+        u = torch.where(along_rows, torch.where(target[..., 0] > 0, 1, 2), torch.where(target[..., 1] > 0, 3, 4))
+        return torch.where(alive.any(-1, keepdim=True), u, 0)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, uniform: torch.Tensor):
+        """`(x', g)`: spiders move; flies on them are caught; the others move (`uniform[B, f]`) and
+        are caught if they land on a spider; cost 1 while a fly lives (`time`) or moves made."""
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        alive = flies[..., 0] >= 0
+        live = alive.any(-1)
+        moved = torch.minimum((spiders + self.moves[u]).clamp(min=0), self.upper)
+        moved = torch.where(live[:, None, None], moved, spiders)
+
+        def on_spider(p):
+            return (p[:, :, None] == moved[:, None]).all(-1).any(-1)
+
+        alive &= ~on_spider(flies)
+        if self.fly_motion == "random":
+            w = (uniform * DISTURBANCE_LEVELS).long().clamp(max=DISTURBANCE_LEVELS - 1)
+            flies = torch.minimum((flies + self.fly_moves[w % len(self.fly_moves)]).clamp(min=0), self.upper)
+            alive &= ~on_spider(flies)
+        fly_cells = torch.where(alive, self.cells(flies), -1)
+        cost = live.double() if self.stage_cost == "time" else (moved != spiders).any(-1).sum(-1).double()
+        return torch.cat([self.cells(moved), fly_cells], -1).to(x.dtype), cost
+
+
+def load(folder: Path):
+    """`(metadata, programs, model, example)`; the model checked against the trainer's features."""
+    metadata = json.loads((folder / "metadata.json").read_text())
+    if metadata["problem"]["name"] != "spiders_flies":
+        raise SystemExit(f"this example carries the spiders-and-flies model, not {metadata['problem']['name']!r}")
+    programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}
+    example = torch.load(folder / "example.pt", weights_only=True)
+    model = SpidersFlies(metadata["problem"])
+    if not torch.equal(policy_features(metadata, model, example["states"]), example["policy_features"]):
+        raise SystemExit("this script's features differ from the trainer's (example.pt): the model does not match")
+    return metadata, programs, model, example
+
+
+def policy_features(metadata: dict, model: SpidersFlies, x: torch.Tensor) -> torch.Tensor:
+    features = model.features(x)
+    if not metadata["features"]["heuristic_input"]:
+        return features
+    hint = torch.nn.functional.one_hot(model.heuristic(x), metadata["num_controls"]).float()
+    return torch.cat([features, hint.flatten(1)], -1)
+
+
+def base_controls(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor) -> torch.Tensor:
+    """mu^k(x): the base network, or the heuristic at iteration 0."""
+    if "base_policy" not in programs:
+        return model.heuristic(x)
+    return programs["base_policy"](policy_features(metadata, model, x), valid_controls(metadata, x))
+
+
+def valid_controls(metadata: dict, x: torch.Tensor) -> torch.Tensor:
+    """U^l(x): every control is valid for every spider (moves are clamped at the border)."""
+    return torch.ones(len(x), metadata["num_agents"], metadata["num_controls"], dtype=torch.bool)
+
+
+def signaling_controls(metadata: dict, programs: dict, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """`long[B, m]`: each agent's argmax of its masked logits; a reformulated network reads the
+    controls chosen before it."""
+    signal = torch.zeros(len(features), metadata["num_agents"], dtype=torch.long)
+    for l in range(metadata["num_agents"]):
+        net = programs[f"signaling_agent_{l}"]
+        inputs = (features, valid[:, l], signal) if metadata["controls"]["reformulated"] else (features, valid[:, l])
+        signal[:, l] = net(*inputs).argmax(-1)
+    return signal
+
+
+def q_factors(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, candidates: torch.Tensor,
+              samples: int, truncation: int, generator: torch.Generator) -> torch.Tensor:
+    """`float[B, C]`: Monte Carlo Q-factors of the base policy for joint controls `candidates[B, C, m]`."""
+    B, C, m = candidates.shape
+    alpha = metadata["discount"]
+    # [samples, B, C] trajectories; the uniforms of a stage are shared by the C candidates of a state
+    states = x[None, :, None].expand(samples, B, C, x.shape[-1]).reshape(-1, x.shape[-1])
+    u = candidates[None].expand(samples, B, C, m).reshape(-1, m)
+    cost = torch.zeros(len(states), dtype=torch.float64)
+    for t in range(truncation + 1):
+        if t > 0:
+            u = base_controls(metadata, programs, model, states)
+        uniform = torch.rand(samples, B, 1, model.f, generator=generator).expand(samples, B, C, model.f)
+        states, g = model.step(states, u, uniform.reshape(-1, model.f))
+        cost += alpha ** t * g
+    if metadata["terminal_cost"]:
+        value = programs["value"](model.features(states)).double()
+        cost += alpha ** (truncation + 1) * torch.where(model.terminal(states), 0.0, value)
+    return cost.reshape(samples, B, C).mean(0)
+
+
+def autonomous_decisions(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, samples: int,
+                         truncation: int, generator: torch.Generator) -> torch.Tensor:
+    """`long[B, m]`: every agent's autonomous rollout control at the states `x[B]` (eq. 24)."""
+    m, q = metadata["num_agents"], metadata["num_controls"]
+    valid = valid_controls(metadata, x)
+    base = base_controls(metadata, programs, model, x)
+    signal = signaling_controls(metadata, programs, policy_features(metadata, model, x), valid)
+    before = torch.arange(m)[:, None] > torch.arange(m)  # [agent l, component j]: j < l
+    context = torch.where(before, signal[:, None], base[:, None])  # [B, l, m]
+    candidates = context.repeat_interleave(q, dim=1)  # [B, l * q, m]: agent l's q controls in turn
+    rows = torch.arange(m * q)
+    candidates[:, rows, rows // q] = rows % q
+    mean = q_factors(metadata, programs, model, x, candidates, samples, truncation, generator).reshape(len(x), m, q)
+    mean = mean.masked_fill(~valid, float("inf"))
+    base_is_best = mean.gather(-1, base[..., None]).squeeze(-1) == mean.amin(-1)
+    return torch.where(base_is_best, base, mean.argmin(-1))
+
+
+def play(metadata: dict, model: SpidersFlies, x: torch.Tensor, decide, seed: int, max_steps: int) -> torch.Tensor:
+    """Costs of closed-loop episodes from `x` under `decide(x) -> u`; the disturbances of stage t
+    depend only on (seed, t), so every controller meets the same ones."""
+    cost = torch.zeros(len(x), dtype=torch.float64)
+    for t in range(max_steps):
+        alive = ~model.terminal(x)
+        if not alive.any():
+            break
+        u = torch.zeros(len(x), metadata["num_agents"], dtype=torch.long)
+        u[alive] = decide(x[alive])
+        uniform = torch.rand(len(x), model.f, generator=torch.Generator().manual_seed(seed * 100_003 + t))
+        x, g = model.step(x, u, uniform)
+        cost += metadata["discount"] ** t * g
+    return cost
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", type=Path, help="a marl-export folder")
+    parser.add_argument("--samples", type=int, help="Monte Carlo samples a Q-factor (default: the run's)")
+    parser.add_argument("--truncation", type=int, help="base-policy stages after the first (default: the run's, or 20)")
+    parser.add_argument("--episodes", type=int, default=64, help="closed-loop episodes from the example states (<= 64)")
+    parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    metadata, programs, model, example = load(args.folder)
+    samples = args.samples or metadata["rollout"]["samples"]
+    truncation = args.truncation if args.truncation is not None else (metadata["rollout"]["truncation"] or 20)
+    x = example["states"][: args.episodes]
+    generator = torch.Generator().manual_seed(args.seed)
+    names = metadata["controls"]["encoding"]
+    u = autonomous_decisions(metadata, programs, model, x[:4], samples, truncation, generator)
+    print(f"autonomous rollout controls (samples={samples}, truncation={truncation}) at the first states:")
+    for state, controls in zip(x[:4].tolist(), u.tolist()):
+        print(f"  cells {state}: {[names[c] for c in controls]}")
+    controllers = {
+        "base": lambda s: base_controls(metadata, programs, model, s),
+        "policy": lambda s: programs["policy"](policy_features(metadata, model, s), valid_controls(metadata, s)),
+        "autonomous": lambda s: autonomous_decisions(metadata, programs, model, s, samples, truncation, generator),
+    }
+    for name, decide in controllers.items():
+        costs = play(metadata, model, x.clone(), decide, args.seed, args.max_steps)
+        print(f"{name:<11} mean cost {float(costs.mean()):.3f} over {len(x)} episodes")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""`marl-train` refuses a wrong key, a wrong type or an impossible value before any work, naming
+the key (issue 3, item 1); a resumed run refuses overrides that change its problem (item 5)."""
+from __future__ import annotations
+
+import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import OmegaConfBaseException
+
+from marl_api.cli import train as train_cli
+from marl_api.cli.validate import ConfigError
+from train_helpers import TINY, compose_train, run_cli, train_in_process
+
+BAD = [  # (override, what the error must name)
+    ("trainer.bogus=1", "bogus"),
+    ("+surprise=1", "surprise"),
+    ("trainer.iterations=abc", "trainer.iterations"),
+    ("trainer.iterations=0", "trainer.iterations"),
+    ("trainer.states=-5", "trainer.states"),
+    ("trainer.exploration=1.5", "trainer.exploration"),
+    ("trainer.keep_last=0", "trainer.keep_last"),
+    ("trainer.chunk=0", "trainer.chunk"),
+    ("trainer.threads=-1", "trainer.threads"),
+    ("policy.sharing=everyone", "policy.sharing"),
+    ("policy.hidden=[0]", "policy.hidden[0]"),
+    ("policy.hidden=[]", "policy.hidden"),
+    ("policy.lr=-1", "policy.lr"),
+    ("policy.epochs=0", "policy.epochs"),
+    ("policy.prefix_exploration=0.5", "policy.prefix_exploration"),
+    ("value.samples=0", "value.samples"),
+    ("value.truncation=-1", "value.truncation"),
+    ("value.batch_size=0", "value.batch_size"),
+    ("rollout.samples=0", "rollout.samples"),
+    ("rollout.order=[0,0]", "rollout.order"),
+    ("eval.episodes=0", "eval.episodes"),
+    ("eval.reference=policy", "eval.reference"),
+    ("problem.spiders=0", "spiders"),
+    ("problem.fly_motion=teleport", "fly_motion"),
+]
+
+
+@pytest.mark.parametrize("override, key", BAD, ids=[o for o, _ in BAD])
+def test_bad_override_is_refused_naming_the_key(override, key, tmp_path):
+    with pytest.raises((ConfigError, ConfigCompositionException, OmegaConfBaseException)) as error:
+        cfg = compose_train([override])
+        train_cli.prepare(cfg)
+    text = str(error.value) + str(error.value.__cause__ or "")
+    assert key in text, text
+
+
+def test_reformulated_with_an_agent_order_is_refused():
+    with pytest.raises(ConfigError, match="rollout.order"):
+        train_cli.prepare(compose_train(["policy=reformulated", "rollout.order=optimized"]))
+
+
+def test_the_command_refuses_before_any_work(tmp_path):
+    done = run_cli(["trainer.iterations=0", "name=bad"], tmp_path)
+    assert done.returncode != 0
+    assert "marl-train: error: trainer.iterations must be an integer >= 1, got 0" in done.stdout
+    assert not (tmp_path / "checkpoints" / "bad" / "config.yaml").exists()
+
+
+def test_resume_refuses_overrides_that_change_the_problem(tmp_path):
+    run_dir = tmp_path / "run"
+    train_in_process(run_dir, [*TINY, "trainer.iterations=1", "trainer.gif=false"])
+    for override, key in (("problem.spiders=3", "problem.spiders"), ("policy.hidden=[8]", "policy.hidden"),
+                          ("problem=spiders_flies_line", "problem")):
+        with pytest.raises(ConfigError, match=key):
+            train_cli.start(compose_train([f"resume={run_dir}", override]), run_dir, [f"resume={run_dir}", override])
+    cfg, _, _, state = train_cli.start(compose_train([f"resume={run_dir}", "trainer.iterations=2"]), run_dir,
+                                       [f"resume={run_dir}", "trainer.iterations=2"])
+    assert cfg.trainer.iterations == 2 and cfg.problem.size == [4, 4] and state.iteration == 0

@@ -1,0 +1,126 @@
+"""`marl-export` (issue 3, item 7): the exported programs, loaded in a fresh process that does not
+import marl_api, give the networks' outputs; the deployment example's model matches the problem;
+`marl-eval checkpoint=` gets the run's controllers (item 8)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from marl_api.evaluation import evaluate
+from marl_api.policies.networks import masked, policy_features
+from marl_api.training import checkpoint
+from marl_api.training.export import export_run
+from marl_api.training.load import checkpoint_controllers, trained
+from train_helpers import TINY, train_in_process
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+FRESH = """
+import sys, torch
+folder, inputs, outputs = sys.argv[1:]
+sys.path.insert(0, {scripts!r})
+import deploy_autonomous as deploy
+data = torch.load(inputs, weights_only=True)
+metadata, programs, model, example = deploy.load(__import__("pathlib").Path(folder))
+out = {{name: programs[name](*args) for name, args in data["calls"].items()}}
+x, u, uniform = data["states"], data["controls"], data["uniform"]
+out["model_step"] = model.step(x, u, uniform)
+out["model_features"] = deploy.policy_features(metadata, model, x)
+out["model_terminal"] = model.terminal(x)
+assert not any(m.startswith("marl_api") for m in sys.modules), "the fresh process imported marl_api"
+torch.save(out, outputs)
+"""
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("export")
+    train_in_process(root / "run", [*TINY, "trainer.gif=false"])
+    saved = checkpoint.load(root / "run" / "iter_0001.pt")
+    run = trained(saved)
+    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, root / "export")
+    return root, run
+
+
+def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_path):
+    root, run = exported
+    problem = run.problem
+    generator = torch.Generator().manual_seed(7)
+    x = problem.initial_states(37, generator)  # another batch size than the export's example
+    features, valid = policy_features(problem, x, True), problem.control_mask(x)
+    calls = {f"signaling_agent_{l}": (features, valid[:, l]) for l in range(problem.num_agents)}
+    calls.update(policy=(features, valid), base_policy=(features, valid), value=(problem.features(x),))
+    u = torch.randint(problem.num_controls, (len(x), problem.num_agents), generator=generator)
+    uniform = torch.rand(len(x), problem.num_flies, generator=generator)
+    torch.save({"calls": calls, "states": x, "controls": u, "uniform": uniform}, tmp_path / "in.pt")
+    done = subprocess.run([sys.executable, "-c", FRESH.format(scripts=str(SCRIPTS)), str(root / "export"),
+                           str(tmp_path / "in.pt"), str(tmp_path / "out.pt")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    out = torch.load(tmp_path / "out.pt", weights_only=True)
+    with torch.no_grad():
+        for l in range(problem.num_agents):
+            expected = masked(run.policy_net.agent_logits(features, l), valid[:, l])
+            assert torch.equal(out[f"signaling_agent_{l}"], expected)
+        assert torch.equal(out["policy"], run.policy(x))
+        assert torch.equal(out["base_policy"], run.base(x))
+        assert torch.equal(out["value"], run.value_net(problem.features(x)))
+    next_x, cost = problem.step(x, u, problem.disturbance_from_uniform(uniform))
+    assert torch.equal(out["model_step"][0], next_x) and torch.equal(out["model_step"][1], cost.double())
+    assert torch.equal(out["model_features"], features)
+    assert torch.equal(out["model_terminal"], problem.is_terminal(x))
+    metadata = json.loads((root / "export" / "metadata.json").read_text())
+    assert metadata["iteration"] == 1 and metadata["problem"]["size"] == [4, 4]
+    assert metadata["controls"]["encoding"] == ["stay", "+row", "-row", "+col", "-col"]
+    assert len(metadata["metrics"]) == 2 and metadata["features"]["policy"] == features.shape[1]
+
+
+def test_deploy_script_runs_autonomous_rollout(exported):
+    root, _ = exported
+    done = subprocess.run([sys.executable, str(SCRIPTS / "deploy_autonomous.py"), str(root / "export"),
+                           "--episodes", "8"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "autonomous rollout controls" in done.stdout and "autonomous  mean cost" in done.stdout
+
+
+def test_marl_eval_gets_the_runs_controllers(exported):
+    root, run = exported
+    rollout = OmegaConf.create({"samples": 2, "truncation": 4, "max_batch": 65536, "max_candidates": 4096,
+                                "order": None, "passes": 1})
+    names = ["base", "multiagent", "policy", "policy_multiagent", "autonomous", "autonomous_base"]
+    problem, controllers = checkpoint_controllers(str(root / "run"), names, rollout)
+    assert list(controllers) == names
+    report = evaluate(problem, controllers, problem.initial_states(20, torch.Generator().manual_seed(0)), max_steps=50)
+    assert all(r.terminated > 0.5 for r in report.values())
+
+
+def test_onnx_export_writes_checked_models(exported, tmp_path):
+    onnx = pytest.importorskip("onnx")
+    pytest.importorskip("onnxscript")
+    root, run = exported
+    saved = checkpoint.load(root / "run" / "iter_0001.pt")
+    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path, onnx=True)
+    for name in ("signaling_agent_0", "signaling_agent_1", "policy", "base_policy", "value"):
+        onnx.checker.check_model(str(tmp_path / f"{name}.onnx"))
+
+
+def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
+    from test_train_reformulated import EXAMPLE_5
+    train_in_process(tmp_path / "run", ["policy=reformulated", "policy.sharing=shared", *EXAMPLE_5])
+    saved = checkpoint.load(tmp_path / "run" / "iter_0001.pt")
+    run = trained(saved)
+    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
+    x = run.problem.initial_states(5)
+    features, valid = policy_features(run.problem, x, True), run.problem.control_mask(x)
+    previous = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1], [0, 0]])
+    agent = torch.export.load(tmp_path / "export" / "signaling_agent_1.pt2").module()
+    with torch.no_grad():
+        expected = masked(run.policy_net.agent_logits(features, 1, previous), valid[:, 1])
+    assert torch.equal(agent(features, valid[:, 1], previous), expected)
+    policy = torch.export.load(tmp_path / "export" / "policy.pt2").module()
+    assert torch.equal(policy(features, valid), run.policy(x))
+    assert run.policy(x).tolist() == [[1, 1]] * 5

@@ -1,0 +1,74 @@
+"""Resume (issue 3, items 5, 6): a run killed with SIGKILL mid-iteration and resumed equals an
+uninterrupted run bit for bit; a corrupt checkpoint is named and skipped; a NaN loss stops."""
+from __future__ import annotations
+
+import time
+
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from marl_api.cli import train as train_cli
+from marl_api.training import checkpoint
+from marl_api.training.loop import TrainingDiverged
+from train_helpers import (TINY, assert_same_state, cli, compose_train, metrics, run_cli, train_in_process,
+                           without_timing)
+
+RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("uninterrupted")
+    done = run_cli([*RUN, "name=run"], cwd)
+    assert done.returncode == 0, done.stdout
+    return cwd / "checkpoints" / "run"
+
+
+def test_sigkill_mid_iteration_then_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    process = cli([*RUN, "name=run"], tmp_path)
+    run_dir = tmp_path / "checkpoints" / "run"
+    deadline = time.monotonic() + 60
+    while not (run_dir / "iter_0000.pt").exists():  # then iteration 1 is under way
+        assert process.poll() is None and time.monotonic() < deadline, process.stdout.read()
+        time.sleep(0.02)
+    time.sleep(0.5)
+    process.kill()  # SIGKILL
+    process.wait()
+    assert not (run_dir / "iter_0002.pt").exists()
+    done = run_cli([f"resume={run_dir}"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    for name in ("iter_0000.pt", "iter_0001.pt", "iter_0002.pt"):
+        assert_same_state(checkpoint.load(run_dir / name), checkpoint.load(uninterrupted / name))
+    assert without_timing(metrics(run_dir)) == without_timing(metrics(uninterrupted))
+    events = EventAccumulator(str(run_dir / "tensorboard")).Reload()  # one event a step, the killed run's purged
+    assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1, 2]
+    assert [e.value for e in events.Scalars("eval/policy/mean_cost")] == pytest.approx(
+        [m["eval"]["policy"]["mean_cost"] for m in metrics(uninterrupted)])
+
+
+def test_corrupt_checkpoint_is_named_and_resume_falls_back(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    for name in ("iter_0000.pt", "iter_0001.pt", "iter_0002.pt", "config.yaml"):
+        (run_dir / name).write_bytes((uninterrupted / name).read_bytes())
+    newest = run_dir / "iter_0002.pt"
+    newest.write_bytes(newest.read_bytes()[:1000])  # truncated, as by a crash mid-write on a bad disk
+    with pytest.raises(checkpoint.CheckpointError, match="iter_0002.pt is unreadable"):
+        checkpoint.load(newest)
+    done = run_cli([f"resume={newest}"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "iter_0002.pt is unreadable" in done.stdout and "falling back" in done.stdout
+    assert "resume: from " in done.stdout and "iter_0001.pt (iteration 1 done)" in done.stdout
+    assert_same_state(checkpoint.load(newest), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
+def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    train_in_process(run_dir, [*TINY, "trainer.iterations=1", "trainer.gif=false"])
+    overrides = ["trainer.iterations=2", "value.lr=1e30"]
+    cfg = compose_train([*TINY, f"resume={run_dir}", *overrides])
+    cfg, problem, folder, state = train_cli.start(cfg, run_dir, [f"resume={run_dir}", *overrides])
+    with pytest.raises(TrainingDiverged, match=r"value loss became (nan|inf) at iteration 1.*iter_0000.pt"):
+        train_cli.train(cfg, problem, folder, state, say=lambda text: None)
+    assert [p.name for p in checkpoint.checkpoints(run_dir)] == ["iter_0000.pt"]
+    assert checkpoint.load(run_dir / "iter_0000.pt")["iteration"] == 0

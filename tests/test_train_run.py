@@ -1,0 +1,69 @@
+"""`marl-train trainer=smoke`: a complete two-iteration run on a tiny grid and everything it writes
+(issue 3, items 1, 4, 9)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from marl_api.training import checkpoint
+from train_helpers import TINY, metrics, run_cli
+
+CONTROLLERS = {"base", "multiagent", "policy", "autonomous", "autonomous_base"}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("smoke")
+    done = run_cli([*TINY, "name=smoke"], cwd)
+    assert done.returncode == 0, done.stdout
+    return cwd / "checkpoints" / "smoke", done.stdout
+
+
+def test_smoke_run_writes_checkpoints_metrics_and_figures(smoke_run):
+    run_dir, out = smoke_run
+    assert (run_dir / "latest").read_text().strip() == "iter_0001.pt"
+    saved = checkpoint.load(run_dir / "iter_0001.pt")  # weights_only=True
+    assert saved["iteration"] == 1 and saved["config"]["problem"]["size"] == [4, 4]
+    assert saved["versions"]["torch"] == str(torch.__version__)
+    assert set(saved["networks"]) == {"policy", "value", "base"} and saved["networks"]["base"] is not None
+    entries = metrics(run_dir)
+    assert [e["iteration"] for e in entries] == [0, 1]
+    assert set(entries[0]["eval"]) == CONTROLLERS and set(entries[1]["eval"]) == CONTROLLERS | {"heuristic"}
+    assert entries[0]["eval"]["base"]["mean_cost"] > 0 and len(entries[0]["train"]["policy_accuracy"]) == 2
+    assert entries == saved["metrics"]
+    assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert (run_dir / "episode.gif").read_bytes()[:3] == b"GIF"
+    assert "iteration 1" in out and "autonomous - autonomous_base" in out
+    assert "\r" not in out  # no progress bars when the output is not a terminal
+
+
+def test_smoke_run_tensorboard_tags(smoke_run):
+    run_dir, _ = smoke_run
+    events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
+    tags = set(events.Tags()["scalars"])
+    expected = {f"eval/{name}/mean_cost" for name in CONTROLLERS} | {
+        "train/value_loss", "train/policy_loss", "train/policy_accuracy/agent_0", "train/policy_accuracy/agent_1",
+        "work/q_factors", "work/agent_steps", "time/sample_s", "time/value_s", "time/improve_s", "time/distil_s",
+        "time/eval_s"}
+    assert expected <= tags
+    assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1]
+    assert "config" in events.Tags()["tensors"] or "config/text_summary" in events.Tags()["tensors"]
+
+
+def test_cfg_job_prints_the_composed_config(tmp_path):
+    done = run_cli(["trainer=smoke", "--cfg", "job"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "trainer:" in done.stdout and "iterations: 2" in done.stdout and "policy:" in done.stdout
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_sweep_runs_one_folder_a_job(tmp_path):
+    done = run_cli(["-m", *TINY, "trainer.iterations=1", "trainer.gif=false", "trainer.seed=0,1"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    jobs = sorted((tmp_path / "checkpoints" / "multirun").glob("*/*/metrics.jsonl"))
+    assert len(jobs) == 2
+    seeds = [json.loads(p.read_text().splitlines()[0])["eval"]["policy"]["mean_cost"] for p in jobs]
+    assert all(s > 0 for s in seeds)
