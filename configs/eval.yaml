@@ -7,11 +7,14 @@ defaults:
   - eval: default
   - _self_
 
-# Controllers to evaluate, in table order: base, standard, multiagent, multiagent_ordered,
+# Controllers to evaluate, in table order: random, base, standard, multiagent, multiagent_ordered,
 # autonomous, optimal; with a checkpoint, also those of the trained run.
 controllers: [base, multiagent, standard]
 # A trained run (folder or checkpoint file) whose controllers to evaluate; null: none.
 checkpoint: null
+# Where the episodes run: model (the batched problem) or pettingzoo (PettingZoo's pursuit_v5
+# itself, for problem=pursuit; needs pip install 'marl_api[pettingzoo]').
+env: model
 
 hydra:
   job:
@@ -24,8 +27,11 @@ hydra:
 
         marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
 
-      Controllers: base, standard, multiagent, multiagent_ordered, autonomous, optimal (exact DP,
-      small problems only); with checkpoint=<trained run>, also that run's controllers.
+      Controllers: random, base, standard, multiagent, multiagent_ordered, autonomous, optimal
+      (exact DP, small problems only); with checkpoint=<trained run>, also that run's controllers.
+      In PettingZoo itself (problem=pursuit):
+
+        marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
       Groups schema/* hold the schemas the other files are checked against.
     footer: |
       Powered by Hydra (https://hydra.cc); use --hydra-help for Hydra's own options.

@@ -8,6 +8,7 @@ defaults:
   - eval: default
   - policy: default
   - value: default
+  - backend: local
   - _self_
   - trainer: default
 

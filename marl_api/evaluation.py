@@ -5,6 +5,11 @@ disturbance of episode e at stage t is a pure function of (seed, e, t). All epis
 controller advance together in one batch; an episode leaves the batch when it terminates or when
 `max_steps` stages have passed. Paired differences to a reference controller then have far
 smaller intervals than the difference of two independent means.
+
+A backend (`marl_api.backends`) may run each controller's episodes in chunks of
+`backend.chunk_size`: an episode's disturbances depend on its index, and a rollout controller's
+seed at stage t is the t-th draw of a generator seeded with `seed` in every chunk, so the costs are
+the same however the episodes are chunked.
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ import torch
 from scipy import stats
 
 from marl_api import streams
+from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.rollout.base import RolloutController
 
 
@@ -94,7 +100,7 @@ def interval95(values: torch.Tensor) -> tuple[float, float]:
 
 
 def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps: int = 200, seed: int = 0,
-             reference: str | None = None) -> EvaluationReport:
+             reference: str | None = None, backend=None) -> EvaluationReport:
     """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
     same episodes; report costs, intervals and paired differences to `reference` (default: "base"
     when present, else the first controller)."""
@@ -105,7 +111,13 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
     reference = reference or ("base" if "base" in controllers else next(iter(controllers)))
     if reference not in controllers:
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
-    results = {name: run_episodes(problem, c, initial_states, max_steps, seed) for name, c in controllers.items()}
+    backend = backend or LocalBackend()
+    shared = {"problem": problem, "controllers": controllers, "initial_states": initial_states,
+              "max_steps": max_steps, "seed": seed}
+    chunks = [(name, a, b) for name in controllers for a, b in chunk_bounds(len(initial_states), backend.chunk_size)]
+    blocks = backend.map(episodes_chunk, shared, chunks)
+    results = {name: combine([block for (chunk_name, _, _), block in zip(chunks, blocks) if chunk_name == name])
+               for name in controllers}
     base_costs = results[reference].costs
     for r in results.values():
         diff = r.costs - base_costs
@@ -113,10 +125,25 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
     return EvaluationReport(results, len(initial_states), seed, max_steps, reference)
 
 
+def episodes_chunk(shared: dict, chunk) -> dict:
+    """A backend task: the episodes `start..stop-1` of one controller (`episode_block`)."""
+    name, start, stop = chunk
+    return episode_block(shared["problem"], shared["controllers"][name], shared["initial_states"][start:stop],
+                         torch.arange(start, stop), shared["max_steps"], shared["seed"])
+
+
 def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
     """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
+    block = episode_block(problem, controller, initial_states, torch.arange(len(initial_states)), max_steps, seed)
+    return combine([block])
+
+
+def episode_block(problem, controller, initial_states: torch.Tensor, episodes: torch.Tensor, max_steps: int,
+                  seed: int) -> dict:
+    """Episodes `episodes[n]` (their indices in the evaluation) from `initial_states[n]`, in one
+    batch: their costs, which terminated, and the controller's work, decisions and seconds."""
     n = len(initial_states)
-    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), torch.arange(n))
+    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), episodes)
     generator = torch.Generator().manual_seed(seed)
     is_rollout = isinstance(controller, RolloutController)
     work_before = (controller.work.q_factors, controller.work.agent_steps) if is_rollout else (0, 0)
@@ -138,9 +165,17 @@ def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: i
         x, g = problem.step(x, u, w)
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount ** t)
         final[index] = x
-    q_work = controller.work.q_factors - work_before[0] if is_rollout else 0
-    step_work = controller.work.agent_steps - work_before[1] if is_rollout else 0
-    per = max(decisions, 1)
-    return ControllerResult(costs=costs, terminated=float(problem.is_terminal(final).double().mean()),
-                            q_factors_per_decision=q_work / per, agent_steps_per_decision=step_work / per,
-                            ms_per_decision=1000.0 * seconds / per)
+    return {"costs": costs, "terminated": problem.is_terminal(final),
+            "q_factors": controller.work.q_factors - work_before[0] if is_rollout else 0,
+            "agent_steps": controller.work.agent_steps - work_before[1] if is_rollout else 0,
+            "decisions": decisions, "seconds": seconds}
+
+
+def combine(blocks: list[dict]) -> ControllerResult:
+    """One controller's result from its `episode_block`s, in episode order."""
+    per = max(sum(b["decisions"] for b in blocks), 1)
+    return ControllerResult(costs=torch.cat([b["costs"] for b in blocks]),
+                            terminated=float(torch.cat([b["terminated"] for b in blocks]).double().mean()),
+                            q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
+                            agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
+                            ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per)

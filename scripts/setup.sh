@@ -12,4 +12,4 @@ PY
 then
   .venv/bin/pip install -q torch==2.13.0
 fi
-.venv/bin/pip install -q -e ".[dev]"
+.venv/bin/pip install -q -e ".[dev,pettingzoo,onnx,ray]"

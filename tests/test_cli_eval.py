@@ -58,7 +58,7 @@ def test_default_config_is_typed_and_complete():
 
 
 def test_the_issue_names_every_problem_config():
-    assert PROBLEM_CONFIGS == sorted(["spiders_flies_line", "spiders_flies_grid", "spiders_flies_stationary",
+    assert PROBLEM_CONFIGS == sorted(["spiders_flies_line", "spiders_flies_grid", "spiders_flies_stationary", "pursuit",
                                       "team_game_ex3", "team_game_ex5", "repair_small"])
 
 

@@ -15,10 +15,11 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from marl_api.cli.optimal import optimal_policy
 from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
-from marl_api.problems import Problem, Repair, SpidersAndFlies, TeamGame
+from marl_api.policies import RandomControls
+from marl_api.problems import Problem, Pursuit, Repair, SpidersAndFlies, TeamGame
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
 
-PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": Repair}
+PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": Repair, "pursuit": Pursuit}
 
 
 def build_problem(config: Mapping | DictConfig) -> Problem:
@@ -45,54 +46,60 @@ def _order(order):
     return OmegaConf.to_container(order) if isinstance(order, ListConfig) else order
 
 
-def _base(problem, rollout, initial_states):
+def _random(problem, rollout, initial_states, seed):
+    """Uniform controls over U^l(x), drawn from a generator seeded with the evaluation's seed."""
+    return RandomControls(problem, seed)
+
+
+def _base(problem, rollout, initial_states, seed):
     return problem.base_policy()
 
 
-def _standard(problem, rollout, initial_states):
+def _standard(problem, rollout, initial_states, seed):
     """Standard rollout, eq. 5."""
     return StandardRollout(problem, problem.base_policy(), max_candidates=rollout.max_candidates,
                            **rollout_settings(problem, rollout))
 
 
-def _multiagent(problem, rollout, initial_states):
+def _multiagent(problem, rollout, initial_states, seed):
     """Multiagent rollout, eq. 8, in the order and with the passes of `rollout`."""
     return MultiagentRollout(problem, problem.base_policy(), order=_order(rollout.order), passes=rollout.passes,
                              **rollout_settings(problem, rollout))
 
 
-def _multiagent_ordered(problem, rollout, initial_states):
+def _multiagent_ordered(problem, rollout, initial_states, seed):
     """Multiagent rollout with the agent order optimised at every stage (Section II-E)."""
     return MultiagentRollout(problem, problem.base_policy(), order="optimized", passes=rollout.passes,
                              **rollout_settings(problem, rollout))
 
 
-def _autonomous(problem, rollout, initial_states):
+def _autonomous(problem, rollout, initial_states, seed):
     """Autonomous rollout with the base policy as signaling policy (eq. 10; Examples 3, 4)."""
     base = problem.base_policy()
     return AutonomousRollout(problem, base, signaling_policy=base, **rollout_settings(problem, rollout))
 
 
-def _optimal(problem, rollout, initial_states):
+def _optimal(problem, rollout, initial_states, seed):
     """The optimal policy by exact DP over the states reachable from `initial_states`."""
     return optimal_policy(problem, initial_states)
 
 
-CONTROLLERS = {"base": _base, "standard": _standard, "multiagent": _multiagent,
+CONTROLLERS = {"random": _random, "base": _base, "standard": _standard, "multiagent": _multiagent,
                "multiagent_ordered": _multiagent_ordered, "autonomous": _autonomous, "optimal": _optimal}
 CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 
-def build_controllers(problem: Problem, names: Sequence[str], rollout, initial_states: torch.Tensor) -> dict:
+def build_controllers(problem: Problem, names: Sequence[str], rollout, initial_states: torch.Tensor,
+                      seed: int = 0) -> dict:
     """`{name: controller}` in the order of `names` (any of `CONTROLLER_NAMES`), with the settings
     of `rollout` (a `RolloutConfig` or its node). `initial_states` are the states the controllers
     will be evaluated from: `optimal` solves the problem on the states reachable from them, and is
-    built last, so that every cheaper refusal comes before its exact DP."""
+    built last, so that every cheaper refusal comes before its exact DP. `seed` seeds `random`."""
     check_controllers(names, CONTROLLER_NAMES)
     built = {}
     for name in sorted(names, key=lambda n: n == "optimal"):
         try:
-            built[name] = CONTROLLERS[name](problem, rollout, initial_states)
+            built[name] = CONTROLLERS[name](problem, rollout, initial_states, seed)
         except ConfigError:
             raise
         except ValueError as err:

@@ -9,6 +9,12 @@ disturbance streams, prints the table and writes `eval.json` in the Hydra run fo
 `checkpoint=<run or file>` the problem and the controllers come from a trained run
 (`marl_api.training.load.checkpoint_controllers`). A bad value stops the command before any work
 with a message that names its key.
+
+    marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
+
+plays the episodes in PettingZoo's `pursuit_v5` itself (issue 5; `marl_api.pettingzoo.evaluate`):
+the controllers decide from the model's copy of each state and act in the environment; the table
+gives PettingZoo's episode reward, the evaders caught and the steps to catch all.
 """
 from __future__ import annotations
 
@@ -24,8 +30,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from marl_api.cli import schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
-from marl_api.cli.validate import ConfigError, check_controllers, check_eval, check_keys, check_problem, check_rollout
-from marl_api.evaluation import EvaluationReport, evaluate
+from marl_api.cli.validate import (ConfigError, check_controllers, check_env, check_eval, check_keys, check_problem,
+                                   check_rollout)
+from marl_api.evaluation import evaluate
+from marl_api.problems import Pursuit
 
 log = logging.getLogger(__name__)
 schema.register()
@@ -38,6 +46,7 @@ def validate(cfg: DictConfig) -> None:
     check_controllers(cfg.controllers, None if cfg.checkpoint is not None else CONTROLLER_NAMES)
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, cfg.controllers)
+    check_env(cfg.env, cfg.controllers)
     if cfg.checkpoint is None:
         check_problem(cfg.problem)
 
@@ -52,6 +61,19 @@ def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
     return load.checkpoint_controllers(checkpoint, names, rollout)
 
 
+def pettingzoo_evaluator(problem):
+    """`marl_api.pettingzoo.evaluate.evaluate_in_env`, for `env=pettingzoo`: the problem must be
+    pursuit (PettingZoo's `pursuit_v5`) and PettingZoo installed."""
+    if not isinstance(problem, Pursuit):
+        raise ConfigError(f"env=pettingzoo plays PettingZoo's pursuit_v5 and needs problem=pursuit, got {problem!r}")
+    try:
+        module = importlib.import_module("marl_api.pettingzoo.evaluate")
+    except ModuleNotFoundError as err:
+        raise ConfigError(f"env=pettingzoo needs PettingZoo's SISL environments: pip install 'marl_api[pettingzoo]' "
+                          f"({err})") from err
+    return module.evaluate_in_env
+
+
 def prepare(cfg: DictConfig) -> tuple:
     """`(problem, controllers, initial_states)` for `cfg`, every check done first."""
     validate(cfg)
@@ -60,19 +82,32 @@ def prepare(cfg: DictConfig) -> tuple:
     if cfg.checkpoint is not None:
         log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
         problem, controllers = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+        if cfg.env == "pettingzoo":
+            pettingzoo_evaluator(problem)
         return problem, controllers, problem.initial_states(cfg.eval.episodes, generator)
     problem = build_problem(cfg.problem)
+    if cfg.env == "pettingzoo":
+        pettingzoo_evaluator(problem)
     initial_states = problem.initial_states(cfg.eval.episodes, generator)
-    return problem, build_controllers(problem, names, cfg.rollout, initial_states), initial_states
+    return problem, build_controllers(problem, names, cfg.rollout, initial_states, seed=cfg.eval.seed), initial_states
 
 
-def run(cfg: DictConfig, out_dir: Path) -> EvaluationReport:
-    """Evaluate, print the table and write `out_dir/eval.json`."""
+def run(cfg: DictConfig, out_dir: Path):
+    """Evaluate (on the model, or in PettingZoo with `env=pettingzoo`), print the table and write
+    `out_dir/eval.json`; the report is an `EvaluationReport` or an `EnvReport`."""
     problem, controllers, initial_states = prepare(cfg)
-    log.info("evaluating %s on %r, %d episodes, seed %d", list(controllers), problem,
+    log.info("evaluating %s on %r (env=%s), %d episodes, seed %d", list(controllers), problem, cfg.env,
              cfg.eval.episodes, cfg.eval.seed)
-    report = evaluate(problem, controllers, initial_states, max_steps=cfg.eval.max_steps, seed=cfg.eval.seed,
-                      reference=cfg.eval.reference)
+    if cfg.env == "pettingzoo":
+        if cfg.eval.max_steps < problem.max_cycles:
+            log.warning("episodes stop after eval.max_steps=%d steps, before PettingZoo's max_cycles=%d; "
+                        "set eval.max_steps=%d to play them to the end", cfg.eval.max_steps, problem.max_cycles,
+                        problem.max_cycles)
+        report = pettingzoo_evaluator(problem)(problem, controllers, cfg.eval.episodes, seed=cfg.eval.seed,
+                                               max_steps=cfg.eval.max_steps, reference=cfg.eval.reference)
+    else:
+        report = evaluate(problem, controllers, initial_states, max_steps=cfg.eval.max_steps, seed=cfg.eval.seed,
+                          reference=cfg.eval.reference)
     print(report.table(), flush=True)
     path = out_dir / "eval.json"
     path.write_text(json.dumps(report.to_json(problem.config()), indent=2) + "\n")

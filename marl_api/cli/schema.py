@@ -69,6 +69,28 @@ class RepairConfig(ProblemConfig):
 
 
 @dataclass
+class PursuitConfig(ProblemConfig):
+    """`Pursuit` arguments (PettingZoo's `pursuit_v5` defaults); `obstacles: null` is PettingZoo's
+    default map, a list of cells `[x, y]` another one (`[]`: none); `base`: `greedy` or `surround`."""
+
+    name: str = "pursuit"
+    x_size: int = 16
+    y_size: int = 16
+    n_evaders: int = 30
+    n_pursuers: int = 8
+    n_catch: int = 2
+    surround: bool = True
+    freeze_evaders: bool = False
+    tag_reward: float = 0.01
+    catch_reward: float = 5.0
+    urgency_reward: float = -0.1
+    max_cycles: int = 500
+    constraint_window: float = 1.0
+    obstacles: Optional[List[List[int]]] = None
+    base: str = "greedy"
+
+
+@dataclass
 class RolloutConfig:
     """Settings of the rollout controllers (`marl_api.rollout`).
 
@@ -101,16 +123,19 @@ class EvalSettings:
 @dataclass
 class EvalConfig:
     """`marl-eval`: evaluate `controllers` on `problem`, or a trained run's controllers when
-    `checkpoint` is set (the problem then comes from the checkpoint)."""
+    `checkpoint` is set (the problem then comes from the checkpoint); `env`: `model` (the batched
+    problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`)."""
 
     problem: ProblemConfig = MISSING
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     eval: EvalSettings = field(default_factory=EvalSettings)
     controllers: List[str] = field(default_factory=lambda: ["base", "multiagent", "standard"])
     checkpoint: Optional[str] = None
+    env: str = "model"
 
 
-PROBLEM_SCHEMAS = {"spiders_flies": SpidersFliesConfig, "team_game": TeamGameConfig, "repair": RepairConfig}
+PROBLEM_SCHEMAS = {"spiders_flies": SpidersFliesConfig, "team_game": TeamGameConfig, "repair": RepairConfig,
+                   "pursuit": PursuitConfig}
 
 
 def register() -> None:

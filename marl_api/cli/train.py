@@ -7,7 +7,8 @@ the command line (issue 3; DESIGN.md section 5; `marl_api.training.loop`).
     marl-train -m trainer.seed=0,1,2            # a sweep, one run folder a job
     marl-train resume=checkpoints/<run>         # continue a run (folder or checkpoint file)
 
-composes `configs/train.yaml` (groups `problem`, `policy`, `value`, `rollout`, `trainer`, `eval`),
+composes `configs/train.yaml` (groups `problem`, `policy`, `value`, `rollout`, `trainer`, `eval`,
+`backend`: `backend=ray backend.address=<cluster>` runs the phases on Ray, issue 6),
 checks every value before any work (a bad one stops the command with a message naming its key),
 and trains in the run folder `checkpoints/<name or date_time>`. `resume=` takes the run's own
 config from its newest good checkpoint (or from `config.yaml` before the first one); overrides
@@ -23,16 +24,18 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import schema, train_schema
+from marl_api.cli import backend_schema, schema, train_schema
 from marl_api.cli.build import build_problem
 from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
 from marl_api.training import checkpoint, state
 from marl_api.training.checkpoint import CheckpointError
+from marl_api.backends import BackendError
 from marl_api.training.loop import TrainingDiverged, train
 
 log = logging.getLogger(__name__)
 schema.register()
 train_schema.register()
+backend_schema.register()
 # Keys a resumed run may not change: its problem, and the shapes of its networks.
 FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.heuristic_input",
                    "value.hidden")
@@ -57,6 +60,7 @@ def validate(cfg: DictConfig) -> None:
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, ["base"])
     train_schema.check_training(cfg)
+    backend_schema.check_backend(cfg.backend)
 
 
 def prepare(cfg: DictConfig):
@@ -129,7 +133,7 @@ def main(cfg: DictConfig) -> None:
                                                     list(hydra_cfg.overrides.task))
         log.info("training on %r in %s", problem, folder)
         train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
-    except (ConfigError, CheckpointError, TrainingDiverged) as err:
+    except (ConfigError, CheckpointError, TrainingDiverged, BackendError) as err:
         raise SystemExit(f"marl-train: error: {err}") from None
 
 

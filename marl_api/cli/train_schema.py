@@ -1,8 +1,9 @@
 """Dataclass schemas of `marl-train` (DESIGN.md section 7), registered in Hydra's ConfigStore.
 
 The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
-the schemas of `marl_api.cli.schema`. The defaults below are the default run (`marl-train` with no
-arguments: 10x10 grid, 3 spiders, 6 random flies), tuned to finish in under 10 minutes on 2 cores.
+the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. The
+defaults below are the default run (`marl-train` with no arguments: 10x10 grid, 3 spiders, 6
+random flies), tuned to finish in under 10 minutes on 2 cores.
 Ranges and choices that types cannot express are checked by `check_training`.
 """
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from marl_api.cli.backend_schema import BackendConfig
 from marl_api.cli.schema import EvalSettings, ProblemConfig, RolloutConfig
 from marl_api.cli.validate import ConfigError
 
@@ -82,7 +84,8 @@ class TrainerConfig:
 class TrainConfig:
     """`marl-train`: approximate multiagent PI on `problem`, in the run folder
     `checkpoints/<name>` (default: the date and time); `resume`: a run folder or checkpoint to
-    continue with its own config; `progress`: tqdm bars (only on a terminal)."""
+    continue with its own config; `backend`: where the phases run (local or Ray); `progress`:
+    tqdm bars (only on a terminal)."""
 
     problem: ProblemConfig = MISSING
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -90,6 +93,7 @@ class TrainConfig:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
     name: Optional[str] = None
     resume: Optional[str] = None
     progress: bool = True

@@ -83,6 +83,18 @@ def check_eval(settings, controllers, key: str = "eval") -> None:
         raise ConfigError(f"{key}.reference={settings.reference!r} is not one of the controllers {list(controllers)}")
 
 
+ENVS = ("model", "pettingzoo")
+
+
+def check_env(env, controllers, key: str = "env") -> None:
+    """`env` is `model` or `pettingzoo`; PettingZoo's episodes have no exact DP, so no `optimal`."""
+    if env not in ENVS:
+        raise ConfigError(f"{key} must be one of {list(ENVS)}, got {env!r}")
+    if env == "pettingzoo" and "optimal" in controllers:
+        raise ConfigError(f"{key}=pettingzoo cannot evaluate the controller 'optimal' (exact DP needs the model's "
+                          f"initial states); leave it out or use {key}=model")
+
+
 def check_controllers(names, known, key: str = "controllers") -> None:
     """A non-empty list of distinct names, each in `known` (None: any name, checked later)."""
     if len(names) == 0:

@@ -2,5 +2,8 @@
 from marl_api.policies.base import ConstantPolicy, Policy
 from marl_api.policies.nearest_damage import NearestDamagePolicy
 from marl_api.policies.nearest_fly import NearestFlyPolicy
+from marl_api.policies.pursuit import GreedyPursuitPolicy, SurroundPursuitPolicy
+from marl_api.policies.random import RandomControls
 
-__all__ = ["Policy", "ConstantPolicy", "NearestFlyPolicy", "NearestDamagePolicy"]
+__all__ = ["Policy", "ConstantPolicy", "NearestFlyPolicy", "NearestDamagePolicy", "GreedyPursuitPolicy",
+           "SurroundPursuitPolicy", "RandomControls"]

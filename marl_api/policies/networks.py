@@ -51,15 +51,23 @@ class ValueNetwork(nn.Module):
 
 class TerminalCost:
     """`x -> J~(x)`, zero at terminal states (they are cost-free): the terminal cost of truncated
-    rollout (Section II-F)."""
+    rollout (Section II-F).
+
+    The network runs once on each distinct state of the batch: a float32 layer's output for one row
+    can change in its last bits with the rows beside it, and candidates whose trajectories end in the
+    same state must get the same J~, or their tie (broken for the base control) would depend on how
+    the states are batched or chunked (`marl_api.backends`)."""
 
     def __init__(self, problem, network: ValueNetwork):
         self.problem, self.network = problem, network
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        terminal = self.problem.is_terminal(x)
+        flat = x.reshape(-1, *self.problem.state_shape)
+        distinct, inverse = torch.unique(flat.flatten(1), dim=0, return_inverse=True)
         with torch.no_grad():
-            value = self.network(self.problem.features(x))
-        return torch.where(self.problem.is_terminal(x), 0.0, value)
+            value = self.network(self.problem.features(distinct.reshape(-1, *self.problem.state_shape)))[inverse]
+        return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
 def policy_features(problem, x: torch.Tensor, heuristic_input: bool) -> torch.Tensor:

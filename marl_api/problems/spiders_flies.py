@@ -11,9 +11,13 @@ neighbouring cell farthest from the nearest spider, ties at random); a fly that 
 spider's cell is caught. Stage cost `time`: 1 while a fly is alive (the paper); `moves`: the
 number of spiders whose cell changed. The state with every fly caught is terminal.
 
-Moves, distances and the base policy's directions are lookup tables over cells, so a stage is a
-few gathers and comparisons (DESIGN.md section 6). Every table has one extra last row (and column)
-for the caught-fly cell -1, which indexing with -1 reaches.
+Moves, distances and the base policy's keys and directions are lookup tables over cells, so a
+stage is a few gathers and comparisons on int16 and int32 tensors (DESIGN.md section 6). The
+tables of the hot path (`spider_moves`, `fly_moves`, `nearest_key`, `toward`) are flat, read with
+`index_select` at computed offsets; those over a cell that may be a caught fly hold it at offset
+0, so a cell c is read at c + 1. The tables of evasive flies (`fly_move_table`, `distance`) have
+one extra last row (and column) for the caught cell -1, which indexing with -1 reaches. A stage's
+captures are read from a board of the cells that the spiders occupy, one row a state.
 """
 from __future__ import annotations
 
@@ -76,6 +80,7 @@ class SpidersAndFlies(Problem):
             self._check_flies(self.fly_start, self.spider_start)
 
     def _build_tables(self, moves, fly_moves) -> None:
+        cells, width = self.num_cells, self.num_cells + 1
         upper = torch.tensor(self.size) - 1
         coords = torch.tensor(list(itertools.product(*[range(s) for s in self.size])))  # [cells, d]
         self.coords = torch.cat([coords, torch.full((1, self.dim), -1)])  # the caught cell last
@@ -85,24 +90,35 @@ class SpidersAndFlies(Problem):
             to = torch.minimum(to, upper)
             return torch.cat([self._index(to), torch.full((1, len(table)), -1)]).to(self.state_dtype)
 
-        self.move_table = moved(moves)          # [cells + 1, q]
-        self.fly_move_table = moved(fly_moves)  # [cells + 1, fly moves]
+        self.spider_moves = moved(moves)[:-1].flatten()  # at s q + u: the cell of spider s after u
+        self.fly_move_table = moved(fly_moves)           # [cells + 1, fly moves], for evasive flies
+        # at (c + 1) 60 + w: the cell of a fly at c after the random move of disturbance w
+        levels = torch.arange(DISTURBANCE_LEVELS) % len(fly_moves)
+        self.fly_moves = self.fly_move_table.roll(1, 0)[:, levels].flatten()
         offset = coords.unsqueeze(0) - coords.unsqueeze(1)  # [from, to, d]
         distance = offset.abs().sum(-1)
-        self.distance = torch.full((self.num_cells + 1, self.num_cells + 1), FAR, dtype=torch.long)
+        self.distance = torch.full((width, width), FAR, dtype=torch.long)
         self.distance[:-1, :-1] = distance
         # The base policy's tie rule as a key: on a line a fly to the right wins a tie (Example 2).
         tie = (offset[..., 0] < 0).long() if self.dim == 1 else torch.zeros_like(distance)
-        self.nearest_key = self.distance * 2
-        self.nearest_key[:-1, :-1] += tie
         if self.dim == 1:
             left, right = (1, 2) if self.stay else (0, 1)
             toward = torch.where(offset[..., 0] > 0, right, left)
         else:  # along the axis on which the target is farther, rows first on a tie
             rows = offset[..., 0].abs() >= offset[..., 1].abs()
             toward = torch.where(rows, torch.where(offset[..., 0] > 0, 1, 2), torch.where(offset[..., 1] > 0, 3, 4))
-        self.toward = torch.zeros(self.num_cells + 1, self.num_cells + 1, dtype=torch.long)
-        self.toward[:-1, :-1] = toward
+        # At j cells (cells + 1) + s (cells + 1) + c + 1: the key of the fly in slot j at c for the
+        # spider at s, (2 distance + tie) fly_slots + j, so that the smallest key names the
+        # nearest fly and, among equals, the first; a caught fly's is the largest.
+        self.fly_slots = 1 << (self.num_flies - 1).bit_length()
+        key = torch.cat([torch.full((cells, 1), 2 * FAR), 2 * distance + tie], dim=1)  # [cells, cells + 1]
+        slot = torch.arange(self.num_flies)
+        self.nearest_key = (key * self.fly_slots + slot[:, None, None]).to(torch.int32).flatten()
+        self.slot_offsets = (slot * cells * width).to(torch.int32)
+        # at s (cells + 1) + c + 1: the control toward c of a spider at s (0 toward a caught fly)
+        self.toward = torch.cat([torch.zeros(cells, 1, dtype=torch.long), toward], dim=1).flatten()
+        self.row_length = width
+        self._scratch_cache = {}
 
     def _index(self, p: torch.Tensor) -> torch.Tensor:
         return p[..., 0] * self.size[1] + p[..., 1] if self.dim == 2 else p[..., 0]
@@ -198,35 +214,70 @@ class SpidersAndFlies(Problem):
         return values, torch.full((len(values),), 1.0 / len(values), dtype=torch.float64)
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return (x[..., self.num_spiders:] < 0).all(-1)
+        return x[..., self.num_spiders:].amax(-1) < 0  # every fly caught
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
-        m = self.num_spiders
-        spiders, flies = x[..., :m].long(), x[..., m:].long()
-        alive = flies >= 0
-        live = alive.any(-1)
-        moved = torch.where(live.unsqueeze(-1), self.move_table[spiders, u].long(), spiders)
-        alive &= ~_on_spider(flies, moved)
-        if self.fly_motion != "stationary":
-            flies = self._fly(flies, moved, w)
-            alive &= ~_on_spider(flies, moved)
-        flies = torch.where(alive, flies, -1)
+        """One stage (module docstring); controls must be in [0, q): they index `spider_moves`."""
+        m, f, batch = self.num_spiders, self.num_flies, x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1])
+        spiders, flies = x[:, :m], x[:, m:]
+        live = flies.amax(-1) >= 0
+        index = torch.broadcast_to(u, (*batch, m)).reshape(-1, m).to(torch.int32, copy=True)
+        moved = self.spider_moves.index_select(0, index.add_(spiders, alpha=self.num_controls).view(-1)).view(-1, m)
+        if not bool(live.all()):
+            moved = torch.where(live.unsqueeze(-1), moved, spiders)
+        occupied = self._board(moved)
+        caught = occupied(flies)
+        after = flies
+        if self.fly_motion != "stationary":  # a fly is caught on a spider's cell before it moves or after
+            after = self._fly(flies, moved, torch.broadcast_to(w, (*batch, f)).reshape(-1, f))
+            caught |= occupied(after)
+        after = after.masked_fill(caught, -1)
         if self.stage_cost == "time":
             cost = live.to(torch.float32)
         else:
-            cost = (moved != spiders).sum(-1).to(torch.float32)
-        return torch.cat([moved, flies], dim=-1).to(self.state_dtype), cost
+            cost = (moved != spiders).sum(-1, dtype=torch.float32)
+        return torch.cat([moved, after], dim=-1).view(*batch, x.shape[-1]), cost.view(batch)
+
+    def _scratch(self, name: str, n: int, make) -> torch.Tensor:
+        """The first n entries of `make(size)` for a size >= n, kept between stages."""
+        cached = self._scratch_cache.get(name)
+        if cached is None or len(cached) < n:
+            cached = self._scratch_cache[name] = make(max(n, 1 << 16))
+        return cached[:n]
+
+    def _offsets(self, n: int, per_state: int) -> torch.Tensor:
+        """`[n * per_state]`: where the board row of the state of each entry of a flattened
+        `[n, per_state]` tensor of cells starts, plus 1 (the caught cell -1 is at the row's start)."""
+        def make(size):
+            offsets = torch.arange(size) // per_state * self.row_length + 1
+            return offsets.to(torch.int32) if size * self.row_length < 1 << 31 else offsets
+        return self._scratch(f"offsets{per_state}", n * per_state, make)
+
+    def _board(self, spiders: torch.Tensor):
+        """`occupied(cells[n, k]) -> bool[n, k]`: which cells (-1: caught) a spider of the same state
+        occupies, read from a board of `row_length` entries a state, the cell c at c + 1."""
+        n, m = spiders.shape
+        board = torch.zeros(n * self.row_length, dtype=torch.bool)
+        spider_cells = (self._offsets(n, m) + spiders.reshape(-1)).long()
+        board.scatter_(0, spider_cells, self._scratch("true", n * m, lambda size: torch.ones(size, dtype=torch.bool)))
+
+        def occupied(cells: torch.Tensor) -> torch.Tensor:
+            return board.index_select(0, self._offsets(n, cells.shape[1]) + cells.reshape(-1)).view(cells.shape)
+
+        return occupied
 
     def _fly(self, flies: torch.Tensor, spiders: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        n_moves = self.fly_move_table.shape[1]
+        """The flies' cells after their move (`int16[n, f]`; a caught fly stays at -1)."""
         if self.fly_motion == "random":
-            return self.fly_move_table[flies, w % n_moves].long()
-        options = self.fly_move_table[flies].long()  # [*, f, n_moves]
-        gap = self.distance[options.unsqueeze(-1), spiders[..., None, None, :]].amin(-1)
+            index = w.to(torch.int32, copy=True).add_(flies, alpha=DISTURBANCE_LEVELS).add_(DISTURBANCE_LEVELS)
+            return self.fly_moves.index_select(0, index.view(-1)).view(flies.shape)
+        options = self.fly_move_table[flies.long()].long()  # [n, f, n_moves]
+        gap = self.distance[options.unsqueeze(-1), spiders.long()[..., None, None, :]].amin(-1)
         best = gap == gap.amax(-1, keepdim=True)
         pick = (w % best.sum(-1)).unsqueeze(-1) + 1
         choice = (best & (best.long().cumsum(-1) == pick)).long().argmax(-1, keepdim=True)
-        return options.gather(-1, choice).squeeze(-1)
+        return options.gather(-1, choice).squeeze(-1).to(self.state_dtype)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Spider cells, fly cells with alive flags, and spider-to-fly offsets, scaled to [-1, 1]."""
@@ -246,8 +297,3 @@ class SpidersAndFlies(Problem):
     def __repr__(self) -> str:
         return (f"SpidersAndFlies(size={self.size}, spiders={self.num_spiders}, flies={self.num_flies}, "
                 f"fly_motion={self.fly_motion!r}, stage_cost={self.stage_cost!r})")
-
-
-def _on_spider(flies: torch.Tensor, spiders: torch.Tensor) -> torch.Tensor:
-    """`bool[*, f]`: which flies share a cell with a spider (a caught fly, -1, never does)."""
-    return (flies.unsqueeze(-1) == spiders.unsqueeze(-2)).any(-1)

@@ -28,3 +28,13 @@ class AutonomousRollout(RolloutController):
         mask = self.problem.control_mask(x)
         mean = self.q(x, candidates, mask.reshape(len(x), m * q), seed).reshape(len(x) * m, q)
         return argmin_prefer(mean, base.reshape(-1)).reshape(len(x), m)
+
+    def agent_decide(self, x: torch.Tensor, agent: int, seed: int) -> torch.Tensor:
+        """`long[B]`: agent l's own component of `decide(x, seed)`, computed by that agent alone from
+        the broadcast state (Fig. 1): the Q-factors of its q controls with the signaling controls
+        of the agents before it and the base controls of those after it."""
+        base = self.base_policy(x)
+        context = torch.where(torch.arange(self.problem.num_agents) < agent, self.signaling_policy(x), base)
+        candidates = self.one_agent_candidates(context.unsqueeze(1), torch.tensor([agent]))
+        mean = self.q(x, candidates, self.problem.control_mask(x)[:, agent], seed)
+        return argmin_prefer(mean, base[:, agent])

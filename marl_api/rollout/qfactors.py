@@ -74,12 +74,14 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
     total = torch.zeros(len(pairs) * n, dtype=torch.float64)
     steps = 0
     for start in range(0, len(total), max_batch):
-        rows = torch.arange(start, min(start + max_batch, len(total)))
+        stop = min(start + max_batch, len(total))
+        rows = torch.arange(start, stop)
         pair, sample = pairs[rows // n], rows % n
-        chunk_keys = streams.combine(keys[pair[:, 0]], sample)
-        costs, chunk_steps = _simulate(problem, x[pair[:, 0]], candidates[pair[:, 0], pair[:, 1]], base_policy,
+        state = pair[:, 0]
+        chunk_keys = streams.combine(keys.index_select(0, state), sample)
+        costs, chunk_steps = _simulate(problem, x.index_select(0, state), candidates[state, pair[:, 1]], base_policy,
                                        chunk_keys, truncation, terminal_cost, max_steps)
-        total[rows] = costs
+        total[start:stop] = costs
         steps += chunk_steps
     per_pair = total.reshape(len(pairs), n)
     mean = torch.full((B, C), float("inf"), dtype=torch.float64)
@@ -113,10 +115,12 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
             w = problem.disturbance_from_uniform(streams.uniforms(keys, t, problem.disturbance_shape))
         x, g = problem.step(x, u, w)
         steps += len(x)
-        cost.index_add_(0, index, g.to(torch.float64) * alpha ** t)
-        alive = ~problem.is_terminal(x)
-        if not alive.all():
-            x, keys, index = x[alive], keys[alive], index[alive]
+        g = g.to(torch.float64) if alpha == 1.0 else g.to(torch.float64) * alpha ** t
+        cost.index_add_(0, index, g)
+        terminal = problem.is_terminal(x)
+        if terminal.any():  # drop the finished trajectories
+            running = (~terminal).nonzero().squeeze(1)
+            x, keys, index = x.index_select(0, running), keys.index_select(0, running), index.index_select(0, running)
         if len(x) == 0:
             return cost, steps
     if truncation is None:

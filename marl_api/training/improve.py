@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 
+from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
 from marl_api.rollout.base import argmin_prefer
@@ -24,14 +25,29 @@ from marl_api.training.sample import random_controls
 
 
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
-                        generator: torch.Generator, progress, work: Work) -> torch.Tensor:
+                        generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
     """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`."""
-    controller = MultiagentRollout(problem, base_policy, order=rollout.order, passes=rollout.passes,
-                                   samples=rollout.samples, truncation=rollout.truncation,
-                                   terminal_cost=terminal_cost, max_batch=rollout.max_batch)
-    u = torch.cat([controller(block, generator) for block in progress(x.split(chunk), desc="improve")])
-    work.add(controller.work)
-    return u
+    backend = backend or LocalBackend()
+    seeds = torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
+    settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
+                "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch}
+    shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
+    chunks = [(x[a:b], seeds[a:b]) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
+    results = backend.map(rollout_chunk, shared, chunks, progress, desc="improve")
+    for _, chunk_work in results:
+        work.add(chunk_work)
+    return torch.cat([u for u, _ in results])
+
+
+def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, Work]:
+    """A backend task: `(u~[b, m], work)` for the states `x[b]`, each run of equal seeds in one call."""
+    x, seeds = chunk
+    controller = MultiagentRollout(shared["problem"], shared["base_policy"], **shared["settings"])
+    values, counts = torch.unique_consecutive(seeds, return_counts=True)
+    blocks = zip(x.split(counts.tolist()), values.tolist())
+    u = torch.cat([controller.decide(block, seed) for block, seed in blocks])
+    controller.work.decisions += len(x)
+    return u, controller.work
 
 
 def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:

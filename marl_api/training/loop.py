@@ -9,7 +9,11 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 5. paired evaluation on the fixed evaluation episodes (`assess`), log, checkpoint.
 
 Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
-checkpoint it started from is the same, bit for bit, as the first time.
+checkpoint it started from is the same, bit for bit, as the first time. Phases 2, 3 and 5 run on
+the configured backend (`backend=local` or `backend=ray`, `marl_api.backends`) with the same
+result on either (the reformulated improvement, whose prefix exploration draws from the phase's
+generator block by block, stays in-process); a backend that fails mid-iteration stops the run
+before its checkpoint, so the last good checkpoint stays.
 """
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.tensorboard import SummaryWriter
 
+from marl_api.backends import BackendError, make_backend
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.rollout.qfactors import Work
@@ -39,15 +44,20 @@ class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the run stops and its last good checkpoint stays."""
 
 
+def kept_checkpoint(run_dir: Path) -> str:
+    good = checkpoint.checkpoints(run_dir)
+    return f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
+
+
 def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
     if not math.isfinite(loss):
-        good = checkpoint.checkpoints(run_dir)
-        kept = f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
-        raise TrainingDiverged(f"{name} became {loss} at iteration {iteration}; stopping ({kept})")
+        raise TrainingDiverged(f"{name} became {loss} at iteration {iteration}; stopping ({kept_checkpoint(run_dir)})")
 
 
-def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar):
-    """One iteration; returns its metrics entry and its evaluated controllers."""
+def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar,
+                  backend=None):
+    """One iteration; returns its metrics entry and its evaluated controllers (`backend` None:
+    in-process)."""
     seed, heuristic = cfg.trainer.seed, problem.base_policy()
     seconds, work = {}, Work()
     clock = time.perf_counter()
@@ -65,7 +75,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
     generator = phase_generator(seed, k, "value")
     targets = cost_to_go(problem, base, x, cfg.value.samples, cfg.value.truncation, generator,
-                         cfg.rollout.max_batch, work)
+                         cfg.rollout.max_batch, work, backend)
     value_loss = fit_value(state.value, state.value_optimizer, problem.features(x), targets, cfg.value.epochs,
                            cfg.value.batch_size, generator, bar)
     check_finite("the value loss", value_loss, k, run_dir)
@@ -79,7 +89,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
                                                    bar, work)
     else:
         controls = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, cfg.trainer.chunk,
-                                       generator, bar, work)
+                                       generator, bar, work, backend)
         previous = controls
     lap("improve")
 
@@ -92,7 +102,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
     controllers = iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout,
                                         terminal_cost, heuristic if k > 0 else None)
-    _, evaluation = assess(problem, controllers, eval_states, cfg.eval)
+    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend)
     lap("eval")
     entry = {"iteration": k, "states": len(x),
              "train": {"value_loss": value_loss, "policy_loss": policy_loss, "policy_accuracy": agent_accuracy},
@@ -115,16 +125,23 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[d
     controllers = None
     if first >= cfg.trainer.iterations:
         say(f"all {cfg.trainer.iterations} iterations are done; raise trainer.iterations to go on")
-    for k in range(first, cfg.trainer.iterations):
-        entry, controllers = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar)
-        state.iteration = k
-        state.metrics.append(entry)
-        outputs.log_iteration(writer, entry)
-        checkpoint.save(run_dir, to_checkpoint(state, cfg), cfg.trainer.keep_last)
-        outputs.write_metrics(run_dir, state.metrics)
-        outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
-        say(outputs.iteration_table(entry))
-    writer.close()
+    backend = make_backend(cfg.backend)
+    try:
+        for k in range(first, cfg.trainer.iterations):
+            try:
+                entry, controllers = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar, backend)
+            except BackendError as err:
+                raise BackendError(f"{err}; iteration {k} stopped ({kept_checkpoint(run_dir)})") from err
+            state.iteration = k
+            state.metrics.append(entry)
+            outputs.log_iteration(writer, entry)
+            checkpoint.save(run_dir, to_checkpoint(state, cfg), cfg.trainer.keep_last)
+            outputs.write_metrics(run_dir, state.metrics)
+            outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
+            say(outputs.iteration_table(entry))
+    finally:
+        backend.close()
+        writer.close()
     if controllers is not None and cfg.trainer.gif and isinstance(problem, SpidersAndFlies):
         episodes = {name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed,
                                             cfg.eval.max_steps)

@@ -2,23 +2,40 @@
 
 The targets are Monte Carlo costs-to-go `J_mu(x) = Q_mu(x, mu(x))`, computed by the Q-factor engine
 with the single candidate mu^k(x) at every sampled state (all states and samples in one batch),
-over `truncation + 1` stages. The value network is fitted to them by least squares.
+over `truncation + 1` stages, through a backend (`marl_api.backends`) in chunks of
+`backend.chunk_size` states that share the phase's seed (a target depends only on its state and the
+seed, not on the chunking). The value network is fitted to them by least squares.
 """
 from __future__ import annotations
 
 import torch
 
+from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.rollout.qfactors import Work, q_factors
 
 
 def cost_to_go(problem, policy, x: torch.Tensor, samples: int, truncation: int, generator: torch.Generator,
-               max_batch: int, work: Work) -> torch.Tensor:
+               max_batch: int, work: Work, backend=None) -> torch.Tensor:
     """`float32[B]`: Monte Carlo estimates of J_mu at `x`."""
+    backend = backend or LocalBackend()
     seed = int(torch.randint(1 << 31, (1,), generator=generator))
-    candidates = policy(x).unsqueeze(1)
-    estimate = q_factors(problem, x, candidates, policy, samples=samples, truncation=truncation, seed=seed,
-                         max_batch=max_batch, work=work)
-    return estimate.mean[:, 0].to(torch.float32)
+    shared = {"problem": problem, "policy": policy, "samples": samples, "truncation": truncation, "seed": seed,
+              "max_batch": max_batch}
+    chunks = [x[a:b] for a, b in chunk_bounds(len(x), backend.chunk_size)]
+    results = backend.map(cost_to_go_chunk, shared, chunks)
+    for _, chunk_work in results:
+        work.add(chunk_work)
+    return torch.cat([estimate for estimate, _ in results])
+
+
+def cost_to_go_chunk(shared: dict, x: torch.Tensor) -> tuple[torch.Tensor, Work]:
+    """A backend task: `(J_mu estimates float32[b], work)` at the states `x[b]`."""
+    work = Work()
+    candidates = shared["policy"](x).unsqueeze(1)
+    estimate = q_factors(shared["problem"], x, candidates, shared["policy"], samples=shared["samples"],
+                         truncation=shared["truncation"], seed=shared["seed"], max_batch=shared["max_batch"],
+                         work=work)
+    return estimate.mean[:, 0].to(torch.float32), work
 
 
 def fit_value(network, optimizer, features: torch.Tensor, targets: torch.Tensor, epochs: int, batch_size: int,

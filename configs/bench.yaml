@@ -1,0 +1,32 @@
+# marl-bench: the speed and memory benchmarks (marl_api/cli/bench.py, suites in marl_api/bench/).
+# The sizes of each suite are in bench/default.yaml, checked against marl_api/cli/bench_schema.py.
+defaults:
+  - /schema/marl_bench@_here_
+  - bench: default
+  - _self_
+
+# all, or one suite: simulate, decision, evaluate, train, memory
+suite: all
+# true: every suite small (the second value of each ${pick:FULL,QUICK}), a smoke test under a minute
+quick: false
+# torch threads (torch.set_num_threads); 0: one a core this process may use
+threads: 0
+# the report; the same figures as JSON go beside it (BENCHMARKS.json)
+output: BENCHMARKS.md
+
+hydra:
+  job:
+    name: marl-bench
+  run:
+    dir: outputs/bench/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  help:
+    app_name: marl-bench
+    header: |
+      marl-bench: speed and memory of simulation, rollout decisions, evaluation, training and the
+      Q-factor engine. Prints a table and writes BENCHMARKS.md and BENCHMARKS.json (output=...).
+
+        marl-bench                      # every suite at full size
+        marl-bench suite=decision       # one suite
+        marl-bench quick=true           # every suite small, under a minute
+    footer: |
+      Powered by Hydra (https://hydra.cc); use --hydra-help for Hydra's own options.

@@ -1,0 +1,54 @@
+# The suites' sizes: ${pick:FULL,QUICK} is FULL, or QUICK with quick=true.
+defaults:
+  - /schema/bench/bench@_here_
+  - _self_
+
+simulate:               # base-policy simulation, 10x10 grid, 10 spiders, 3 random flies
+  size: [10, 10]
+  spiders: 10
+  flies: 3
+  states: ${pick:4096,128}       # x samples = 65,536 trajectories in one batch: the engine's max_batch,
+  samples: 16                   # the chunk the trainer's value phase simulates
+  reference_states: ${pick:64,128}  # the plain-Python reference runs these states (quick: all)
+  reference_repeats: ${pick:3,1}
+  repeats: ${pick:15,2}          # a batch takes about 0.1 s: many repeats, for a median a load spike spares
+  target_agent_steps_per_s: 4.0e7
+
+decision:               # one state, 20x20 grid, q = 5, 6 random flies
+  size: [20, 20]
+  flies: 6
+  agents: ${pick:[2,4,8,16,32],[2,4]}
+  samples: ${pick:16,4}
+  truncation: ${pick:20,5}
+  standard_limit_s: 10.0        # standard rollout is run only while predicted under this
+  repeats: ${pick:5,2}
+  target_ratio: 8.0             # multiagent t(32) / t(4), at most
+
+evaluate:               # paired evaluation, 10x10 grid, 2 spiders, 5 stationary flies, moves cost
+  size: [10, 10]
+  spiders: 2
+  flies: 5
+  episodes: ${pick:10000,300}
+  max_steps: 200
+  samples: 16                   # one sample is exact: the problem is deterministic
+  truncation: null
+  repeats: ${pick:3,1}
+  target_seconds: 5.0           # multiagent rollout, all episodes, at most
+
+train:                  # one iteration of the trainer's config
+  config: train
+  overrides: ${pick:[],['trainer=smoke']}   # quick: the trainer's smoke preset (4x4 grid)
+  repeats: 1
+  target_seconds: 60.0
+
+memory:                 # peak memory of q_factors as max_batch grows, and as the work grows
+  size: [10, 10]
+  spiders: 10
+  flies: 3
+  states: ${pick:64,16}
+  max_batch: ${pick:[1024,4096,16384,65536],[512,2048]}
+  fixed_max_batch: ${pick:4096,512}
+  work: ${pick:[[5,16],[25,16],[25,64],[125,64]],[[5,4],[25,16]]}   # [candidates, samples]
+  repeats: ${pick:3,1}
+  target_work_ratio: 1.5        # peak at the largest work less its 8 B/trajectory costs / at the smallest, at most
+  target_batch_ratio: 4.0       # peak at the largest max_batch / at the smallest, at least

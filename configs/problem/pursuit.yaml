@@ -1,0 +1,25 @@
+# PettingZoo's SISL pursuit_v5 with its default parameters (marl_api/problems/pursuit.py): a 16x16
+# grid with PettingZoo's central obstacle (obstacles: null), 8 pursuers, 30 evaders that move at
+# random; an evader is caught when pursuers hold every open cell next to it (surround). The cost
+# of a stage is minus the shared reward PettingZoo pays; an episode ends when every evader is
+# caught or after max_cycles steps (set eval.max_steps=500 to play episodes to the end).
+# base: greedy (toward the nearest evader) or surround (toward distinct cells next to evaders).
+# With env=pettingzoo the episodes run in PettingZoo itself.
+defaults:
+  - /schema/problem/pursuit@_here_
+  - _self_
+
+x_size: 16
+y_size: 16
+n_evaders: 30
+n_pursuers: 8
+n_catch: 2
+surround: true
+freeze_evaders: false
+tag_reward: 0.01
+catch_reward: 5.0
+urgency_reward: -0.1
+max_cycles: 500
+constraint_window: 1.0
+obstacles: null
+base: greedy

@@ -1,0 +1,42 @@
+"""Where batched work runs (DESIGN.md section 4, issue 6): in-process or on a Ray cluster.
+
+A backend maps a task over chunks: `backend.map(task, shared, chunks)` returns
+`[task(shared, chunk) for chunk in chunks]`, in the order of `chunks`. `task` is a module-level
+function; `shared` is what every chunk needs (the problem, the networks' weights), sent once per
+call; a chunk is a small picklable description of its share of the work (states, seeds, episode
+indices). The phases of an iteration that go through a backend (the improvement step's multiagent
+rollout controls, Monte Carlo value targets, evaluation episodes) draw their disturbances from
+counter-based streams keyed by the seed and the state or episode (`marl_api.streams`), so their
+results do not depend on how the work is cut into chunks or which worker runs a chunk.
+
+- `LocalBackend` (`backend=local`, the default): in this process, one chunk after another.
+- `RayBackend` (`backend=ray`): Ray tasks on `num_workers` workers of a local Ray instance or a
+  cluster (`marl_api.backends.ray`; needs `pip install .[ray]`).
+"""
+from __future__ import annotations
+
+from marl_api.backends.local import LocalBackend
+
+
+class BackendError(RuntimeError):
+    """The backend cannot run the work: no connection to the cluster, or a chunk that failed on
+    every retry. Nothing of the iteration is checkpointed; the last good checkpoint stays."""
+
+
+def chunk_bounds(n: int, size: int | None) -> list[tuple[int, int]]:
+    """`[(start, stop)]` cutting `range(n)` into pieces of `size` (one piece when `size` is None)."""
+    size = n if size is None else size
+    return [(start, min(start + size, n)) for start in range(0, n, max(size, 1))] or [(0, 0)]
+
+
+def make_backend(settings):
+    """The backend of a `backend` config group (`marl_api.cli.backend_schema.BackendConfig`)."""
+    if settings.name == "local":
+        return LocalBackend(chunk_size=settings.chunk_size)
+    from marl_api.backends.ray import RayBackend
+
+    return RayBackend(address=settings.address, num_workers=settings.num_workers, chunk_size=settings.chunk_size,
+                      max_retries=settings.max_retries)
+
+
+__all__ = ["BackendError", "LocalBackend", "chunk_bounds", "make_backend"]

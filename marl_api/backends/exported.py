@@ -1,0 +1,79 @@
+"""The policies of a `marl-export` folder (`marl_api.training.export`) as the rollout library's
+policies: what an agent that deploys autonomous rollout (eq. 24) needs, read from the folder's
+`torch.export` programs and `metadata.json`.
+
+- `base_policy`: mu^k, the `base_policy.pt2` program, or the problem's heuristic at iteration 0;
+- `signaling_policy`: mu^{k+1}, each agent's argmax of its `signaling_agent_<l>.pt2` logits (on
+  the reformulated input agent l reads the signaling controls of the agents before it);
+- `terminal_cost`: J~_k from `value.pt2`, zero at terminal states, when the run used it.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import torch
+
+from marl_api.cli.build import build_problem
+from marl_api.policies.networks import policy_features
+
+
+class Exported(NamedTuple):
+    problem: object
+    base_policy: Callable
+    signaling_policy: Callable
+    terminal_cost: Callable | None
+    metadata: dict
+
+
+class ProgramPolicy:
+    """`x -> long[B, m]` from a policy program `(features, valid) -> long[B, m]`."""
+
+    def __init__(self, problem, program, heuristic_input: bool):
+        self.problem, self.program, self.heuristic_input = problem, program, heuristic_input
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return self.program(policy_features(self.problem, x, self.heuristic_input), self.problem.control_mask(x))
+
+
+class SignalingPolicy:
+    """`x -> long[B, m]`: every agent's argmax of its signaling program's masked logits."""
+
+    def __init__(self, problem, agents: list, heuristic_input: bool, reformulated: bool):
+        self.problem, self.agents = problem, agents
+        self.heuristic_input, self.reformulated = heuristic_input, reformulated
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        features = policy_features(self.problem, x, self.heuristic_input)
+        valid = self.problem.control_mask(x)
+        signal = torch.zeros(len(x), len(self.agents), dtype=torch.long)
+        for l, program in enumerate(self.agents):
+            inputs = (features, valid[:, l], signal) if self.reformulated else (features, valid[:, l])
+            signal[:, l] = program(*inputs).argmax(-1)
+        return signal
+
+
+class ProgramValue:
+    """`x -> J~(x)` from the value program, zero at terminal states."""
+
+    def __init__(self, problem, program):
+        self.problem, self.program = problem, program
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.where(self.problem.is_terminal(x), 0.0, self.program(self.problem.features(x)))
+
+
+def load_export(folder: Path) -> Exported:
+    """The problem and the policies of the export folder `folder`."""
+    folder = Path(folder)
+    metadata = json.loads((folder / "metadata.json").read_text())
+    problem = build_problem(metadata["problem"])
+    programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}
+    heuristic_input = metadata["features"]["heuristic_input"]
+    base = (ProgramPolicy(problem, programs["base_policy"], heuristic_input) if "base_policy" in programs
+            else problem.base_policy())
+    agents = [programs[f"signaling_agent_{l}"] for l in range(metadata["num_agents"])]
+    signaling = SignalingPolicy(problem, agents, heuristic_input, metadata["controls"]["reformulated"])
+    terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
+    return Exported(problem, base, signaling, terminal_cost, metadata)

@@ -1,0 +1,80 @@
+"""Distributed autonomous agents (issue 6, item 2; the paper's Fig. 1, eq. 24): one Ray actor an
+agent.
+
+The cloud broadcasts the state `x` and the stage's seed; each agent's actor computes its own
+component of autonomous rollout with the exported base policy, signaling networks and value
+network (a `marl-export` folder, `marl_api.backends.exported`), with no message to or from the
+other agents: agent l needs only the signaling controls of the agents before it, which it computes
+itself. The decisions equal those of the in-process `AutonomousRollout` on the same policies,
+because every Q-factor depends only on the state, the candidate control and the seed
+(`marl_api.streams`). An actor whose process dies is restarted (it reloads the folder) and its
+call retried.
+
+    agents = RayAgents("exports/run", samples=8, truncation=10)
+    u = agents(x, generator)          # long[B, m], one actor a column
+    agents.close()
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import ray
+import torch
+
+from marl_api.backends.exported import load_export
+from marl_api.rollout import AutonomousRollout
+
+
+def rollout_settings(metadata: dict, samples: int | None, truncation: int | None) -> dict:
+    """The Q-factor settings: the run's samples and truncation unless given."""
+    return {"samples": samples or metadata["rollout"]["samples"],
+            "truncation": truncation if truncation is not None else metadata["rollout"]["truncation"]}
+
+
+def autonomous_rollout(folder: Path, samples: int | None = None, truncation: int | None = None) -> AutonomousRollout:
+    """The in-process autonomous rollout controller of an export folder (eq. 24)."""
+    exported = load_export(folder)
+    return AutonomousRollout(exported.problem, exported.base_policy, signaling_policy=exported.signaling_policy,
+                             terminal_cost=exported.terminal_cost,
+                             **rollout_settings(exported.metadata, samples, truncation))
+
+
+@ray.remote
+class Agent:
+    """Agent l: loads the export folder once, then computes its control at each broadcast state."""
+
+    def __init__(self, folder: str, agent: int, samples: int | None, truncation: int | None, threads: int):
+        torch.set_num_threads(threads)
+        self.agent = agent
+        self.controller = autonomous_rollout(Path(folder), samples, truncation)
+
+    def control(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        """`long[B]`: this agent's autonomous rollout control at the states `x[B]`."""
+        return self.controller.agent_decide(x, self.agent, seed)
+
+
+class RayAgents:
+    """`agents(x, generator) -> long[B, m]`: autonomous rollout, one Ray actor an agent (`num_cpus`
+    each; `max_restarts` restarts of an actor whose process dies). Call with Ray initialised."""
+
+    def __init__(self, folder, samples: int | None = None, truncation: int | None = None, num_cpus: float = 1,
+                 max_restarts: int = 3):
+        metadata = json.loads((Path(folder) / "metadata.json").read_text())
+        options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
+        self.actors = [Agent.options(**options).remote(str(folder), l, samples, truncation, torch.get_num_threads())
+                       for l in range(metadata["num_agents"])]
+
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One seed drawn from `generator`, as `RolloutController` draws it."""
+        return self.decide(x, int(torch.randint(1 << 31, (1,), generator=generator)))
+
+    def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        """Broadcast `(x, seed)` once through the object store; every agent's control, in order."""
+        state = ray.put(x)
+        return torch.stack(ray.get([actor.control.remote(state, seed) for actor in self.actors]), dim=1)
+
+    def close(self) -> None:
+        """End the agents' actors."""
+        for actor in self.actors:
+            ray.kill(actor)

@@ -1,0 +1,61 @@
+"""Suite `train`: one iteration of approximate multiagent policy iteration (DESIGN.md section 5,
+Fig. 7), phase by phase.
+
+It composes the trainer's config (`configs/<config>.yaml` with `overrides`), checks it and builds
+the problem as `marl-train` does (`marl_api.cli.train.prepare`), and runs iteration 0 from fresh
+networks (`marl_api.training.loop.run_iteration`) in a temporary run folder, without progress
+bars. Figures: the iteration's total time and the time of each of its phases (sampling, value
+targets and fit, improvement, distillation, evaluation), as the trainer measures them. The
+target is the total under `target_seconds`.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+import marl_api
+from marl_api.bench.measure import Figure, SuiteResult, Target
+from marl_api.cli.train import prepare
+from marl_api.training import outputs, state
+from marl_api.training.assess import evaluation_states
+from marl_api.training.loop import run_iteration
+
+CONFIG_DIR = Path(marl_api.__file__).parent / "configs"
+
+
+def compose_training(name: str, overrides: list[str]):
+    """The trainer's config: composed in the running Hydra app (marl-bench), or on its own."""
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=name, overrides=overrides)
+    with initialize_config_dir(config_dir=str(CONFIG_DIR.resolve()), version_base="1.3"):
+        return compose(config_name=name, overrides=overrides)
+
+
+def run(settings, quick: bool) -> SuiteResult:
+    cfg = compose_training(settings.config, list(settings.overrides))
+    problem = prepare(cfg)
+    totals, phases, work = [], {}, {}
+    for _ in range(settings.repeats):
+        trainer_state = state.fresh(problem, cfg)
+        eval_states = evaluation_states(problem, cfg.eval)
+        with tempfile.TemporaryDirectory() as run_dir:
+            start = time.perf_counter()
+            entry, _ = run_iteration(0, problem, cfg, trainer_state, eval_states, Path(run_dir),
+                                     outputs.progress_bars(False))
+            totals.append(time.perf_counter() - start)
+        for phase, seconds in entry["time"].items():
+            phases.setdefault(phase, []).append(seconds)
+        work = dict(entry["work"], states=entry["states"])
+    figures = [Figure("one iteration", "s", totals, work=work)]
+    figures += [Figure(f"phase {phase}", "s", seconds) for phase, seconds in phases.items()]
+    notes = [f"config `{settings.config}` with overrides {list(settings.overrides)}: {problem!r}, "
+             f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, rollout {cfg.rollout.samples} "
+             f"samples, truncation {cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"]
+    targets = [] if quick else [Target("train: one iteration of the default config", figures[0].median,
+                                       settings.target_seconds, at_most=True, unit="s")]
+    return SuiteResult("train", asdict(settings), figures, targets, notes=notes)

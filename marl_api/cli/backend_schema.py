@@ -1,0 +1,49 @@
+"""The `backend` config group of `marl-train` (issue 6; `marl_api.backends`), registered in Hydra's
+ConfigStore: where the improvement step, the value targets and the evaluation run."""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+from typing import Optional
+
+from hydra.core.config_store import ConfigStore
+
+from marl_api.cli.validate import ConfigError
+
+
+@dataclass
+class BackendConfig:
+    """`name`: `local` (in-process) or `ray`. For `ray`: `address` is `local` (start a Ray
+    instance here with `num_workers` CPUs) or a cluster's address (`ray start --head` prints it;
+    `auto` finds one on this machine); at most `num_workers` tasks run at once; `max_retries`:
+    tries again of a chunk whose worker died. `chunk_size`: states or episodes a task (null: the
+    trainer's own batching). The results do not depend on the backend, `num_workers` or
+    `chunk_size`."""
+
+    name: str = "local"
+    address: str = "local"
+    num_workers: int = 2
+    chunk_size: Optional[int] = None
+    max_retries: int = 3
+
+
+def register() -> None:
+    """Store the schema in Hydra's ConfigStore (idempotent); call before composing."""
+    ConfigStore.instance().store(group="schema/backend", name="backend", node=BackendConfig)
+
+
+def check_backend(backend) -> None:
+    """The backend's name, sizes, and that Ray is installed when it is asked for."""
+    if backend.name not in ("local", "ray"):
+        raise ConfigError(f"backend.name must be 'local' or 'ray', got {backend.name!r}; choose with backend=ray")
+    for key, low in (("num_workers", 1), ("max_retries", 0)):
+        value = backend[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+            raise ConfigError(f"backend.{key} must be an integer >= {low}, got {value!r}")
+    if backend.chunk_size is not None and (isinstance(backend.chunk_size, bool) or backend.chunk_size < 1):
+        raise ConfigError(f"backend.chunk_size must be null or an integer >= 1, got {backend.chunk_size!r}")
+    if backend.name == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("backend=ray needs Ray: pip install 'marl_api[ray]'") from None

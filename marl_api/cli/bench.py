@@ -1,0 +1,105 @@
+"""`marl-bench` (also `python -m marl_api.cli.bench`): the benchmark suites of `marl_api.bench`
+(issue 4, DESIGN.md section 6).
+
+    marl-bench                  # every suite at full size; writes BENCHMARKS.md and BENCHMARKS.json
+    marl-bench suite=decision   # one suite
+    marl-bench quick=true       # every suite small, under a minute (a smoke test; no target checked)
+
+composes `configs/bench.yaml` (group `bench`: the suites' sizes), sets the torch threads (`threads`,
+0: one a core), runs the suites, each with its peak resident memory and the load average around
+it, prints the table and writes the report to `output` (relative to the directory the command
+runs in), keeping the report's hand-written notes. It exits non-zero when an exactness check of
+a work count fails; a target that is not met is reported, not an error.
+
+OpenMP's idle threads sleep instead of spinning (`OMP_WAIT_POLICY=PASSIVE`, unless the
+environment sets it; it takes effect only when this module is imported before torch, as by the
+console script): on a machine shared with other processes, spinning threads that wait for a
+descheduled peer made 2-thread runs 10 to 50 times slower than 1-thread runs (BENCHMARKS.md).
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import datetime  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+import torch  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from marl_api.bench import SUITES, report  # noqa: E402
+from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
+from marl_api.cli import bench_schema  # noqa: E402
+from marl_api.cli.validate import ConfigError  # noqa: E402
+
+bench_schema.register()
+
+
+def suite_names(cfg: DictConfig) -> list[str]:
+    if cfg.suite == "all":
+        return list(SUITES)
+    if cfg.suite not in SUITES:
+        raise ConfigError(f"suite must be 'all' or one of {list(SUITES)}, got {cfg.suite!r}")
+    return [cfg.suite]
+
+
+def set_threads(threads: int) -> int:
+    """`torch.set_num_threads`: `threads`, or one a core with 0; the number set."""
+    if isinstance(threads, bool) or threads < 0:
+        raise ConfigError(f"threads must be an integer >= 0 (0: one a core), got {threads!r}")
+    torch.set_num_threads(threads or cores())
+    return torch.get_num_threads()
+
+
+def run_suites(cfg: DictConfig, say=print) -> list:
+    """Run the suites `cfg` selects; their results, with memory, load and duration added."""
+    names = suite_names(cfg)
+    set_threads(cfg.threads)
+    results = []
+    for name in names:
+        settings = OmegaConf.to_object(cfg.bench[name])
+        say(f"marl-bench: suite {name} ...")
+        start_load, start, start_cpu = load_average(), time.perf_counter(), time.process_time()
+        with PeakMemory() as peak:
+            result = SUITES[name](settings, cfg.quick)
+        result.seconds, result.cpu_seconds = time.perf_counter() - start, time.process_time() - start_cpu
+        result.peak_rss_mib, result.peak_increase_mib, result.memory_method = peak.mib, peak.increase_mib, peak.method
+        result.load = {"start": start_load, "end": load_average()}
+        results.append(result)
+    return results
+
+
+def command_line(overrides) -> str:
+    return " ".join(["marl-bench", *overrides])
+
+
+def run(cfg: DictConfig, command: str, say=print) -> list:
+    """Run, print the table and write the report; the results."""
+    results = run_suites(cfg, say)
+    say(report.table(results))
+    date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    path = Path(cfg.output)
+    json_path = report.write(path, results, machine(), command, date, cfg.quick)
+    say(f"marl-bench: wrote {path} and {json_path}")
+    return results
+
+
+@hydra.main(config_path="../configs", config_name="bench", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """The console script: a `ConfigError` or a failed exactness check exits non-zero."""
+    try:
+        results = run(cfg, command_line(HydraConfig.get().overrides.task), say=lambda text: print(text, flush=True))
+    except ConfigError as err:
+        raise SystemExit(f"marl-bench: error: {err}") from None
+    failed = [f"{r.name}: {check}" for r in results for check, ok in r.checks.items() if not ok]
+    if failed:
+        sys.exit("marl-bench: exactness checks failed: " + "; ".join(failed))
+
+
+if __name__ == "__main__":
+    main()

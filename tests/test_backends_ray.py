@@ -1,0 +1,158 @@
+"""The Ray backend and distributed autonomous agents (issue 6): on one local Ray instance with 2
+CPUs, the improvement step, the value targets and the evaluation equal the local backend's,
+whatever the number of workers or the chunk size, and so does a whole training run; a worker
+killed mid-iteration is replaced and the result is unchanged; a lost cluster connection stops the
+run with a clear error and keeps its last checkpoint; one Ray actor an agent decides as the
+in-process autonomous rollout, also after an agent's actor is killed and restarted."""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+import pytest
+import torch
+
+ray = pytest.importorskip("ray", reason="Ray is not installed: pip install '.[ray]' (scripts/setup.sh does)")
+
+from marl_api.backends import BackendError, LocalBackend  # noqa: E402
+from marl_api.backends.ray import RayBackend  # noqa: E402
+from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
+from marl_api.cli import train as train_cli  # noqa: E402
+from marl_api.cli.build import build_problem  # noqa: E402
+from marl_api.evaluation import evaluate  # noqa: E402
+from marl_api.policies.networks import NetworkPolicy, PolicyNetwork, TerminalCost, ValueNetwork  # noqa: E402
+from marl_api.rollout import MultiagentRollout  # noqa: E402
+from marl_api.rollout.qfactors import Work  # noqa: E402
+from marl_api.training import checkpoint  # noqa: E402
+from marl_api.training import improve as improve_module  # noqa: E402
+from marl_api.training.export import export_run  # noqa: E402
+from marl_api.training.improve import multiagent_controls, rollout_chunk  # noqa: E402
+from marl_api.training.load import trained  # noqa: E402
+from marl_api.training.sample import sample_states  # noqa: E402
+from marl_api.training.value import cost_to_go  # noqa: E402
+from train_helpers import TINY, assert_same_state, compose_train, train_in_process, without_timing  # noqa: E402
+
+# (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
+LAYOUTS = [(1, 97), (2, 64), (2, None)]
+RUN = [*TINY, "trainer.gif=false", "trainer.iterations=2"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False)
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the killing task, by value
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def setting():
+    """A 4x4 grid with 2 spiders and 2 flies, 300 states sampled by the heuristic, a network base
+    policy and value network (random weights: what workers receive each iteration)."""
+    cfg = compose_train(TINY)
+    problem = build_problem(cfg.problem)
+    x = sample_states(problem, problem.base_policy(), 300, 100, 20, 0.1, torch.Generator().manual_seed(0))
+    torch.manual_seed(0)
+    features = problem.features(x).shape[-1]
+    base = NetworkPolicy(problem, PolicyNetwork(features, problem.num_agents, problem.num_controls, [16]))
+    terminal_cost = TerminalCost(problem, ValueNetwork(features, [16]))
+    return cfg, problem, x, base, terminal_cost
+
+
+def improve(setting, backend):
+    cfg, problem, x, base, terminal_cost = setting
+    work = Work()
+    u = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None,
+                            work, backend)
+    return u, work
+
+
+@pytest.mark.parametrize("num_workers, chunk_size", LAYOUTS)
+def test_improvement_step_equals_local(setting, num_workers, chunk_size):
+    u_local, work_local = improve(setting, LocalBackend())
+    u_ray, work_ray = improve(setting, RayBackend(num_workers=num_workers, chunk_size=chunk_size))
+    assert torch.equal(u_local, u_ray)
+    assert work_local == work_ray
+
+
+def test_value_targets_equal_local(setting):
+    cfg, problem, x, base, _ = setting
+    targets = [cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
+               for backend in (LocalBackend(), RayBackend(num_workers=2, chunk_size=70))]
+    assert torch.equal(*targets)
+
+
+def test_evaluation_equals_local(setting):
+    cfg, problem, _, base, terminal_cost = setting
+    controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
+                                                                 terminal_cost=terminal_cost)}
+    states = problem.initial_states(40, torch.Generator().manual_seed(3))
+    reports = [evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)
+               for backend in (LocalBackend(), RayBackend(num_workers=2, chunk_size=16))]
+    for name in controllers:
+        a, b = (report[name] for report in reports)
+        assert torch.equal(a.costs, b.costs)
+        assert (a.terminated, a.q_factors_per_decision, a.agent_steps_per_decision) == \
+               (b.terminated, b.q_factors_per_decision, b.agent_steps_per_decision)
+
+
+def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_path, monkeypatch):
+    u_local, _ = improve(setting, LocalBackend())
+    marker, victim = str(tmp_path / "killed"), setting[2][64]
+
+    def killing_rollout_chunk(shared, chunk):
+        """`rollout_chunk`, but the first try of the chunk that starts with `victim` kills its own
+        worker process (SIGKILL) mid-iteration."""
+        if torch.equal(chunk[0][0], victim) and not os.path.exists(marker):
+            open(marker, "w").close()
+            os.kill(os.getpid(), signal.SIGKILL)
+        return rollout_chunk(shared, chunk)
+
+    monkeypatch.setattr(improve_module, "rollout_chunk", killing_rollout_chunk)
+    u_ray, _ = improve(setting, RayBackend(num_workers=2, chunk_size=64))
+    assert os.path.exists(marker), "no worker was killed"
+    assert torch.equal(u_local, u_ray)
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """A two-iteration run on the local backend: its metrics and folder."""
+    folder = tmp_path_factory.mktemp("local") / "run"
+    return train_in_process(folder, RUN), folder
+
+
+def test_a_training_run_on_ray_equals_the_local_run(local_run, tmp_path):
+    local, folder = local_run
+    on_ray = train_in_process(tmp_path / "ray", [*RUN, "backend=ray", "backend.chunk_size=150"])
+    assert without_timing(local) == without_timing(on_ray)
+    assert_same_state(checkpoint.load(folder / "iter_0001.pt"), checkpoint.load(tmp_path / "ray" / "iter_0001.pt"))
+
+
+def test_distributed_autonomous_agents_decide_as_in_process(local_run, tmp_path):
+    saved = checkpoint.load(local_run[1] / "iter_0001.pt")
+    run = trained(saved)
+    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
+    x = run.problem.initial_states(32, torch.Generator().manual_seed(5))
+    in_process = autonomous_rollout(tmp_path / "export")
+    agents = RayAgents(tmp_path / "export")
+    try:
+        assert torch.equal(agents.decide(x, 0), in_process.decide(x, 0))
+        ray.kill(agents.actors[0], no_restart=False)  # agent 0's process dies; Ray restarts it
+        assert torch.equal(agents.decide(x, 7), in_process.decide(x, 7))
+    finally:
+        agents.close()
+
+
+def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkpoint(tmp_path, monkeypatch):
+    def lose_connection(*args, **kwargs):
+        raise ray.exceptions.RaySystemError("connection to the GCS lost")
+
+    overrides = [*RUN, "backend=ray"]
+    cfg = compose_train(overrides)
+    (tmp_path / "run").mkdir()
+    cfg, problem, folder, state = train_cli.start(cfg, tmp_path / "run", overrides)
+    with pytest.raises(BackendError, match=r"lost the connection .* iteration 1 stopped .*iter_0000\.pt"):
+        train_cli.train(cfg, problem, folder, state, say=lambda text: monkeypatch.setattr(ray, "wait", lose_connection))
+    assert [path.name for path in checkpoint.checkpoints(folder)] == ["iter_0000.pt"]
+    assert checkpoint.load(folder / "iter_0000.pt")["iteration"] == 0

@@ -1,0 +1,118 @@
+"""`marl-bench` (issue 4): `quick=true` runs every suite and writes a complete report whose work
+counts are exact. No assertion here is about time."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+import marl_api
+from marl_api.bench import SUITES
+from marl_api.bench.decision import expected_q_factors
+from marl_api.bench.report import NOTES_HEADING
+from marl_api.cli import bench as bench_cli
+from marl_api.cli import bench_schema
+from marl_api.cli.validate import ConfigError
+
+CONFIG_DIR = Path(marl_api.__file__).parent / "configs"
+NOTES = f"{NOTES_HEADING}\n\nHand-written notes that a rewrite keeps.\n"
+
+
+def compose_bench(*overrides: str):
+    bench_schema.register()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR.resolve()), version_base="1.3"):
+        return compose(config_name="bench", overrides=list(overrides))
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """`marl-bench quick=true` run once, in a subprocess, into a fresh folder with an old report."""
+    folder = tmp_path_factory.mktemp("bench")
+    (folder / "BENCHMARKS.md").write_text("# Old report\n\nold figures\n\n" + NOTES)
+    args = ["quick=true", "threads=1", f"output={folder / 'BENCHMARKS.md'}"]
+    done = subprocess.run([sys.executable, "-m", "marl_api.cli.bench", *args], cwd=folder, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((folder / "BENCHMARKS.json").read_text())
+    return report, (folder / "BENCHMARKS.md").read_text(), done.stdout, args
+
+
+def test_quick_sizes_are_picked_and_overrides_win():
+    full, quick = compose_bench(), compose_bench("quick=true")
+    assert full.bench.simulate.states * full.bench.simulate.samples >= 16384
+    assert list(full.bench.decision.agents) == [2, 4, 8, 16, 32] and full.bench.evaluate.episodes == 10_000
+    assert quick.bench.simulate.states < full.bench.simulate.states and list(quick.bench.decision.agents) == [2, 4]
+    assert compose_bench("quick=true", "bench.evaluate.episodes=7").bench.evaluate.episodes == 7
+
+
+def test_a_bad_suite_or_thread_count_is_refused_with_its_key():
+    with pytest.raises(ConfigError, match="suite"):
+        bench_cli.suite_names(compose_bench("suite=nope"))
+    with pytest.raises(ConfigError, match="threads"):
+        bench_cli.set_threads(-1)
+
+
+def test_the_report_is_complete(quick_run):
+    report, markdown, stdout, args = quick_run
+    assert report["quick"] is True and report["command"] == " ".join(["marl-bench", *args])
+    machine = report["machine"]
+    assert machine["cpu"] and machine["cores"] >= 1 and machine["torch"] and machine["torch_threads"] == 1
+    assert list(report["suites"]) == list(SUITES)
+    for name, suite in report["suites"].items():
+        assert suite["figures"] and suite["peak_rss_mib"] > 0 and suite["load_average"]
+        assert f"## {name}" in markdown
+        for figure in suite["figures"]:
+            assert figure["repeats"] == len(figure["values"]) >= 1
+            assert figure["min"] <= figure["median"] <= figure["max"]
+            assert figure["name"] in markdown and figure["name"][:40] in stdout
+        assert all(suite["checks"].values()), suite["checks"]
+        assert suite["targets"] == []  # quick mode checks no target
+    assert report["command"] in markdown and machine["cpu"] in markdown
+
+
+def test_the_hand_written_notes_are_kept(quick_run):
+    _, markdown, _, _ = quick_run
+    assert markdown.endswith(NOTES) and "old figures" not in markdown
+
+
+def test_simulate_counts_agent_steps_exactly(quick_run):
+    suite = quick_run[0]["suites"]["simulate"]
+    figures = {figure["name"]: figure for figure in suite["figures"]}
+    engine, reference = figures["engine: agent-steps/s"], figures["plain-Python reference: agent-steps/s"]
+    settings = suite["settings"]
+    assert settings["reference_states"] >= settings["states"]  # quick: the reference runs every trajectory
+    assert engine["work"]["trajectories"] == reference["work"]["trajectories"] == settings["states"] * settings["samples"]
+    assert engine["work"]["agent_steps"] == reference["work"]["agent_steps"] > 0
+    assert engine["work"]["agent_steps"] % settings["spiders"] == 0
+
+
+def test_decision_counts_q_factors_exactly(quick_run):
+    suite = quick_run[0]["suites"]["decision"]
+    seen = set()
+    for figure in suite["figures"]:
+        kind, m = figure["name"].split(":")[0].split(", m=")
+        assert figure["work"]["q_factors"] == expected_q_factors(kind, int(m), 5)
+        seen.add((kind, int(m)))
+    agents = suite["settings"]["agents"]
+    assert {(kind, m) for kind in ("multiagent", "optimized") for m in agents} <= seen
+    assert expected_q_factors("multiagent", 32, 5) == 160 and expected_q_factors("optimized", 32, 5) == 2640
+    assert expected_q_factors("standard", 4, 5) == 625
+
+
+def test_evaluate_and_memory_count_q_factors_exactly(quick_run):
+    suites = quick_run[0]["suites"]
+    evaluate = suites["evaluate"]
+    work = evaluate["figures"][1]["work"]
+    m = evaluate["settings"]["spiders"]
+    assert work["q_factors"] == m * 5 * work["decisions"] > 0
+    memory = suites["memory"]
+    settings = memory["settings"]
+    work = [settings["work"][-1]] * len(settings["max_batch"]) + settings["work"]
+    assert len(memory["figures"]) == len(work)
+    for figure, (candidates, samples) in zip(memory["figures"], work):
+        assert figure["work"]["q_factors"] == settings["states"] * candidates
+        assert figure["work"]["trajectories"] == settings["states"] * candidates * samples
