@@ -5,7 +5,7 @@ defaults:
   - bench: default
   - _self_
 
-# all, or one suite: simulate, decision, evaluate, train, memory
+# all, or one suite: simulate, decision, evaluate, train, memory, pursuit (needs PettingZoo; skipped without it)
 suite: all
 # true: every suite small (the second value of each ${pick:FULL,QUICK}), a smoke test under a minute
 quick: false
@@ -22,8 +22,8 @@ hydra:
   help:
     app_name: marl-bench
     header: |
-      marl-bench: speed and memory of simulation, rollout decisions, evaluation, training and the
-      Q-factor engine. Prints a table and writes BENCHMARKS.md and BENCHMARKS.json (output=...).
+      marl-bench: speed and memory of simulation, rollout decisions, evaluation, training, the
+      Q-factor engine, and the batched Pursuit model against PettingZoo's own step. Prints a table and writes BENCHMARKS.md and BENCHMARKS.json (output=...).
 
         marl-bench                      # every suite at full size
         marl-bench suite=decision       # one suite

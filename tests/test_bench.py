@@ -12,6 +12,8 @@ from hydra import compose, initialize_config_dir
 
 import marl_api
 from marl_api.bench import SUITES
+from marl_api.bench import pursuit as pursuit_suite
+from marl_api.bench import report as bench_report
 from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.report import NOTES_HEADING
 from marl_api.cli import bench as bench_cli
@@ -62,7 +64,12 @@ def test_the_report_is_complete(quick_run):
     machine = report["machine"]
     assert machine["cpu"] and machine["cores"] >= 1 and machine["torch"] and machine["torch_threads"] == 1
     assert list(report["suites"]) == list(SUITES)
+    assert "pursuit" in SUITES
     for name, suite in report["suites"].items():
+        if suite["skipped"]:  # only `pursuit`, only where PettingZoo is not installed
+            assert name == "pursuit" and "PettingZoo" in suite["skipped"] and suite["figures"] == []
+            assert f"## {name}" in markdown and suite["skipped"] in markdown and suite["skipped"] in stdout
+            continue
         assert suite["figures"] and suite["peak_rss_mib"] > 0 and suite["load_average"]
         assert f"## {name}" in markdown
         for figure in suite["figures"]:
@@ -77,6 +84,13 @@ def test_the_report_is_complete(quick_run):
 def test_the_hand_written_notes_are_kept(quick_run):
     _, markdown, _, _ = quick_run
     assert markdown.endswith(NOTES) and "old figures" not in markdown
+
+
+def test_the_notes_start_at_their_heading_not_at_a_mention_of_it(tmp_path):
+    path = tmp_path / "BENCHMARKS.md"
+    path.write_text(f"# Benchmarks\n\nA target not met is explained under `{NOTES_HEADING}` below.\n\n"
+                    f"## simulate\n\nfigures\n\n" + NOTES)
+    assert bench_report.kept_notes(path) == NOTES
 
 
 def test_simulate_counts_agent_steps_exactly(quick_run):
@@ -116,3 +130,31 @@ def test_evaluate_and_memory_count_q_factors_exactly(quick_run):
     for figure, (candidates, samples) in zip(memory["figures"], work):
         assert figure["work"]["q_factors"] == settings["states"] * candidates
         assert figure["work"]["trajectories"] == settings["states"] * candidates * samples
+
+
+def test_pursuit_counts_agent_steps_exactly(quick_run):
+    suite = quick_run[0]["suites"]["pursuit"]
+    if suite["skipped"]:
+        pytest.skip(suite["skipped"])
+    settings = suite["settings"]
+    figures = {figure["name"]: figure for figure in suite["figures"]}
+    model, env = figures["model: agent-steps/s"]["work"], figures["PettingZoo step: agent-steps/s"]["work"]
+    n = settings["n_pursuers"]
+    assert env["agent_steps"] == settings["env_steps"] * n
+    assert 0 < model["agent_steps"] <= settings["batch"] * settings["model_steps"] * n
+    assert model["agent_steps"] % n == 0
+    ratio = figures["model / PettingZoo, per wall second"]
+    assert ratio["repeats"] == settings["repeats"] and ratio["median"] > 0
+
+
+def test_pursuit_without_pettingzoo_is_a_skipped_suite_with_a_note(monkeypatch):
+    monkeypatch.setattr(pursuit_suite, "_pettingzoo_missing", lambda: pursuit_suite.MISSING)
+    result = pursuit_suite.run(bench_schema.PursuitSettings(), quick=False)
+    assert result.skipped == pursuit_suite.MISSING and "not installed" in result.skipped
+    assert result.figures == [] and result.targets == [] and result.checks == {}
+    assert result.to_json()["skipped"] == result.skipped
+    assert f"skipped pursuit: {result.skipped}" in bench_report.table([result])
+    markdown = bench_report.markdown([result], {"cpu": "x", "cores": 1, "torch": "t", "torch_threads": 1,
+                                                "omp_wait_policy": "p", "python": "3", "platform": "p"},
+                                     "marl-bench suite=pursuit", "now", quick=False)
+    assert "## pursuit" in markdown and result.skipped in markdown and "| figure |" not in markdown

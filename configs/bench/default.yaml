@@ -21,7 +21,7 @@ decision:               # one state, 20x20 grid, q = 5, 6 random flies
   samples: ${pick:16,4}
   truncation: ${pick:20,5}
   standard_limit_s: 10.0        # standard rollout is run only while predicted under this
-  repeats: ${pick:5,2}
+  repeats: ${pick:7,2}
   target_ratio: 8.0             # multiagent t(32) / t(4), at most
 
 evaluate:               # paired evaluation, 10x10 grid, 2 spiders, 5 stationary flies, moves cost
@@ -52,3 +52,14 @@ memory:                 # peak memory of q_factors as max_batch grows, and as th
   repeats: ${pick:3,1}
   target_work_ratio: 1.5        # peak at the largest work less its 8 B/trajectory costs / at the smallest, at most
   target_batch_ratio: 4.0       # peak at the largest max_batch / at the smallest, at least
+
+pursuit:                # batched Pursuit model vs PettingZoo's own step (skipped without pettingzoo[sisl])
+  x_size: 16                    # PettingZoo's defaults: 16x16 grid, 30 evaders, 8 pursuers
+  y_size: 16
+  n_evaders: 30
+  n_pursuers: 8
+  batch: ${pick:4096,256}       # model states stepped at once
+  model_steps: ${pick:100,10}   # model stages a repeat
+  env_steps: ${pick:300,30}     # PettingZoo parallel steps a repeat
+  repeats: ${pick:7,2}
+  target_ratio: 1000.0          # model / PettingZoo agent-steps per wall second, at least

@@ -3,7 +3,7 @@ defaults:
   - /schema/rollout/rollout@_here_
   - _self_
 
-samples: 16          # Monte Carlo samples per Q-factor (one is exact on a deterministic problem)
+samples: 64          # Monte Carlo samples per Q-factor (one is exact on a deterministic problem)
 truncation: null     # base-policy stages after the first; null: simulate until termination
 max_batch: 65536     # trajectories simulated at once (bounds memory)
 max_candidates: 4096 # the most joint controls standard rollout accepts (q^m)

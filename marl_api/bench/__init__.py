@@ -1,8 +1,9 @@
 """`marl-bench`'s suites (issue 4, DESIGN.md section 6), one file a suite: `simulate`, `decision`,
-`evaluate`, `train`, `memory`; each has `run(settings, quick) -> SuiteResult`. `measure` holds the
-timing and memory tools, `report` writes BENCHMARKS.md and its JSON, `reference` is the
+`evaluate`, `train`, `memory`, and `pursuit` (issue 5: the batched `Pursuit` model against
+PettingZoo's own `step`, skipped where PettingZoo is not installed); each has
+`run(settings, quick) -> SuiteResult`. `measure` holds the timing and memory tools, `report` writes BENCHMARKS.md and its JSON, `reference` is the
 plain-Python simulator that `simulate` compares against."""
-from marl_api.bench import decision, evaluate, memory, simulate, train
+from marl_api.bench import decision, evaluate, memory, pursuit, simulate, train
 
 SUITES = {"simulate": simulate.run, "decision": decision.run, "evaluate": evaluate.run, "train": train.run,
-          "memory": memory.run}
+          "memory": memory.run, "pursuit": pursuit.run}

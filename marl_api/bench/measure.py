@@ -65,7 +65,8 @@ class Target:
 @dataclass
 class SuiteResult:
     """What a suite returns: its figures, its targets (none in quick mode), exactness checks of
-    its work counts (each must hold), notes; the runner adds memory and load."""
+    its work counts (each must hold), notes, and `skipped`, the reason when it could not run here
+    (an optional dependency missing: no figures then); the runner adds memory and load."""
 
     name: str
     settings: dict
@@ -73,6 +74,7 @@ class SuiteResult:
     targets: list[Target] = field(default_factory=list)
     checks: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    skipped: str = ""
     peak_rss_mib: float = 0.0
     peak_increase_mib: float = 0.0
     memory_method: str = ""
@@ -83,7 +85,8 @@ class SuiteResult:
     def to_json(self) -> dict:
         return {"name": self.name, "settings": self.settings, "figures": [f.to_json() for f in self.figures],
                 "targets": [t.to_json() for t in self.targets], "checks": self.checks, "notes": self.notes,
-                "peak_rss_mib": self.peak_rss_mib, "peak_increase_mib": self.peak_increase_mib,
+                "skipped": self.skipped, "peak_rss_mib": self.peak_rss_mib,
+                "peak_increase_mib": self.peak_increase_mib,
                 "memory_method": self.memory_method, "load_average": self.load, "seconds": self.seconds,
                 "cpu_seconds": self.cpu_seconds}
 

@@ -9,6 +9,7 @@ rewritten.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 NOTES_HEADING = "## Profile and fixes"
@@ -17,7 +18,7 @@ NOTES_HEADING = "## Profile and fixes"
 def value(v: float, unit: str) -> str:
     """A figure in its unit, with the precision it deserves."""
     if unit == "agent-steps/s":
-        return f"{v / 1e6:.2f} M"
+        return f"{v / 1e6:.2f} M" if abs(v) >= 1e5 else f"{v / 1e3:.2f} k"
     if unit == "x":
         return f"{v:.2f}"
     return f"{v:.4g}"
@@ -42,6 +43,8 @@ def table(results) -> str:
             rows.append(f"{suite.name:<9} {f.name[:62]:<62} {value(f.median, f.unit):>12} {value(low, f.unit):>12} "
                         f"{value(high, f.unit):>12} {f.unit}")
     for suite in results:
+        if suite.skipped:
+            rows.append(f"skipped {suite.name}: {suite.skipped}")
         for t in suite.targets:
             verdict = "met" if t.met else "NOT MET"
             rows.append(f"target  {t.description}: {value(t.measured, t.unit)} {t.unit} "
@@ -80,8 +83,10 @@ def markdown(results, machine: dict, command: str, date: str, quick: bool) -> st
         lines += [f"- {note}" for note in suite.notes]
         lines += [f"- peak resident memory {suite.peak_rss_mib:.0f} MiB ({suite.peak_increase_mib:.0f} MiB above its "
                   f"start; {suite.memory_method}); load average {_load(suite)}; {suite.seconds:.1f} s wall, "
-                  f"{suite.cpu_seconds:.1f} s CPU", "",
-                  "| figure | median | min - max | repeats | work (one repeat) |", "|---|---|---|---|---|"]
+                  f"{suite.cpu_seconds:.1f} s CPU", ""]
+        if suite.skipped:
+            continue
+        lines += ["| figure | median | min - max | repeats | work (one repeat) |", "|---|---|---|---|---|"]
         for f in suite.figures:
             low, high = f.spread
             lines.append(f"| {f.name} | {value(f.median, f.unit)} {f.unit} | {value(low, f.unit)} - "
@@ -98,8 +103,8 @@ def kept_notes(path: Path) -> str:
     if not path.exists():
         return ""
     text = path.read_text()
-    at = text.find(NOTES_HEADING)
-    return "" if at < 0 else text[at:]
+    at = text.find("\n" + NOTES_HEADING + "\n")  # the heading on a line of its own
+    return "" if at < 0 else text[at + 1:]
 
 
 def write(path: Path, results, machine: dict, command: str, date: str, quick: bool) -> Path:

@@ -13,7 +13,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-SUITE_NAMES = ("simulate", "decision", "evaluate", "train", "memory")
+SUITE_NAMES = ("simulate", "decision", "evaluate", "train", "memory", "pursuit")
 
 
 @dataclass
@@ -98,12 +98,31 @@ class MemorySettings:
 
 
 @dataclass
+class PursuitSettings:
+    """The batched `Pursuit` model against PettingZoo's own `step` (`pursuit_throughput`, one call
+    a repeat): `batch` model states for `model_steps` stages, one `parallel_env` for `env_steps`
+    steps, random pursuer actions, PettingZoo's defaults but for the grid and agent counts here."""
+
+    x_size: int = 16
+    y_size: int = 16
+    n_evaders: int = 30
+    n_pursuers: int = 8
+    batch: int = 4096
+    model_steps: int = 100
+    env_steps: int = 300
+    repeats: int = 7
+    seed: int = 0
+    target_ratio: float = 1000.0  # model / PettingZoo agent-steps per wall second, at least
+
+
+@dataclass
 class BenchSettings:
     simulate: SimulateSettings = field(default_factory=SimulateSettings)
     decision: DecisionSettings = field(default_factory=DecisionSettings)
     evaluate: EvaluateSettings = field(default_factory=EvaluateSettings)
     train: TrainSettings = field(default_factory=TrainSettings)
     memory: MemorySettings = field(default_factory=MemorySettings)
+    pursuit: PursuitSettings = field(default_factory=PursuitSettings)
 
 
 @dataclass

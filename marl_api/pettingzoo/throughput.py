@@ -26,6 +26,8 @@ class Throughput:
     model_agent_steps_per_cpu_s: float
     pettingzoo_agent_steps_per_cpu_s: float
     batch: int
+    model_agent_steps: int = 0       # of this repeat, counted as described above
+    pettingzoo_agent_steps: int = 0  # pursuers alive in the environment before each of its steps
 
     @property
     def ratio(self) -> float:
@@ -68,12 +70,13 @@ def pursuit_throughput(problem: Pursuit | None = None, batch: int = 4096, model_
 
     env = make_env(problem, seed=seed)
     actions = torch.randint(problem.num_controls, (env_steps, n), generator=generator).tolist()
-    env_clock = _Clock()
+    env_clock, env_steps_done = _Clock(), 0
     for a in actions:
         if not env.agents:
             env.reset()
+        env_steps_done += len(env.agents)
         with env_clock:
             env.step(dict(zip(env.possible_agents, a)))
-    env_steps_done = env_steps * n
     return Throughput(model_steps_done / model_clock.wall, env_steps_done / env_clock.wall,
-                      model_steps_done / model_clock.cpu, env_steps_done / env_clock.cpu, batch)
+                      model_steps_done / model_clock.cpu, env_steps_done / env_clock.cpu, batch,
+                      model_steps_done, env_steps_done)
