@@ -9,8 +9,10 @@ defaults:
 suite: all
 # true: every suite small (the second value of each ${pick:FULL,QUICK}), a smoke test under a minute
 quick: false
-# torch threads (torch.set_num_threads); 0: one a core this process may use
-threads: 0
+# torch threads (torch.set_num_threads); 0: one a core this process may use. One thread is the
+# default: the simulation is many small element-wise ops, and on this 2-core machine the simulate
+# suite ran at 47.3 M agent-steps/s with 1 thread and 30.6 M with 2 (marl-bench suite=simulate threads=N).
+threads: 1
 # the report; the same figures as JSON go beside it (BENCHMARKS.json)
 output: BENCHMARKS.md
 

@@ -128,12 +128,12 @@ class BenchSettings:
 @dataclass
 class BenchConfig:
     """`marl-bench`: run `suite` (`all` or one of `SUITE_NAMES`), small when `quick`, on
-    `threads` torch threads (0: one a core); write the report to `output` and its JSON beside it."""
+    `threads` torch threads (default 1; 0: one a core); write the report to `output` and its JSON beside it."""
 
     bench: BenchSettings = field(default_factory=BenchSettings)
     suite: str = "all"
     quick: bool = False
-    threads: int = 0
+    threads: int = 1
     output: str = "BENCHMARKS.md"
 
 
