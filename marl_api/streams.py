@@ -19,7 +19,7 @@ _GOLDEN = 0x9E3779B9
 _PYTHON_STATES = 16  # state_keys hashes at most this many states in Python ints
 
 
-def _mix_int(h: int) -> int:
+def mix_int(h: int) -> int:
     """`mix` of one Python int."""
     h &= _MASK
     h ^= h >> 16
@@ -27,6 +27,11 @@ def _mix_int(h: int) -> int:
     h ^= h >> 15
     h = (h * 0x846CA68B) & _MASK
     return h ^ (h >> 16)
+
+
+def combine_int(h: int, value: int) -> int:
+    """`combine` of Python ints."""
+    return mix_int(h ^ mix_int(value + _GOLDEN))
 
 
 def _mix_(h: torch.Tensor) -> torch.Tensor:
@@ -47,14 +52,14 @@ def mix(h: torch.Tensor) -> torch.Tensor:
 def combine(h: torch.Tensor, value) -> torch.Tensor:
     """Fold `value` (int or int tensor) into the running hash `h`."""
     if isinstance(value, int):
-        return _mix_((h ^ _mix_int(value + _GOLDEN)).bitwise_and_(_MASK))
+        return _mix_((h ^ mix_int(value + _GOLDEN)).bitwise_and_(_MASK))
     return mix(h ^ mix(torch.as_tensor(value, dtype=torch.int64) + _GOLDEN))
 
 
 @functools.lru_cache(maxsize=64)
 def _index_hashes(n: int) -> torch.Tensor:
     """`mix(i + golden)` for i < n: the hashes `uniforms` folds in, one an index (read only)."""
-    return torch.tensor([_mix_int(i + _GOLDEN) for i in range(n)], dtype=torch.int64)
+    return torch.tensor([mix_int(i + _GOLDEN) for i in range(n)], dtype=torch.int64)
 
 
 def state_keys(x: torch.Tensor, state_ndim: int, seed: int) -> torch.Tensor:
@@ -64,13 +69,13 @@ def state_keys(x: torch.Tensor, state_ndim: int, seed: int) -> torch.Tensor:
     if flat[..., 0].numel() <= _PYTHON_STATES:
         keys = []
         for state in flat.reshape(-1, flat.shape[-1]).tolist():
-            h = _mix_int(seed)
+            h = mix_int(seed)
             for value in state:
-                h = _mix_int(h ^ _mix_int(int(value) + _GOLDEN))
+                h = combine_int(h, int(value))
             keys.append(h)
         return torch.tensor(keys, dtype=torch.int64).reshape(flat.shape[:-1])
     values = mix(flat.to(torch.int64) + _GOLDEN)  # the hashes of the values, all at once
-    h = torch.full(flat.shape[:-1], _mix_int(seed), dtype=torch.int64)
+    h = torch.full(flat.shape[:-1], mix_int(seed), dtype=torch.int64)
     for i in range(flat.shape[-1]):
         h = _mix_(h ^ values[..., i])
     return h

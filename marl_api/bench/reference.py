@@ -13,39 +13,22 @@ from __future__ import annotations
 import struct
 
 from marl_api.problems.spiders_flies import DISTURBANCE_LEVELS, GRID_MOVES
-
-MASK = 0xFFFFFFFF
-GOLDEN = 0x9E3779B9
-
-
-def mix(h: int) -> int:
-    """Wellons' lowbias32, as in `marl_api.streams.mix`."""
-    h &= MASK
-    h ^= h >> 16
-    h = (h * 0x7FEB352D) & MASK
-    h ^= h >> 15
-    h = (h * 0x846CA68B) & MASK
-    return h ^ (h >> 16)
-
-
-def combine(h: int, value: int) -> int:
-    return mix(h ^ mix(value + GOLDEN))
-
+from marl_api.streams import combine_int, mix_int
 
 def state_key(state: list[int], seed: int) -> int:
-    h = mix(seed & MASK)
+    h = mix_int(seed)
     for value in state:
-        h = combine(h, value)
+        h = combine_int(h, value)
     return h
 
 
 def disturbances(key: int, time: int, count: int) -> list[int]:
     """The fly disturbances of stage `time`: uniforms `(bits >> 8) / 2^24`, times 60 rounded to
     float32 as the engine computes it, truncated."""
-    h = combine(key, time)
+    h = combine_int(key, time)
     out = []
     for i in range(count):
-        uniform = (combine(h, i) >> 8) / (1 << 24)
+        uniform = (combine_int(h, i) >> 8) / (1 << 24)
         scaled = struct.unpack("f", struct.pack("f", uniform * DISTURBANCE_LEVELS))[0]
         out.append(min(int(scaled), DISTURBANCE_LEVELS - 1))
     return out
@@ -101,7 +84,7 @@ class GridReference:
     def cost_to_go(self, state: list[int], seed: int, sample: int) -> tuple[float, int]:
         """`(cost, stages)` of the base policy from `state` on the stream of (seed, state, sample),
         the trajectory that `q_factors` simulates for the candidate mu(state)."""
-        key = combine(state_key(state, seed), sample)
+        key = combine_int(state_key(state, seed), sample)
         flies = len(state) - self.spiders
         cost, stages = 0.0, 0
         while any(fly >= 0 for fly in state[self.spiders:]):

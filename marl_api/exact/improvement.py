@@ -11,22 +11,14 @@ import torch
 
 from marl_api.exact.evaluation import evaluate_policy, q_factors
 from marl_api.exact.policy import policy_indices
+from marl_api.rollout.base import argmin_prefer
 
 TIE_TOLERANCE = 1e-9
 
 
-def argmin_prefer(values: torch.Tensor, preferred: torch.Tensor) -> torch.Tensor:
-    """Index of the smallest entry of each row of `values[N, C]`: `preferred[N]` if it ties with
-    the minimum, else the lowest index that does."""
-    low = values.amin(-1, keepdim=True)
-    ties = values <= low + TIE_TOLERANCE * (1.0 + low.abs())  # a row of +inf: all tie
-    keep = ties.gather(-1, preferred.unsqueeze(-1)).squeeze(-1)
-    return torch.where(keep, preferred, ties.long().argmax(-1))
-
-
 def greedy(model, J: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
     """Standard policy improvement: `argmin over u in U(x)` of `Q(x, u)` (eq. 5)."""
-    return argmin_prefer(q_factors(model, J), current)
+    return argmin_prefer(q_factors(model, J), current, TIE_TOLERANCE)
 
 
 def one_agent_q_factors(model, Q: torch.Tensor, u: torch.Tensor, agent: int) -> torch.Tensor:
@@ -45,7 +37,7 @@ def one_agent_at_a_time(model, J: torch.Tensor, current: torch.Tensor, order=Non
     Q = q_factors(model, J)
     u = model.joint[current].clone()
     for agent in order:
-        u[:, agent] = argmin_prefer(one_agent_q_factors(model, Q, u, agent), u[:, agent])
+        u[:, agent] = argmin_prefer(one_agent_q_factors(model, Q, u, agent), u[:, agent], TIE_TOLERANCE)
     return model.joint_index(u)
 
 
@@ -70,7 +62,7 @@ def is_agent_by_agent_optimal(model, policy) -> bool:
     u = model.joint[indices]
     live = ~model.terminal
     for agent in range(model.num_agents):
-        best = argmin_prefer(one_agent_q_factors(model, Q, u, agent), u[:, agent])
+        best = argmin_prefer(one_agent_q_factors(model, Q, u, agent), u[:, agent], TIE_TOLERANCE)
         if (best != u[:, agent])[live].any():
             return False
     return True

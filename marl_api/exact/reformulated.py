@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import torch
 
 from marl_api.exact.evaluation import evaluate_policy, q_factors
-from marl_api.exact.improvement import argmin_prefer
+from marl_api.exact.improvement import TIE_TOLERANCE
+from marl_api.rollout.base import argmin_prefer
 from marl_api.exact.policy_iteration import Iterate, starting_policy
 
 
@@ -58,7 +59,7 @@ def reformulated_policy_iteration(model, policy=None, max_iterations: int = 1000
     history = [Iterate(indices, J)]
     for _ in range(max_iterations):
         costs = prefix_costs(model, components, J)
-        new = [argmin_prefer(costs[l].reshape(-1, q), table.reshape(-1)).reshape(table.shape)
+        new = [argmin_prefer(costs[l].reshape(-1, q), table.reshape(-1), TIE_TOLERANCE).reshape(table.shape)
                for l, table in enumerate(components)]
         if all(torch.equal(a, b) for a, b in zip(new, components)):
             return ReformulatedPolicyIterationResult(components, history[-1].policy, J, len(history) - 1, history)

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 import torch
 
 from marl_api.exact.evaluation import q_factors
-from marl_api.exact.improvement import argmin_prefer
+from marl_api.exact.improvement import TIE_TOLERANCE
+from marl_api.rollout.base import argmin_prefer
 from marl_api.exact.reachability import proper_policy
 
 
@@ -42,6 +43,6 @@ def value_iteration(model, tolerance: float = 1e-10, max_iterations: int = 100_0
         J = new
         if change <= tolerance * scale:
             lowest = torch.zeros(model.num_states, dtype=torch.long)
-            return ValueIterationResult(argmin_prefer(q_factors(model, J), lowest), J, k, residuals)
+            return ValueIterationResult(argmin_prefer(q_factors(model, J), lowest, TIE_TOLERANCE), J, k, residuals)
     raise RuntimeError(f"value iteration did not converge within max_iterations={max_iterations} "
                        f"(last change {residuals[-1]:.3g})")

@@ -10,11 +10,12 @@ from marl_api.problems import validation
 from marl_api.rollout.qfactors import Work, q_factors
 
 
-def argmin_prefer(mean: torch.Tensor, preferred: torch.Tensor) -> torch.Tensor:
+def argmin_prefer(mean: torch.Tensor, preferred: torch.Tensor, tolerance: float = 0.0) -> torch.Tensor:
     """Index of the smallest entry of each row of `mean[B, C]`; `preferred[B]` wins a tie, and
-    otherwise the lowest index does."""
+    otherwise the lowest index does. With `tolerance > 0`, entries within that relative distance
+    of the minimum tie too (exact DP uses it against rounding in its linear solves)."""
     low = mean.amin(-1, keepdim=True)
-    ties = mean == low
+    ties = mean == low if tolerance == 0.0 else mean <= low + tolerance * (1.0 + low.abs())
     first = ties.long().argmax(-1)
     keep = ties.gather(-1, preferred.unsqueeze(-1)).squeeze(-1)
     return torch.where(keep, preferred, first)
