@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from marl_api.cli.build import build_problem
-from marl_api.evaluation import evaluate
+from marl_api.evaluation import evaluate, interval95
 from marl_api.problems import Pursuit
+from marl_api.policies.random import RandomControls
 from marl_api.problems.pursuit import rectangle_map
 from marl_api.rollout import MultiagentRollout
 
@@ -162,9 +163,40 @@ def test_surround_policy_catches_a_frozen_evader_that_greedy_never_catches():
 
 
 def test_multiagent_rollout_improves_the_greedy_base_on_the_model():
-    p = open_grid(n_evaders=2, n_pursuers=4, max_cycles=25)
+    p = open_grid(n_evaders=2, n_pursuers=4, max_cycles=25, base="greedy")
     x = p.initial_states(16, torch.Generator().manual_seed(3))
     base = p.base_policy()
     report = evaluate(p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=4)}, x,
                       max_steps=25)
     assert report["multiagent"].paired_diff.ci95[1] < 0
+
+
+def caught_and_reward(p, policy, x, generator):
+    """Evaders caught and reward of whole episodes from `x`, the evaders' moves drawn from `generator`."""
+    reward = torch.zeros(len(x), dtype=torch.float64)
+    while not bool(p.is_terminal(x).all()):
+        x, cost = p.step(x, policy(x), torch.randint(5, (len(x), p.n_evaders), generator=generator))
+        reward -= cost
+    return (x[:, p.n_pursuers:-1] < 0).sum(1).double(), reward
+
+
+def test_the_default_surround_base_catches_more_and_earns_more_than_random():
+    """PettingZoo's default parameters, 32 paired whole episodes: the greedy policy that heads for
+    distinct cells next to evaders (the default base) against uniform random actions."""
+    p = Pursuit()
+    x = p.initial_states(32, torch.Generator().manual_seed(0))
+    base = caught_and_reward(p, p.base_policy(), x, torch.Generator().manual_seed(1))
+    random = caught_and_reward(p, RandomControls(p, seed=2), x, torch.Generator().manual_seed(1))
+    for b, r in zip(base, random):
+        assert interval95(b - r)[0] > 0
+
+
+def test_multiagent_rollout_improves_the_default_surround_base_on_the_model():
+    """PettingZoo's default parameters, 8 paired episodes cut at 40 stages."""
+    p = Pursuit()
+    x = p.initial_states(8, torch.Generator().manual_seed(0))
+    base = p.base_policy()
+    report = evaluate(p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=5)}, x,
+                      max_steps=40)
+    assert report["multiagent"].paired_diff.ci95[1] < 0
+

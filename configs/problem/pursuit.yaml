@@ -3,7 +3,9 @@
 # random; an evader is caught when pursuers hold every open cell next to it (surround). The cost
 # of a stage is minus the shared reward PettingZoo pays; an episode ends when every evader is
 # caught or after max_cycles steps (set eval.max_steps=500 to play episodes to the end).
-# base: greedy (toward the nearest evader) or surround (toward distinct cells next to evaders).
+# base: surround (each pursuer heads for the nearest cell next to an evader that no earlier pursuer
+# claimed: the greedy policy that catches under surround) or greedy (toward the nearest evader's
+# cell, which catches only with surround: false, where n_catch pursuers on a cell catch).
 # With env=pettingzoo the episodes run in PettingZoo itself.
 defaults:
   - /schema/problem/pursuit@_here_
@@ -22,4 +24,4 @@ urgency_reward: -0.1
 max_cycles: 500
 constraint_window: 1.0
 obstacles: null
-base: greedy
+base: surround

@@ -87,7 +87,7 @@ class PursuitConfig(ProblemConfig):
     max_cycles: int = 500
     constraint_window: float = 1.0
     obstacles: Optional[List[List[int]]] = None
-    base: str = "greedy"
+    base: str = "surround"
 
 
 @dataclass

@@ -1,5 +1,9 @@
 """The state bridge between a live PettingZoo `pursuit_v5` environment and the `Pursuit` model.
 
+PettingZoo 1.28 renamed `sisl/pursuit-v5` to `sisl/pursuit-v6`, whose step, generator use and
+default map are the same (it adds `center_box_size`, another way to build the obstacle map, which
+the bridge sets itself): `ENV_ID` is whichever of the two the installed PettingZoo registers.
+
 `make_env` builds the environment a `Pursuit` describes; `read_state` reads a live environment into
 the model's state tensor, `write_state` puts a model state into it, and `evader_draws` gives the
 disturbance with which the model's step reproduces the environment's next step exactly (see
@@ -18,12 +22,14 @@ import copy
 import numpy as np
 import pettingzoo
 import torch
+from pettingzoo.env_registry.registration import parallel_registry
 from pettingzoo.sisl.pursuit.pursuit_base import Pursuit as PettingZooPursuit
 from pettingzoo.sisl.pursuit.utils.agent_layer import AgentLayer
 from pettingzoo.sisl.pursuit.utils.discrete_agent import DiscreteAgent
 
 from marl_api.problems.pursuit import Pursuit
 
+ENV_ID = next(name for name in ("sisl/pursuit-v6", "sisl/pursuit-v5") if name in parallel_registry)
 CONSTRUCTOR_ARGUMENTS = ("x_size", "y_size", "n_evaders", "n_pursuers", "n_catch", "surround", "freeze_evaders",
                          "tag_reward", "catch_reward", "urgency_reward", "max_cycles", "constraint_window")
 
@@ -44,8 +50,8 @@ def obstacle_map(problem: Pursuit) -> np.ndarray:
 
 
 def make_env(problem: Pursuit, seed: int | None = None, **env_kwargs):
-    """A parallel `sisl/pursuit-v5` (`pettingzoo.make`) with the problem's parameters and obstacle
-    map, reset with `seed`.
+    """A parallel `sisl/pursuit-v5` (`ENV_ID`, through `pettingzoo.make`) with the problem's
+    parameters and obstacle map, reset with `seed`.
 
     `env_kwargs` pass other arguments that the model does not depend on (`obs_range`,
     `shared_reward`, `render_mode`). The map is PettingZoo's `map_matrix`, which its constructor
@@ -55,7 +61,7 @@ def make_env(problem: Pursuit, seed: int | None = None, **env_kwargs):
     and given the problem's window with the map.
     """
     arguments = {k: getattr(problem, k) for k in CONSTRUCTOR_ARGUMENTS}
-    env = pettingzoo.make("parallel", "sisl/pursuit-v5", **{**arguments, "constraint_window": 1.0}, **env_kwargs)
+    env = pettingzoo.make("parallel", ENV_ID, **{**arguments, "constraint_window": 1.0}, **env_kwargs)
     inner = pursuit_of(env)
     inner.map_matrix = obstacle_map(problem)
     inner.constraint_window = problem.constraint_window

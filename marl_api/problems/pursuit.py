@@ -82,7 +82,7 @@ class Pursuit(Problem):
     def __init__(self, x_size: int = 16, y_size: int = 16, n_evaders: int = 30, n_pursuers: int = 8,
                  n_catch: int = 2, surround: bool = True, freeze_evaders: bool = False, tag_reward: float = 0.01,
                  catch_reward: float = 5.0, urgency_reward: float = -0.1, max_cycles: int = 500,
-                 constraint_window: float = 1.0, obstacles=None, base: str = "greedy"):
+                 constraint_window: float = 1.0, obstacles=None, base: str = "surround"):
         self.x_size = validation.positive_int("x_size", x_size)
         self.y_size = validation.positive_int("y_size", y_size)
         self.num_cells = self.x_size * self.y_size
@@ -304,7 +304,9 @@ class Pursuit(Problem):
                           alive.reshape(*batch, -1), left], -1)
 
     def base_policy(self):
-        """`base="greedy"`: toward the nearest evader; `"surround"`: toward distinct surround cells."""
+        """`base="surround"` (the default): toward distinct cells next to evaders, the greedy policy that
+        can catch under `surround=True`; `"greedy"`: toward the nearest evader's cell, which catches
+        only under `surround=False` (`marl_api.policies.pursuit`)."""
         return BASE_POLICIES[self.base](self)
 
     def __repr__(self) -> str:
