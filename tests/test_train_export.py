@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import masked, policy_features
 from marl_api.training import checkpoint
-from marl_api.training.export import export_run
+from marl_api.training.export import export_run, programs
 from marl_api.training.load import checkpoint_controllers, trained
 from train_helpers import TINY, train_in_process
 
@@ -98,14 +98,34 @@ def test_marl_eval_gets_the_runs_controllers(exported):
     assert all(r.terminated > 0.5 for r in report.values())
 
 
-def test_onnx_export_writes_checked_models(exported, tmp_path):
+def test_onnx_export_writes_checked_models_that_onnxruntime_runs_as_torch_does(exported, tmp_path):
+    """Every `.onnx` passes the checker, and ONNX Runtime gives the torch programs' outputs at a
+    batch size other than the export's (the batch dimension is dynamic): equal controls, logits
+    and values to float32 rounding, -inf exactly where a control is invalid."""
     onnx = pytest.importorskip("onnx")
     pytest.importorskip("onnxscript")
+    ort = pytest.importorskip("onnxruntime")
     root, run = exported
     saved = checkpoint.load(root / "run" / "iter_0001.pt")
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path, onnx=True)
-    for name in ("signaling_agent_0", "signaling_agent_1", "policy", "base_policy", "value"):
+    x = run.problem.initial_states(37, torch.Generator().manual_seed(9))
+    calls = programs(run.problem, run.policy_net, run.base, run.value_net, x)
+    assert sorted(calls) == ["base_policy", "policy", "signaling_agent_0", "signaling_agent_1", "value"]
+    for name, (module, inputs) in calls.items():
         onnx.checker.check_model(str(tmp_path / f"{name}.onnx"))
+        session = ort.InferenceSession(str(tmp_path / f"{name}.onnx"), providers=["CPUExecutionProvider"])
+        feed = {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), inputs)}
+        (got,) = session.run(None, feed)
+        with torch.no_grad():
+            expected = module(*inputs)
+        got = torch.from_numpy(got)
+        assert got.shape == expected.shape and got.dtype == expected.dtype, name
+        if expected.is_floating_point():
+            assert torch.equal(torch.isinf(got), torch.isinf(expected)), name
+            finite = torch.isfinite(expected)
+            torch.testing.assert_close(got[finite], expected[finite], rtol=1e-5, atol=1e-5)
+        else:
+            assert torch.equal(got, expected), name
 
 
 def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
