@@ -5,7 +5,8 @@
 
 The driver plays the part of the cloud: at each stage it broadcasts the state of every episode and
 the stage's seed; each agent's actor computes its own control from the exported base, signaling
-and value networks, with no messages between agents. The script checks that the decisions equal
+and value networks, with no messages between agents. The folder need only be on the driver's
+machine: the actors receive its files through Ray's object store. The script checks that the decisions equal
 the in-process autonomous controller's at the export's example states, then runs paired closed-loop
 episodes of both (`marl_api.evaluation`), which meet the same disturbances and so cost the same.
 """
@@ -36,7 +37,7 @@ def main() -> None:
     in_process = autonomous_rollout(args.folder, args.samples, args.truncation)
     agents = RayAgents(args.folder, args.samples, args.truncation)
     x = torch.load(args.folder / "example.pt", weights_only=True)["states"][: args.episodes]
-    agents.decide(x[:1], args.seed)  # the actors have started and loaded the folder
+    agents.decide(x[:1], args.seed)  # the actors have started and loaded the export
     start = time.perf_counter()
     u = agents.decide(x, args.seed)
     seconds = time.perf_counter() - start

@@ -1,16 +1,20 @@
 """Ray's overhead per task in `marl_api.backends.ray.RayBackend`: the time of `map` over empty
-tasks (each returns one element of its chunk) on a local Ray instance of 2 workers, divided by
-the number of tasks, after one warm-up map that starts the workers.
+tasks (each returns one element of the shared values) on a local Ray instance of 2 workers,
+divided by the number of tasks, after one warm-up map that starts the workers.
 
     .venv/bin/python scripts/ray_overhead.py [--tasks 400]
 """
 from __future__ import annotations
 
 import argparse
-import operator
 import time
 
 from marl_api.backends.ray import RayBackend
+
+
+def element(shared: dict, chunk: int) -> int:
+    """An empty task: element `chunk` of the shared values."""
+    return shared["values"][chunk]
 
 
 def main() -> None:
@@ -19,9 +23,9 @@ def main() -> None:
     args = parser.parse_args()
     backend = RayBackend(address="local", num_workers=2, chunk_size=1)
     chunks = list(range(args.tasks))
-    backend.map(operator.getitem, [0], [0] * 4)  # start the workers
+    backend.map(element, {"values": [0]}, [0] * 4)  # start the workers
     start = time.perf_counter()
-    backend.map(operator.getitem, list(range(args.tasks)), chunks)
+    backend.map(element, {"values": list(range(args.tasks))}, chunks)
     seconds = time.perf_counter() - start
     print(f"{args.tasks} tasks in {seconds:.3f} s: {1000 * seconds / args.tasks:.2f} ms a task")
     backend.close()

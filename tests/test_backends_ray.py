@@ -1,14 +1,20 @@
 """The Ray backend and distributed autonomous agents (issue 6): on one local Ray instance with 2
-CPUs, the improvement step, the value targets and the evaluation equal the local backend's,
-whatever the number of workers or the chunk size, and so does a whole training run; a worker
-killed mid-iteration is replaced and the result is unchanged; a lost cluster connection stops the
-run with a clear error and keeps its last checkpoint; one Ray actor an agent decides as the
-in-process autonomous rollout, also after an agent's actor is killed and restarted."""
+CPUs, the improvement step (multiagent and reformulated), the value targets and the evaluation
+equal the local backend's, whatever the number of workers or the chunk size, and so does a whole
+training run; the long-lived workers receive the problem and the weights of mu^k once, though three
+phases use them, and weights changed in place anew; a worker killed mid-iteration is replaced and
+the result is unchanged; an unreachable cluster address is refused before Ray is started; a lost
+cluster connection stops the run with a clear error and keeps its last checkpoint; one Ray actor an
+agent decides as the in-process autonomous rollout, also after an agent's actor is killed and
+restarted."""
 from __future__ import annotations
 
+import copy
 import os
 import signal
+import socket
 import sys
+from contextlib import closing
 
 import pytest
 import torch
@@ -17,6 +23,7 @@ ray = pytest.importorskip("ray", reason="Ray is not installed: pip install '.[ra
 
 from marl_api.backends import BackendError, LocalBackend  # noqa: E402
 from marl_api.backends.ray import RayBackend  # noqa: E402
+from marl_api.backends.shared import SharedPickles  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
 from marl_api.cli import train as train_cli  # noqa: E402
 from marl_api.cli.build import build_problem  # noqa: E402
@@ -27,7 +34,7 @@ from marl_api.rollout.qfactors import Work  # noqa: E402
 from marl_api.training import checkpoint  # noqa: E402
 from marl_api.training import improve as improve_module  # noqa: E402
 from marl_api.training.export import export_run  # noqa: E402
-from marl_api.training.improve import multiagent_controls, rollout_chunk  # noqa: E402
+from marl_api.training.improve import multiagent_controls, reformulated_controls, rollout_chunk  # noqa: E402
 from marl_api.training.load import trained  # noqa: E402
 from marl_api.training.sample import sample_states  # noqa: E402
 from marl_api.training.value import cost_to_go  # noqa: E402
@@ -74,6 +81,63 @@ def test_improvement_step_equals_local(setting, num_workers, chunk_size):
     u_ray, work_ray = improve(setting, RayBackend(num_workers=num_workers, chunk_size=chunk_size))
     assert torch.equal(u_local, u_ray)
     assert work_local == work_ray
+
+
+def reformulate(setting, base, backend):
+    cfg, problem, x, _, terminal_cost = setting
+    work = Work()
+    targets, prefixes = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost, 0.3, 128,
+                                              torch.Generator().manual_seed(6), None, work, backend)
+    return targets, prefixes, work
+
+
+@pytest.mark.parametrize("num_workers, chunk_size", LAYOUTS[:2])
+def test_reformulated_improvement_step_equals_local(setting, num_workers, chunk_size):
+    _, problem, x, _, _ = setting
+    torch.manual_seed(1)
+    network = PolicyNetwork(problem.features(x).shape[-1], problem.num_agents, problem.num_controls, [16],
+                            reformulated=True)
+    base = NetworkPolicy(problem, network)
+    targets, prefixes, work = reformulate(setting, base, LocalBackend())
+    with closing(RayBackend(num_workers=num_workers, chunk_size=chunk_size)) as backend:
+        targets_ray, prefixes_ray, work_ray = reformulate(setting, base, backend)
+    assert torch.equal(targets, targets_ray) and torch.equal(prefixes, prefixes_ray)
+    assert work == work_ray
+    assert not torch.equal(targets, prefixes)  # some prefixes explored
+
+
+def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
+    """The value targets, the improvement and the evaluation of one iteration on one backend: the
+    problem and the weights of mu^k are put in the object store once and fetched at most once by
+    each worker; the improvement again puts nothing new, but again after J~'s weights changed in
+    place puts them (and equals the local backend's)."""
+    cfg, problem, x, base, terminal_cost = setting
+    terminal_cost = TerminalCost(problem, copy.deepcopy(terminal_cost.network))
+    controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
+                                                                 terminal_cost=terminal_cost)}
+    states = problem.initial_states(40, torch.Generator().manual_seed(3))
+    with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
+        cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
+        improve(setting, backend)
+        evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)
+        problem_key, weights_key = (SharedPickles().key(value) for value in (problem, base.network))
+        assert backend.puts[problem_key] == backend.puts[weights_key] == 1
+        fetches = backend.fetches()
+        assert all(worker[problem_key] <= 1 and worker[weights_key] <= 1 for worker in fetches)
+        assert sum(worker[problem_key] for worker in fetches) >= 1
+        puts = sum(backend.puts.values())
+        multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None,
+                            Work(), backend)
+        assert sum(backend.puts.values()) == puts
+        with torch.no_grad():
+            terminal_cost.network.body[0].bias.add_(0.5)
+        u_ray = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
+                                    torch.Generator().manual_seed(1), None, Work(), backend)
+        assert backend.puts[SharedPickles().key(terminal_cost.network)] == 1
+        assert sum(backend.puts.values()) > puts
+    u_local = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1),
+                                  None, Work(), LocalBackend())
+    assert torch.equal(u_ray, u_local)
 
 
 def test_value_targets_equal_local(setting):
@@ -142,6 +206,18 @@ def test_distributed_autonomous_agents_decide_as_in_process(local_run, tmp_path)
         assert torch.equal(agents.decide(x, 7), in_process.decide(x, 7))
     finally:
         agents.close()
+
+
+@pytest.mark.parametrize("scheme", ["", "ray://"])
+def test_an_unreachable_cluster_address_is_refused_before_ray_starts(scheme, monkeypatch):
+    with socket.socket() as probe:  # a port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    address = f"{scheme}127.0.0.1:{port}"
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)  # as in a process without Ray
+    monkeypatch.setattr(ray, "init", lambda *args, **kwargs: pytest.fail(f"ray.init was called with {address}"))
+    with pytest.raises(BackendError, match=rf"backend.address='{address}'.*ray start --head.*backend.address=local"):
+        RayBackend(address=address)
 
 
 def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkpoint(tmp_path, monkeypatch):

@@ -1,10 +1,13 @@
-"""Bad arguments of the problems, the controllers and the Q-factor engine are refused with an error
-whose message names the bad value."""
+"""Bad arguments of the problems, the controllers and the Q-factor engine, and a bad backend
+config, are refused with an error whose message names the bad value."""
 import re
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
+from marl_api.cli.backend_schema import BackendConfig, check_backend
+from marl_api.cli.validate import ConfigError
 from marl_api.problems import Repair, SpidersAndFlies, TeamGame
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout, q_factors
 
@@ -36,6 +39,10 @@ def engine(**kw):
 def repair_engine(**kw):
     p = grid()
     return q_factors(p, p.initial_states(2), torch.zeros(2, 1, 2, dtype=torch.long), p.base_policy(), **kw)
+
+
+def backend(**kw):
+    return check_backend(OmegaConf.structured(BackendConfig(**kw)))
 
 
 CASES = {
@@ -115,6 +122,12 @@ CASES = {
                                         "valid must have the shape [B, C] = [3, 2] of the candidates, got (3, 5)"),
     "engine without truncation on a discounted problem": (lambda: repair_engine(), ValueError,
                                                           "(discount=0.9 < 1) never terminates"),
+    # the backend config
+    "Ray address without a port": (lambda: backend(name="ray", address="head-node"), ConfigError,
+                                   "backend.address must be local, auto, host:port or ray://host:port, "
+                                   "got 'head-node'"),
+    "Ray address with a bad port": (lambda: backend(name="ray", address="ray://head:70000"), ConfigError,
+                                    "got 'ray://head:70000'"),
 }
 
 

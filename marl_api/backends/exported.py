@@ -1,6 +1,7 @@
 """The policies of a `marl-export` folder (`marl_api.training.export`) as the rollout library's
 policies: what an agent that deploys autonomous rollout (eq. 24) needs, read from the folder's
-`torch.export` programs and `metadata.json`.
+`torch.export` programs and `metadata.json`, or from those files' bytes (`export_files`: a machine
+without the folder, such as a Ray actor on another node, loads the export from them).
 
 - `base_policy`: mu^k, the `base_policy.pt2` program, or the problem's heuristic at iteration 0;
 - `signaling_policy`: mu^{k+1}, each agent's argmax of its `signaling_agent_<l>.pt2` logits (on
@@ -9,6 +10,7 @@ policies: what an agent that deploys autonomous rollout (eq. 24) needs, read fro
 """
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -64,12 +66,22 @@ class ProgramValue:
         return torch.where(self.problem.is_terminal(x), 0.0, self.program(self.problem.features(x)))
 
 
-def load_export(folder: Path) -> Exported:
-    """The problem and the policies of the export folder `folder`."""
+def export_files(folder: Path) -> dict[str, bytes]:
+    """`{file name: bytes}`: the files of the export folder `folder` that `load_export` reads
+    (`metadata.json` and the programs)."""
     folder = Path(folder)
     metadata = json.loads((folder / "metadata.json").read_text())
+    names = ["metadata.json", *(spec["file"] for spec in metadata["programs"].values())]
+    return {name: (folder / name).read_bytes() for name in names}
+
+
+def load_export(export: Path | dict[str, bytes]) -> Exported:
+    """The problem and the policies of an export: its folder, or its files' bytes (`export_files`)."""
+    files = export if isinstance(export, dict) else export_files(export)
+    metadata = json.loads(files["metadata.json"])
     problem = build_problem(metadata["problem"])
-    programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}
+    programs = {name: torch.export.load(io.BytesIO(files[spec["file"]])).module()
+                for name, spec in metadata["programs"].items()}
     heuristic_input = metadata["features"]["heuristic_input"]
     base = (ProgramPolicy(problem, programs["base_policy"], heuristic_input) if "base_policy" in programs
             else problem.base_policy())

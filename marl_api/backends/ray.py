@@ -1,43 +1,102 @@
-"""The Ray backend (`backend=ray`, issue 6): chunks as Ray tasks on a local instance or a cluster.
+"""The Ray backend (`backend=ray`, issue 6): chunks on a pool of long-lived Ray workers, on a local
+Ray instance or a cluster.
 
 `address="local"` starts a Ray instance in this machine (unless one is already running in this
-process) with `num_workers` CPUs; any other address (`ray://head:10001`, `head:6379`, `auto`)
-connects to a cluster started with `ray start --head`. Each `map` puts `shared` (the problem and
-the networks' weights) in Ray's object store once; every task reads it from there. At most
-`num_workers` tasks are in flight; results come back in the order of the chunks.
+process) with `num_workers` CPUs; `host:port` or `ray://host:port` connects to a cluster started
+with `ray start --head`, after checking that the port accepts a TCP connection within
+`CONNECT_SECONDS` (Ray itself would wait about two minutes); `auto` connects to the cluster of this
+machine.
 
-Faults: a task whose worker process dies is run again on a fresh worker (`max_retries` times);
-the chunk's result is the same, since it depends only on the chunk. A chunk that fails on every
-try, or a lost connection to the cluster, raises `BackendError`; the trainer checkpoints only
-after a whole iteration, so the last good checkpoint stays as it was.
+The backend starts `num_workers` worker actors (one CPU each) once. A worker keeps the objects that
+chunks share (the problem, the networks' weights) between calls, the `CACHED` it used last, by
+fingerprint. `map` pickles each value of `shared`, its problems and networks as pickles of their
+own (`marl_api.backends.shared`), puts in Ray's object store only the pickles it has not put before
+(it keeps the refs of the `REMEMBERED` it used last) and sends each chunk with the fingerprints and
+refs; a worker fetches a pickle only when it does not hold its object. So the problem travels once a
+run, and the weights of mu^k once an iteration, though the value targets, the improvement and the
+evaluation all use them. `puts` counts the pickles put, by fingerprint; `fetches()` those each
+worker fetched. One chunk a worker is in flight; results come back in the order of the chunks.
+
+Faults: a worker whose process dies is restarted with an empty cache, fetches again what its chunk
+needs and runs the chunk again (`max_retries` times); the chunk's result is the same, since it
+depends only on the chunk and the shared values. A chunk whose worker died on every try, or a lost
+connection to the cluster, raises `BackendError`; the trainer checkpoints only after a whole
+iteration, so the last good checkpoint stays as it was.
 """
 from __future__ import annotations
 
+import socket
+from collections import Counter, OrderedDict
+
+import ray
 import torch
 
-from marl_api.backends import BackendError
+from marl_api.backends import BackendError, cluster_endpoint
+from marl_api.backends import shared as shared_pickles
+
+CONNECT_SECONDS = 3.0
+CACHED = 32
+REMEMBERED = 64
 
 
-def run_chunk(task, shared, chunk, threads: int):
-    """In a worker: `task(shared, chunk)` with the driver's number of torch threads (results are
-    bit for bit for one thread count)."""
-    torch.set_num_threads(threads)
-    return task(shared, chunk)
+class Worker:
+    """A long-lived worker (the Ray actor `remote_worker`): runs `task(shared, chunk)` with the
+    shared objects it holds, fetching from the object store those it does not."""
+
+    def __init__(self):
+        self.cache: OrderedDict[str, object] = OrderedDict()  # fingerprint -> object, last used last
+        self.fetched: Counter[str] = Counter()
+
+    def run(self, task, keys: dict, refs: dict, chunk, threads: int):
+        """`task(shared, chunk)`, `shared[name]` the object of fingerprint `keys[name]` (`refs`: an
+        object ref a fingerprint), with the driver's number of torch threads (results are bit for
+        bit for one thread count)."""
+        torch.set_num_threads(threads)
+        return task({name: self.get(key, refs) for name, key in keys.items()}, chunk)
+
+    def get(self, key: str, refs: dict):
+        """The object of fingerprint `key`, from the cache or fetched and unpickled."""
+        if key in self.cache:
+            self.cache.move_to_end(key)
+            return self.cache[key]
+        self.fetched[key] += 1
+        value = shared_pickles.load(ray.get(refs[key]), lambda part: self.get(part, refs))
+        self.cache[key] = value
+        while len(self.cache) > CACHED:
+            self.cache.popitem(last=False)
+        return value
+
+    def fetches(self) -> Counter:
+        """The pickles this worker fetched since it (re)started, by fingerprint."""
+        return self.fetched
+
+
+remote_worker = ray.remote(Worker)
+
+
+def check_reachable(address: str, host: str, port: int) -> None:
+    """`BackendError` unless `host:port` accepts a TCP connection within `CONNECT_SECONDS`."""
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_SECONDS).close()
+    except OSError as err:
+        raise BackendError(f"backend.address={address!r}: nothing accepts connections at {host}:{port} ({err}); "
+                           f"start a cluster with `ray start --head` or use backend.address=local") from err
 
 
 class RayBackend:
-    """`map(task, shared, chunks)` as Ray tasks; `chunk_size` states or episodes a task."""
+    """`map(task, shared, chunks)` on `num_workers` long-lived Ray workers; `chunk_size` states or
+    episodes a chunk; `shared` a dict."""
 
     name = "ray"
 
     def __init__(self, address: str = "local", num_workers: int = 2, chunk_size: int | None = 1024,
                  max_retries: int = 3):
-        import ray
-
-        self.ray, self.address = ray, address
-        self.num_workers, self.chunk_size = num_workers, chunk_size
+        endpoint = cluster_endpoint(address)
+        self.address, self.num_workers, self.chunk_size = address, num_workers, chunk_size
         self.started = not ray.is_initialized()
         if self.started:
+            if endpoint is not None:
+                check_reachable(address, *endpoint)
             try:
                 if address == "local":
                     ray.init(num_cpus=num_workers, include_dashboard=False)
@@ -46,35 +105,63 @@ class RayBackend:
             except (ConnectionError, RuntimeError, ValueError) as err:
                 raise BackendError(f"backend.address={address!r}: cannot connect to a Ray cluster there ({err}); "
                                    f"start one with `ray start --head` or use backend.address=local") from err
-        self.remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_chunk)
         self.max_retries = max_retries
+        options = {"num_cpus": 1, "max_restarts": -1, "max_task_retries": max_retries}
+        self.workers = [remote_worker.options(**options).remote() for _ in range(num_workers)]
+        self.refs: OrderedDict[str, ray.ObjectRef] = OrderedDict()  # fingerprint -> ref, last used last
+        self.puts: Counter[str] = Counter()
 
-    def map(self, task, shared, chunks: list, progress=None, desc: str = "") -> list:
-        ray = self.ray
+    def put(self, shared: dict) -> tuple[dict, dict]:
+        """`({name: fingerprint}, {fingerprint: object ref})` for the values of `shared` and the
+        problems and networks in them; only pickles not put before go into the object store."""
+        pickles = shared_pickles.SharedPickles()
+        keys = {name: pickles.key(value) for name, value in shared.items()}
+        for key, data in pickles.pickles.items():
+            if key in self.refs:
+                self.refs.move_to_end(key)
+            else:
+                self.refs[key] = ray.put(data)
+                self.puts[key] += 1
+        refs = {key: self.refs[key] for key in pickles.pickles}
+        while len(self.refs) > REMEMBERED:
+            self.refs.popitem(last=False)
+        return keys, refs
+
+    def map(self, task, shared: dict, chunks: list, progress=None, desc: str = "") -> list:
         if not ray.is_initialized():
             raise BackendError(f"the connection to the Ray cluster at {self.address!r} is closed")
         try:
-            shared_ref = ray.put(shared)
+            keys, refs = self.put(shared)
             threads = torch.get_num_threads()
-            results, pending, submitted = [None] * len(chunks), {}, 0
+            results, pending, idle, submitted = [None] * len(chunks), {}, list(self.workers), 0
             steps = range(len(chunks)) if progress is None else progress(range(len(chunks)), desc=desc)
             for _ in steps:
-                while submitted < len(chunks) and len(pending) < self.num_workers:
-                    pending[self.remote.remote(task, shared_ref, chunks[submitted], threads)] = submitted
+                while submitted < len(chunks) and idle:
+                    worker = idle.pop()
+                    pending[worker.run.remote(task, keys, refs, chunks[submitted], threads)] = (submitted, worker)
                     submitted += 1
                 (ref,), _ = ray.wait(list(pending), num_returns=1)
-                results[pending.pop(ref)] = ray.get(ref)
+                index, worker = pending.pop(ref)
+                idle.append(worker)
+                results[index] = ray.get(ref)
             return results
         except ray.exceptions.RayTaskError:
             raise  # the task's own exception (also an instance of its class)
-        except ray.exceptions.WorkerCrashedError as err:
+        except ray.exceptions.RayActorError as err:
             raise BackendError(f"a chunk's worker died on each of its {self.max_retries + 1} tries; giving up "
                                f"({err})") from err
         except (ray.exceptions.RayError, ConnectionError) as err:
             raise BackendError(f"lost the connection to the Ray cluster at {self.address!r} ({type(err).__name__}: "
                                f"{err})") from err
 
+    def fetches(self) -> list[Counter]:
+        """The pickles each worker fetched since it (re)started, by fingerprint."""
+        return ray.get([worker.fetches.remote() for worker in self.workers])
+
     def close(self) -> None:
-        """Shut down the Ray instance if this backend started it."""
-        if self.started and self.ray.is_initialized():
-            self.ray.shutdown()
+        """End the workers; shut down the Ray instance if this backend started it."""
+        if ray.is_initialized():
+            for worker in self.workers:
+                ray.kill(worker)
+            if self.started:
+                ray.shutdown()

@@ -7,8 +7,10 @@ network (a `marl-export` folder, `marl_api.backends.exported`), with no message 
 other agents: agent l needs only the signaling controls of the agents before it, which it computes
 itself. The decisions equal those of the in-process `AutonomousRollout` on the same policies,
 because every Q-factor depends only on the state, the candidate control and the seed
-(`marl_api.streams`). An actor whose process dies is restarted (it reloads the folder) and its
-call retried.
+(`marl_api.streams`). The driver reads the folder's files (`export_files`) and puts them in Ray's
+object store once; each actor loads the export from their bytes, so the agents' nodes need no
+shared filesystem. An actor whose process dies is restarted (Ray passes it the same object again:
+it loads the export anew) and its call retried.
 
     agents = RayAgents("exports/run", samples=8, truncation=10)
     u = agents(x, generator)          # long[B, m], one actor a column
@@ -22,7 +24,7 @@ from pathlib import Path
 import ray
 import torch
 
-from marl_api.backends.exported import load_export
+from marl_api.backends.exported import export_files, load_export
 from marl_api.rollout import AutonomousRollout
 
 
@@ -32,9 +34,11 @@ def rollout_settings(metadata: dict, samples: int | None, truncation: int | None
             "truncation": truncation if truncation is not None else metadata["rollout"]["truncation"]}
 
 
-def autonomous_rollout(folder: Path, samples: int | None = None, truncation: int | None = None) -> AutonomousRollout:
-    """The in-process autonomous rollout controller of an export folder (eq. 24)."""
-    exported = load_export(folder)
+def autonomous_rollout(export: Path | dict[str, bytes], samples: int | None = None,
+                       truncation: int | None = None) -> AutonomousRollout:
+    """The in-process autonomous rollout controller of an export, its folder or its files' bytes
+    (eq. 24)."""
+    exported = load_export(export)
     return AutonomousRollout(exported.problem, exported.base_policy, signaling_policy=exported.signaling_policy,
                              terminal_cost=exported.terminal_cost,
                              **rollout_settings(exported.metadata, samples, truncation))
@@ -42,12 +46,14 @@ def autonomous_rollout(folder: Path, samples: int | None = None, truncation: int
 
 @ray.remote
 class Agent:
-    """Agent l: loads the export folder once, then computes its control at each broadcast state."""
+    """Agent l: loads the export from its files' bytes once, then computes its control at each
+    broadcast state."""
 
-    def __init__(self, folder: str, agent: int, samples: int | None, truncation: int | None, threads: int):
+    def __init__(self, files: dict[str, bytes], agent: int, samples: int | None, truncation: int | None,
+                 threads: int):
         torch.set_num_threads(threads)
         self.agent = agent
-        self.controller = autonomous_rollout(Path(folder), samples, truncation)
+        self.controller = autonomous_rollout(files, samples, truncation)
 
     def control(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         """`long[B]`: this agent's autonomous rollout control at the states `x[B]`."""
@@ -56,14 +62,16 @@ class Agent:
 
 class RayAgents:
     """`agents(x, generator) -> long[B, m]`: autonomous rollout, one Ray actor an agent (`num_cpus`
-    each; `max_restarts` restarts of an actor whose process dies). Call with Ray initialised."""
+    each; `max_restarts` restarts of an actor whose process dies), from the export folder `folder`
+    on this machine. Call with Ray initialised."""
 
     def __init__(self, folder, samples: int | None = None, truncation: int | None = None, num_cpus: float = 1,
                  max_restarts: int = 3):
-        metadata = json.loads((Path(folder) / "metadata.json").read_text())
+        files = export_files(folder)
+        self.export = ray.put(files)  # kept while the agents live: a restarted actor is given it again
         options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
-        self.actors = [Agent.options(**options).remote(str(folder), l, samples, truncation, torch.get_num_threads())
-                       for l in range(metadata["num_agents"])]
+        self.actors = [Agent.options(**options).remote(self.export, l, samples, truncation, torch.get_num_threads())
+                       for l in range(json.loads(files["metadata.json"])["num_agents"])]
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """One seed drawn from `generator`, as `RolloutController` draws it."""

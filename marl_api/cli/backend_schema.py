@@ -8,17 +8,18 @@ from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 
+from marl_api.backends import cluster_endpoint
 from marl_api.cli.validate import ConfigError
 
 
 @dataclass
 class BackendConfig:
     """`name`: `local` (in-process) or `ray`. For `ray`: `address` is `local` (start a Ray
-    instance here with `num_workers` CPUs) or a cluster's address (`ray start --head` prints it;
-    `auto` finds one on this machine); at most `num_workers` tasks run at once; `max_retries`:
-    tries again of a chunk whose worker died. `chunk_size`: states or episodes a task (null: the
-    trainer's own batching). The results do not depend on the backend, `num_workers` or
-    `chunk_size`."""
+    instance here with `num_workers` CPUs) or a cluster's address, `host:port` or
+    `ray://host:port` (`ray start --head` prints it; `auto` finds one on this machine);
+    `num_workers` long-lived workers run one chunk each at a time; `max_retries`: tries again of a
+    chunk whose worker died. `chunk_size`: states or episodes a chunk (null: the trainer's own
+    batching). The results do not depend on the backend, `num_workers` or `chunk_size`."""
 
     name: str = "local"
     address: str = "local"
@@ -33,7 +34,7 @@ def register() -> None:
 
 
 def check_backend(backend) -> None:
-    """The backend's name, sizes, and that Ray is installed when it is asked for."""
+    """The backend's name, sizes, address, and that Ray is installed when it is asked for."""
     if backend.name not in ("local", "ray"):
         raise ConfigError(f"backend.name must be 'local' or 'ray', got {backend.name!r}; choose with backend=ray")
     for key, low in (("num_workers", 1), ("max_retries", 0)):
@@ -43,6 +44,10 @@ def check_backend(backend) -> None:
     if backend.chunk_size is not None and (isinstance(backend.chunk_size, bool) or backend.chunk_size < 1):
         raise ConfigError(f"backend.chunk_size must be null or an integer >= 1, got {backend.chunk_size!r}")
     if backend.name == "ray":
+        try:
+            cluster_endpoint(backend.address)
+        except ValueError as err:
+            raise ConfigError(f"backend.{err}") from None
         try:
             import ray  # noqa: F401
         except ImportError:

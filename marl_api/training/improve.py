@@ -1,34 +1,42 @@
 """Phase 3 of an iteration (Fig. 7): multiagent rollout controls of mu^k at the sampled states.
 
 One agent at a time (eq. 8), with truncation T and terminal cost J~_k (Sections II-F, IV-F), in
-the order of `rollout.order` (fixed or "optimized", Section II-E). The states go through the
-controller in chunks of `chunk` (one progress step each); each chunk draws its seed from the
-phase's generator.
+the order of `rollout.order` (fixed or "optimized", Section II-E). Each block of `chunk` states
+draws its Q-factor seed from the phase's generator; the states go through a backend
+(`marl_api.backends`) in chunks of `backend.chunk_size` (default `chunk`; one progress step each),
+and a state's control depends only on the state and its seed, not on the chunking.
 
 For the reformulated problem (Section IV-E) the improvement is made at its intermediate states
 `(x, u^1..u^{l-1})`: agent l minimises `Q_mu(x, (u^1..u^{l-1}, u^l, mu^{l+1}(x, ..), ..))`, where the
 later agents' base controls see the prefix. The prefix is the rollout's own controls, each
 replaced with probability `prefix_exploration` by a random valid control, so that agent l also
 learns what to do after prefixes that the rollout does not choose; without them PI on the
-reformulated problem cannot leave an agent-by-agent optimum (Example 5).
+reformulated problem cannot leave an agent-by-agent optimum (Example 5). The exploration of the
+i-th state of the phase draws from the counter-based stream of (the phase's exploration seed, i)
+(`marl_api.streams`), so it too goes through a backend with the same result for any chunking.
 """
 from __future__ import annotations
 
 import torch
 
+from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
 from marl_api.rollout.base import argmin_prefer
 from marl_api.rollout.qfactors import Work, q_factors
-from marl_api.training.sample import random_controls
+
+
+def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torch.Tensor:
+    """`long[B]`: the Q-factor seed of each state, one drawn from `generator` a block of `chunk`."""
+    return torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
 
 
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
                         generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
     """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`."""
     backend = backend or LocalBackend()
-    seeds = torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
+    seeds = state_seeds(x, chunk, generator)
     settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
                 "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
@@ -60,19 +68,40 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 
 def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
-                          chunk: int, generator: torch.Generator, progress, work: Work):
+                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
     """`(targets[B, m], prefixes[B, m])`: agent l's rollout control after the prefix `prefixes[:, :l]`."""
-    targets, prefixes = [], []
-    for block in progress(x.split(chunk), desc="improve"):
-        seed = int(torch.randint(1 << 31, (1,), generator=generator))
-        target, prefix = _reformulated_block(problem, base_policy, block, rollout, terminal_cost,
-                                             prefix_exploration, seed, generator, work)
-        targets.append(target)
-        prefixes.append(prefix)
-    return torch.cat(targets), torch.cat(prefixes)
+    backend = backend or LocalBackend()
+    seeds = state_seeds(x, chunk, generator)
+    exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
+    settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
+                "max_batch": rollout.max_batch, "prefix_exploration": prefix_exploration,
+                "exploration_seed": exploration_seed}
+    shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
+    chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
+    results = backend.map(reformulated_chunk, shared, chunks, progress, desc="improve")
+    for *_, chunk_work in results:
+        work.add(chunk_work)
+    return torch.cat([target for target, _, _ in results]), torch.cat([prefix for _, prefix, _ in results])
 
 
-def _reformulated_block(problem, base_policy, x, rollout, terminal_cost, prefix_exploration, seed, generator, work):
+def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, Work]:
+    """A backend task: `(targets[b, m], prefixes[b, m], work)` at the states `x[b]`, the states
+    `index[b]` of the phase, each run of equal seeds in one block."""
+    x, seeds, index = chunk
+    settings, work = shared["settings"], Work()
+    keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"])), index)
+    values, counts = torch.unique_consecutive(seeds, return_counts=True)
+    runs = zip(x.split(counts.tolist()), keys.split(counts.tolist()), values.tolist())
+    blocks = [reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
+              for block, block_keys, seed in runs]
+    return torch.cat([target for target, _ in blocks]), torch.cat([prefix for _, prefix in blocks]), work
+
+
+def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor, seed: int, settings: dict,
+                       work: Work) -> tuple[torch.Tensor, torch.Tensor]:
+    """`(targets[b, m], prefixes[b, m])` at the states `x[b]` of one Q-factor seed. Agent l's
+    exploration at state i reads `1 + q` uniforms at stage l of the stream `keys[i]`: the first
+    decides whether to explore; the random valid control is the valid one of least uniform."""
     q, m = problem.num_controls, problem.num_agents
     mask = problem.control_mask(x)
     prefix = torch.zeros(len(x), m, dtype=torch.long)
@@ -84,10 +113,12 @@ def _reformulated_block(problem, base_policy, x, rollout, terminal_cost, prefix_
             trial = prefix.clone()
             trial[:, agent] = control
             candidates.append(complete(base_policy, x, trial, agent + 1))
-        mean = q_factors(problem, x, torch.stack(candidates, dim=1), base_policy, samples=rollout.samples,
-                         truncation=rollout.truncation, terminal_cost=terminal_cost, seed=seed,
-                         valid=mask[:, agent], max_batch=rollout.max_batch, work=work).mean
+        mean = q_factors(problem, x, torch.stack(candidates, dim=1), base_policy, samples=settings["samples"],
+                         truncation=settings["truncation"], terminal_cost=settings["terminal_cost"], seed=seed,
+                         valid=mask[:, agent], max_batch=settings["max_batch"], work=work).mean
         target[:, agent] = argmin_prefer(mean, preferred)
-        explore = torch.rand(len(x), generator=generator) < prefix_exploration
-        prefix[:, agent] = torch.where(explore, random_controls(mask, generator)[:, agent], target[:, agent])
+        draws = streams.uniforms(keys, agent, (1 + q,))
+        explore = draws[:, 0] < settings["prefix_exploration"]
+        random_control = draws[:, 1:].masked_fill(~mask[:, agent], 2.0).argmin(-1)
+        prefix[:, agent] = torch.where(explore, random_control, target[:, agent])
     return target, prefix

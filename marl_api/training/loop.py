@@ -11,9 +11,9 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
 checkpoint it started from is the same, bit for bit, as the first time. Phases 2, 3 and 5 run on
 the configured backend (`backend=local` or `backend=ray`, `marl_api.backends`) with the same
-result on either (the reformulated improvement, whose prefix exploration draws from the phase's
-generator block by block, stays in-process); a backend that fails mid-iteration stops the run
-before its checkpoint, so the last good checkpoint stays.
+result on either (the reformulated improvement too: its prefix exploration draws from a stream
+keyed by the state's index in the phase); a backend that fails mid-iteration stops the run before
+its checkpoint, so the last good checkpoint stays.
 """
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     if cfg.policy.reformulated:
         controls, previous = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost,
                                                    cfg.policy.prefix_exploration, cfg.trainer.chunk, generator,
-                                                   bar, work)
+                                                   bar, work, backend)
     else:
         controls = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, cfg.trainer.chunk,
                                        generator, bar, work, backend)
