@@ -22,9 +22,10 @@ import torch
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install '.[ray]' (scripts/setup.sh does)")
 
 from marl_api.backends import BackendError, LocalBackend  # noqa: E402
+from marl_api.backends import ray as ray_backend  # noqa: E402
 from marl_api.backends.ray import RayBackend  # noqa: E402
-from marl_api.backends.shared import SharedPickles  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
+from marl_api.backends.shared import SharedPickles  # noqa: E402
 from marl_api.cli import train as train_cli  # noqa: E402
 from marl_api.cli.build import build_problem  # noqa: E402
 from marl_api.evaluation import evaluate  # noqa: E402
@@ -78,7 +79,8 @@ def improve(setting, backend):
 @pytest.mark.parametrize("num_workers, chunk_size", LAYOUTS)
 def test_improvement_step_equals_local(setting, num_workers, chunk_size):
     u_local, work_local = improve(setting, LocalBackend())
-    u_ray, work_ray = improve(setting, RayBackend(num_workers=num_workers, chunk_size=chunk_size))
+    with closing(RayBackend(num_workers=num_workers, chunk_size=chunk_size)) as backend:
+        u_ray, work_ray = improve(setting, backend)
     assert torch.equal(u_local, u_ray)
     assert work_local == work_ray
 
@@ -108,23 +110,27 @@ def test_reformulated_improvement_step_equals_local(setting, num_workers, chunk_
 
 def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
     """The value targets, the improvement and the evaluation of one iteration on one backend: the
-    problem and the weights of mu^k are put in the object store once and fetched at most once by
-    each worker; the improvement again puts nothing new, but again after J~'s weights changed in
+    problem's and mu^k's fingerprints stay the same through the phases (the driver's use of them
+    does not change their pickles), they are put in the object store once and fetched at most once
+    by each worker; the improvement again puts nothing new, but again after J~'s weights changed in
     place puts them (and equals the local backend's)."""
     cfg, problem, x, base, terminal_cost = setting
     terminal_cost = TerminalCost(problem, copy.deepcopy(terminal_cost.network))
     controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
                                                                  terminal_cost=terminal_cost)}
     states = problem.initial_states(40, torch.Generator().manual_seed(3))
+    keys = [SharedPickles().key(value) for value in (problem, base.network)]
     with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
-        cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
-        improve(setting, backend)
-        evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)
-        problem_key, weights_key = (SharedPickles().key(value) for value in (problem, base.network))
-        assert backend.puts[problem_key] == backend.puts[weights_key] == 1
+        phases = [lambda: cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend),
+                  lambda: improve(setting, backend),
+                  lambda: evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)]
+        for phase in phases:
+            phase()
+            assert [SharedPickles().key(value) for value in (problem, base.network)] == keys
+            assert [backend.puts[key] for key in keys] == [1, 1]
         fetches = backend.fetches()
-        assert all(worker[problem_key] <= 1 and worker[weights_key] <= 1 for worker in fetches)
-        assert sum(worker[problem_key] for worker in fetches) >= 1
+        assert all(worker[key] <= 1 for worker in fetches for key in keys)
+        assert sum(worker[keys[0]] for worker in fetches) >= 1
         puts = sum(backend.puts.values())
         multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None,
                             Work(), backend)
@@ -140,11 +146,24 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
     assert torch.equal(u_ray, u_local)
 
 
+def test_using_a_problem_on_large_batches_leaves_its_pickle_unchanged():
+    """Spiders and flies keeps scratch buffers of at least 65,536 entries between stages; they stay
+    out of its pickle, so a backend does not send the problem again after the driver used it."""
+    problem = build_problem(compose_train(TINY).problem)
+    key = SharedPickles().key(problem)
+    x = problem.initial_states(70_000, torch.Generator().manual_seed(0))
+    w = problem.disturbance_from_uniform(torch.rand(len(x), *problem.disturbance_shape))
+    problem.step(x, problem.base_policy()(x), w)
+    assert problem._scratch_cache  # the buffers exist, on the driver
+    assert SharedPickles().key(problem) == key
+
+
 def test_value_targets_equal_local(setting):
     cfg, problem, x, base, _ = setting
-    targets = [cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
-               for backend in (LocalBackend(), RayBackend(num_workers=2, chunk_size=70))]
-    assert torch.equal(*targets)
+    local = cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), LocalBackend())
+    with closing(RayBackend(num_workers=2, chunk_size=70)) as backend:
+        on_ray = cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
+    assert torch.equal(local, on_ray)
 
 
 def test_evaluation_equals_local(setting):
@@ -152,8 +171,9 @@ def test_evaluation_equals_local(setting):
     controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
                                                                  terminal_cost=terminal_cost)}
     states = problem.initial_states(40, torch.Generator().manual_seed(3))
-    reports = [evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)
-               for backend in (LocalBackend(), RayBackend(num_workers=2, chunk_size=16))]
+    with closing(RayBackend(num_workers=2, chunk_size=16)) as backend:
+        reports = [evaluate(problem, controllers, states, max_steps=20, seed=4, backend=b)
+                   for b in (LocalBackend(), backend)]
     for name in controllers:
         a, b = (report[name] for report in reports)
         assert torch.equal(a.costs, b.costs)
@@ -174,7 +194,8 @@ def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_pa
         return rollout_chunk(shared, chunk)
 
     monkeypatch.setattr(improve_module, "rollout_chunk", killing_rollout_chunk)
-    u_ray, _ = improve(setting, RayBackend(num_workers=2, chunk_size=64))
+    with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
+        u_ray, _ = improve(setting, backend)
     assert os.path.exists(marker), "no worker was killed"
     assert torch.equal(u_local, u_ray)
 
@@ -232,3 +253,43 @@ def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkp
         train_cli.train(cfg, problem, folder, state, say=lambda text: monkeypatch.setattr(ray, "wait", lose_connection))
     assert [path.name for path in checkpoint.checkpoints(folder)] == ["iter_0000.pt"]
     assert checkpoint.load(folder / "iter_0000.pt")["iteration"] == 0
+
+
+def test_workers_the_cluster_cannot_place_stop_with_a_clear_error(monkeypatch):
+    """The local instance has 2 CPUs and a worker holds one for its life: a third never starts."""
+    monkeypatch.setattr(ray_backend, "START_SECONDS", 5.0)
+    with pytest.raises(BackendError, match=r"only [0-2] of backend.num_workers=3 Ray workers started .*lower backend"):
+        RayBackend(num_workers=3)
+    monkeypatch.undo()
+    with closing(RayBackend(num_workers=2)) as backend:  # the CPUs are free again
+        assert backend.map(echo, {"value": 1}, [0, 1]) == [(1, 0), (1, 1)]
+
+
+def test_a_shared_object_lost_from_the_object_store_stops_with_a_clear_error():
+    """The shared value's pickle is owned by a process that then dies (as when its node does),
+    and the workers no longer hold its object: the chunk cannot fetch it."""
+    with closing(RayBackend(num_workers=2)) as backend:
+        pickles = SharedPickles()
+        key = pickles.key(1)
+        owner = Owner.options(num_cpus=0).remote()
+        (lost,) = ray.get(owner.put.remote(pickles.pickles[key]))
+        ray.kill(owner)
+        backend.refs[key] = lost
+        for worker in backend.workers:
+            ray.kill(worker, no_restart=True)
+        backend.workers = [ray_backend.remote_worker.remote() for _ in backend.workers]  # empty caches
+        with pytest.raises(BackendError, match="lost its connection to the objects .*OwnerDiedError"):
+            backend.map(echo, {"value": 1}, [0])
+
+
+@ray.remote
+class Owner:
+    """Owns what it puts in the object store."""
+
+    def put(self, value) -> list:
+        return [ray.put(value)]  # in a list: the caller gets the ref, not the value
+
+
+def echo(shared: dict, chunk):
+    """A backend task: the shared value and the chunk."""
+    return shared["value"], chunk

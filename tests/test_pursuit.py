@@ -6,8 +6,8 @@ import torch
 
 from marl_api.cli.build import build_problem
 from marl_api.evaluation import evaluate, interval95
-from marl_api.problems import Pursuit
 from marl_api.policies.random import RandomControls
+from marl_api.problems import Pursuit
 from marl_api.problems.pursuit import rectangle_map
 from marl_api.rollout import MultiagentRollout
 
@@ -199,4 +199,3 @@ def test_multiagent_rollout_improves_the_default_surround_base_on_the_model():
     report = evaluate(p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=5)}, x,
                       max_steps=40)
     assert report["multiagent"].paired_diff.ci95[1] < 0
-

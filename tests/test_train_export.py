@@ -98,27 +98,42 @@ def test_marl_eval_gets_the_runs_controllers(exported):
     assert all(r.terminated > 0.5 for r in report.values())
 
 
-def test_onnx_export_writes_checked_models_that_onnxruntime_runs_as_torch_does(exported, tmp_path):
-    """Every `.onnx` passes the checker, and ONNX Runtime gives the torch programs' outputs at a
-    batch size other than the export's (the batch dimension is dynamic): equal controls, logits
-    and values to float32 rounding, -inf exactly where a control is invalid."""
-    onnx = pytest.importorskip("onnx")
+ONNX_PROGRAMS = ["base_policy", "policy", "signaling_agent_0", "signaling_agent_1", "value"]
+
+
+@pytest.fixture(scope="module")
+def onnx_export(exported, tmp_path_factory):
+    """The run exported with `format=onnx`: its folder and its run."""
+    pytest.importorskip("onnx")
     pytest.importorskip("onnxscript")
-    ort = pytest.importorskip("onnxruntime")
     root, run = exported
-    saved = checkpoint.load(root / "run" / "iter_0001.pt")
-    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path, onnx=True)
+    out = tmp_path_factory.mktemp("onnx")
+    export_run(run.problem, run.policy_net, run.base, run.value_net, checkpoint.load(root / "run" / "iter_0001.pt"),
+               out, onnx=True)
+    return out, run
+
+
+def test_onnx_export_writes_checked_models(onnx_export):
+    import onnx
+    out, _ = onnx_export
+    assert sorted(path.stem for path in out.glob("*.onnx")) == ONNX_PROGRAMS
+    for name in ONNX_PROGRAMS:
+        onnx.checker.check_model(str(out / f"{name}.onnx"))
+
+
+def test_onnx_runtime_runs_the_exported_files_as_the_torch_programs(onnx_export):
+    """ONNX Runtime gives the `.pt2` programs' outputs at a batch size other than the export's
+    (the batch dimension is dynamic): equal controls, logits and values to float32 rounding, -inf
+    exactly where a control is invalid."""
+    ort = pytest.importorskip("onnxruntime")
+    out, run = onnx_export
     x = run.problem.initial_states(37, torch.Generator().manual_seed(9))
     calls = programs(run.problem, run.policy_net, run.base, run.value_net, x)
-    assert sorted(calls) == ["base_policy", "policy", "signaling_agent_0", "signaling_agent_1", "value"]
-    for name, (module, inputs) in calls.items():
-        onnx.checker.check_model(str(tmp_path / f"{name}.onnx"))
-        session = ort.InferenceSession(str(tmp_path / f"{name}.onnx"), providers=["CPUExecutionProvider"])
-        feed = {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), inputs)}
-        (got,) = session.run(None, feed)
-        with torch.no_grad():
-            expected = module(*inputs)
-        got = torch.from_numpy(got)
+    assert sorted(calls) == ONNX_PROGRAMS
+    for name, (_, inputs) in calls.items():
+        session = ort.InferenceSession(str(out / f"{name}.onnx"), providers=["CPUExecutionProvider"])
+        (got,) = session.run(None, {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), inputs)})
+        got, expected = torch.from_numpy(got), torch.export.load(out / f"{name}.pt2").module()(*inputs)
         assert got.shape == expected.shape and got.dtype == expected.dtype, name
         if expected.is_floating_point():
             assert torch.equal(torch.isinf(got), torch.isinf(expected)), name

@@ -15,7 +15,13 @@ own (`marl_api.backends.shared`), puts in Ray's object store only the pickles it
 refs; a worker fetches a pickle only when it does not hold its object. So the problem travels once a
 run, and the weights of mu^k once an iteration, though the value targets, the improvement and the
 evaluation all use them. `puts` counts the pickles put, by fingerprint; `fetches()` those each
-worker fetched. One chunk a worker is in flight; results come back in the order of the chunks.
+worker fetched; `close()` logs both. One chunk a worker is in flight; results come back in the
+order of the chunks. Workers reuse the objects they hold: a task must not change a shared object
+in a way that changes a later chunk's result (today's tasks only read them, or, like the rollout
+controllers' work counters, take differences).
+
+The workers must all start within `START_SECONDS` (each holds one CPU for the run; a cluster with
+fewer free CPUs raises `BackendError` instead of waiting forever).
 
 Faults: a worker whose process dies is restarted with an empty cache, fetches again what its chunk
 needs and runs the chunk again (`max_retries` times); the chunk's result is the same, since it
@@ -25,6 +31,7 @@ iteration, so the last good checkpoint stays as it was.
 """
 from __future__ import annotations
 
+import logging
 import socket
 from collections import Counter, OrderedDict
 
@@ -35,8 +42,10 @@ from marl_api.backends import BackendError, cluster_endpoint
 from marl_api.backends import shared as shared_pickles
 
 CONNECT_SECONDS = 3.0
+START_SECONDS = 120.0
 CACHED = 32
 REMEMBERED = 64
+log = logging.getLogger(__name__)
 
 
 class Worker:
@@ -110,6 +119,20 @@ class RayBackend:
         self.workers = [remote_worker.options(**options).remote() for _ in range(num_workers)]
         self.refs: OrderedDict[str, ray.ObjectRef] = OrderedDict()  # fingerprint -> ref, last used last
         self.puts: Counter[str] = Counter()
+        self.put_bytes = 0
+        self.wait_started()
+
+    def wait_started(self) -> None:
+        """`BackendError` unless every worker is up within `START_SECONDS`: a worker holds one CPU for
+        its life, and one that the cluster cannot place would leave its chunks waiting forever."""
+        ready, _ = ray.wait([worker.fetches.remote() for worker in self.workers], num_returns=len(self.workers),
+                            timeout=START_SECONDS)
+        if len(ready) < len(self.workers):
+            free = ray.available_resources().get("CPU", 0)
+            self.close()
+            raise BackendError(f"only {len(ready)} of backend.num_workers={self.num_workers} Ray workers started "
+                               f"within {START_SECONDS:.0f} s (each holds one CPU; {free:g} CPUs are free on the "
+                               f"cluster at {self.address!r}): lower backend.num_workers or free CPUs")
 
     def put(self, shared: dict) -> tuple[dict, dict]:
         """`({name: fingerprint}, {fingerprint: object ref})` for the values of `shared` and the
@@ -122,6 +145,7 @@ class RayBackend:
             else:
                 self.refs[key] = ray.put(data)
                 self.puts[key] += 1
+                self.put_bytes += len(data)
         refs = {key: self.refs[key] for key in pickles.pickles}
         while len(self.refs) > REMEMBERED:
             self.refs.popitem(last=False)
@@ -145,8 +169,13 @@ class RayBackend:
                 idle.append(worker)
                 results[index] = ray.get(ref)
             return results
-        except ray.exceptions.RayTaskError:
+        except ray.exceptions.RayTaskError as err:
+            if isinstance(err.cause, ray.exceptions.RayError):  # a worker could not fetch a shared object
+                raise BackendError(f"a worker lost its connection to the objects of the Ray cluster at "
+                                   f"{self.address!r} ({type(err.cause).__name__}: {err.cause})") from err
             raise  # the task's own exception (also an instance of its class)
+        except ray.exceptions.ActorUnavailableError as err:
+            raise BackendError(f"a worker of the Ray cluster at {self.address!r} is unreachable ({err})") from err
         except ray.exceptions.RayActorError as err:
             raise BackendError(f"a chunk's worker died on each of its {self.max_retries + 1} tries; giving up "
                                f"({err})") from err
@@ -159,8 +188,15 @@ class RayBackend:
         return ray.get([worker.fetches.remote() for worker in self.workers])
 
     def close(self) -> None:
-        """End the workers; shut down the Ray instance if this backend started it."""
+        """End the workers, logging what went through the object store; shut down the Ray instance
+        if this backend started it."""
         if ray.is_initialized():
+            try:
+                fetched = [sum(worker.values()) for worker in self.fetches()] if self.puts else []
+            except ray.exceptions.RayError as err:  # closing after a failure: report it, do not mask it
+                fetched = f"unknown ({type(err).__name__})"
+            log.info("Ray backend: %d shared pickles put (%.1f MB); fetched by the workers: %s",
+                     sum(self.puts.values()), self.put_bytes / 1e6, fetched)
             for worker in self.workers:
                 ray.kill(worker)
             if self.started:

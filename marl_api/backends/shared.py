@@ -52,6 +52,9 @@ class PartPickler(cloudpickle.Pickler):
         return self.pickles.key(obj) if network or isinstance(obj, Problem) else None
 
     def reducer_override(self, obj):
+        # `_untyped_storage`: TypedStorage's public accessors warn that TypedStorage is deprecated,
+        # but torch still pickles tensors through it; were it to stop, storages would fall back to
+        # torch's own pickling (still correct, only copies of a network would get new fingerprints).
         if type(obj) is torch.storage.TypedStorage and obj._untyped_storage.device.type == "cpu":
             return storage_from_bytes, (storage_bytes(obj), obj.dtype)
         return super().reducer_override(obj)

@@ -29,7 +29,10 @@ from pettingzoo.sisl.pursuit.utils.discrete_agent import DiscreteAgent
 
 from marl_api.problems.pursuit import Pursuit
 
-ENV_ID = next(name for name in ("sisl/pursuit-v6", "sisl/pursuit-v5") if name in parallel_registry)
+ENV_ID = next((name for name in ("sisl/pursuit-v6", "sisl/pursuit-v5") if name in parallel_registry), None)
+if ENV_ID is None:
+    raise ImportError(f"PettingZoo {pettingzoo.__version__} registers neither sisl/pursuit-v5 nor sisl/pursuit-v6; "
+                      f"install a supported one: pip install '.[pettingzoo]' (PettingZoo 1.27 or 1.28)")
 CONSTRUCTOR_ARGUMENTS = ("x_size", "y_size", "n_evaders", "n_pursuers", "n_catch", "surround", "freeze_evaders",
                          "tag_reward", "catch_reward", "urgency_reward", "max_cycles", "constraint_window")
 

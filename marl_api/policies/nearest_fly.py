@@ -20,6 +20,10 @@ class NearestFlyPolicy:
         self.problem = problem
         self._positions = torch.arange(0, dtype=torch.int32)
 
+    def __getstate__(self) -> dict:
+        """The policy without its kept `_arange` buffer (see `SpidersAndFlies.__getstate__`)."""
+        return {**self.__dict__, "_positions": torch.arange(0, dtype=torch.int32)}
+
     def _arange(self, n: int) -> torch.Tensor:
         """`int32[n]`: 0..n-1 (kept between calls)."""
         if len(self._positions) < n:

@@ -239,6 +239,11 @@ class SpidersAndFlies(Problem):
             cost = (moved != spiders).sum(-1, dtype=torch.float32)
         return torch.cat([moved, after], dim=-1).view(*batch, x.shape[-1]), cost.view(batch)
 
+    def __getstate__(self) -> dict:
+        """The problem without its scratch buffers, so that its pickle (what a backend sends to its
+        workers, `marl_api.backends.shared`) does not grow or change as the problem is used."""
+        return {**self.__dict__, "_scratch_cache": {}}
+
     def _scratch(self, name: str, n: int, make) -> torch.Tensor:
         """The first n entries of `make(size)` for a size >= n, kept between stages."""
         cached = self._scratch_cache.get(name)
