@@ -12,6 +12,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from marl_api.cli import train as train_cli
+from marl_api.training import outputs
 
 CONFIGS = str(Path(train_cli.__file__).resolve().parents[1] / "configs")
 # A run of seconds: the smoke preset, smaller still, on one thread (bit-for-bit comparisons).
@@ -51,12 +52,7 @@ def metrics(run_dir: Path) -> list[dict]:
 
 def without_timing(entries: list[dict]) -> list[dict]:
     """Metrics with the wall-clock fields (`time`, `ms_per_decision`) removed."""
-    out = []
-    for entry in entries:
-        entry = {k: v for k, v in entry.items() if k != "time"}
-        entry["eval"] = {name: {k: v for k, v in r.items() if k != "ms_per_decision"} for name, r in entry["eval"].items()}
-        out.append(entry)
-    return out
+    return [outputs.without_timing(entry) for entry in entries]
 
 
 def assert_same_state(a: dict, b: dict) -> None:

@@ -22,6 +22,14 @@ from tqdm import tqdm  # noqa: E402
 from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
 
+def without_timing(entry: dict) -> dict:
+    """A metrics entry without the fields that differ between two runs of one config (`time`,
+    `eval.*.ms_per_decision`)."""
+    entry = {k: v for k, v in entry.items() if k != "time"}
+    entry["eval"] = {name: {k: v for k, v in r.items() if k != "ms_per_decision"} for name, r in entry["eval"].items()}
+    return entry
+
+
 def progress_bars(enabled: bool):
     """`bar(iterable, desc)`: a tqdm bar, silent when `enabled` is false or stderr is no terminal."""
     quiet = not enabled or not sys.stderr.isatty()
