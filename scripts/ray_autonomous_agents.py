@@ -33,7 +33,7 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    ray.init(address=None if args.address == "local" else args.address, include_dashboard=False)
+    ray.init(address=args.address, include_dashboard=False)
     in_process = autonomous_rollout(args.folder, args.samples, args.truncation)
     agents = RayAgents(args.folder, args.samples, args.truncation)
     x = torch.load(args.folder / "example.pt", weights_only=True)["states"][: args.episodes]

@@ -13,8 +13,11 @@ import copy
 import os
 import signal
 import socket
+import subprocess
 import sys
+import time
 from contextlib import closing
+from pathlib import Path
 
 import pytest
 import torch
@@ -39,7 +42,8 @@ from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.load import trained  # noqa: E402
 from marl_api.training.sample import sample_states  # noqa: E402
 from marl_api.training.value import cost_to_go  # noqa: E402
-from train_helpers import TINY, assert_same_state, compose_train, train_in_process, without_timing  # noqa: E402
+from train_helpers import (TINY, assert_same_state, cli, compose_train, metrics, run_cli, train_in_process,  # noqa: E402
+                           without_timing)
 
 # (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
 LAYOUTS = [(1, 97), (2, 64), (2, None)]
@@ -48,7 +52,7 @@ RUN = [*TINY, "trainer.gif=false", "trainer.iterations=2"]
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False)
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the killing task, by value
     yield
     ray.shutdown()
@@ -253,6 +257,58 @@ def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkp
         train_cli.train(cfg, problem, folder, state, say=lambda text: monkeypatch.setattr(ray, "wait", lose_connection))
     assert [path.name for path in checkpoint.checkpoints(folder)] == ["iter_0000.pt"]
     assert checkpoint.load(folder / "iter_0000.pt")["iteration"] == 0
+
+
+def wait_for(condition, seconds: float, what: str) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what} within {seconds:.0f} s")
+        time.sleep(0.2)
+
+
+def accepts(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        return True
+    except OSError:
+        return False
+
+
+def test_a_head_node_killed_mid_run_leaves_a_checkpoint_that_resumes(tmp_path):
+    """A real head node (`ray start --head --block`, in a process group of its own) has all its
+    processes killed while `marl-train backend=ray backend.address=host:port`, on the same
+    machine, runs iteration 1. Ray then ends the driver process itself (its node's object store is
+    gone: no Python handler runs, so no BackendError can be raised); the run stops with the first
+    checkpoint intact, and resuming it on the local backend completes the run."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", f"--port={port}",
+                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = tmp_path / "run"
+    try:
+        wait_for(lambda: accepts(port), 120, "the head node did not start")
+        trainer = cli([*RUN, "trainer.iterations=3", "trainer.states=2000", "backend=ray",
+                       f"backend.address=127.0.0.1:{port}", f"hydra.run.dir={run}"], tmp_path)
+        wait_for(lambda: (run / "iter_0000.pt").exists() or trainer.poll() is not None, 300, "no first checkpoint")
+        os.killpg(head.pid, signal.SIGKILL)
+        out, _ = trainer.communicate(timeout=300)
+    finally:
+        if head.poll() is None:
+            os.killpg(head.pid, signal.SIGKILL)
+        head.wait()
+        current = Path(os.environ.get("RAY_TMPDIR", "/tmp")) / "ray" / "ray_current_cluster"  # `ray start` wrote it
+        if current.exists() and current.read_text().strip().endswith(f":{port}"):
+            current.unlink()
+    assert trainer.returncode != 0, out
+    assert [path.name for path in checkpoint.checkpoints(run)] == ["iter_0000.pt"]
+    first = metrics(run)
+    resumed = run_cli([f"resume={run}", "backend=local"], tmp_path)
+    assert resumed.returncode == 0, resumed.stdout
+    assert [path.name for path in checkpoint.checkpoints(run)] == ["iter_0000.pt", "iter_0001.pt", "iter_0002.pt"]
+    assert metrics(run)[:1] == first and len(metrics(run)) == 3
 
 
 def test_workers_the_cluster_cannot_place_stop_with_a_clear_error(monkeypatch):

@@ -27,7 +27,9 @@ Faults: a worker whose process dies is restarted with an empty cache, fetches ag
 needs and runs the chunk again (`max_retries` times); the chunk's result is the same, since it
 depends only on the chunk and the shared values. A chunk whose worker died on every try, or a lost
 connection to the cluster, raises `BackendError`; the trainer checkpoints only after a whole
-iteration, so the last good checkpoint stays as it was.
+iteration, so the last good checkpoint stays as it was. When the Ray processes of the driver's
+own node die, Ray ends the driver process itself, before any handler runs; the checkpoints are
+intact there too, and the run resumes.
 """
 from __future__ import annotations
 
@@ -107,8 +109,8 @@ class RayBackend:
             if endpoint is not None:
                 check_reachable(address, *endpoint)
             try:
-                if address == "local":
-                    ray.init(num_cpus=num_workers, include_dashboard=False)
+                if address == "local":  # a new instance, even where `ray start` runs a cluster on this machine
+                    ray.init(address="local", num_cpus=num_workers, include_dashboard=False)
                 else:
                     ray.init(address=address)
             except (ConnectionError, RuntimeError, ValueError) as err:
