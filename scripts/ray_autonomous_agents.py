@@ -6,13 +6,16 @@
 The driver plays the part of the cloud: at each stage it broadcasts the state of every episode and
 the stage's seed; each agent's actor computes its own control from the exported base, signaling
 and value networks, with no messages between agents. The folder need only be on the driver's
-machine: the actors receive its files through Ray's object store. The script checks that the decisions equal
-the in-process autonomous controller's at the export's example states, then runs paired closed-loop
-episodes of both (`marl_api.evaluation`), which meet the same disturbances and so cost the same.
+machine: the actors receive its files through Ray's object store. Each actor asks for one CPU, or
+an equal share of the cluster's CPUs where it has fewer than the agents. The script checks that
+the decisions equal the in-process autonomous controller's at the export's example states, then
+runs paired closed-loop episodes of both (`marl_api.evaluation`), which meet the same disturbances
+and so cost the same.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -35,7 +38,9 @@ def main() -> None:
     args = parser.parse_args()
     ray.init(address=args.address, include_dashboard=False)
     in_process = autonomous_rollout(args.folder, args.samples, args.truncation)
-    agents = RayAgents(args.folder, args.samples, args.truncation)
+    num_agents = json.loads((args.folder / "metadata.json").read_text())["num_agents"]
+    num_cpus = min(1.0, ray.cluster_resources()["CPU"] / num_agents)
+    agents = RayAgents(args.folder, args.samples, args.truncation, num_cpus=num_cpus)
     x = torch.load(args.folder / "example.pt", weights_only=True)["states"][: args.episodes]
     agents.decide(x[:1], args.seed)  # the actors have started and loaded the export
     start = time.perf_counter()

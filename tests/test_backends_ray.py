@@ -24,7 +24,7 @@ import torch
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install '.[ray]' (scripts/setup.sh does)")
 
-from marl_api.backends import BackendError, LocalBackend  # noqa: E402
+from marl_api.backends import BackendError, LocalBackend, ray_agents  # noqa: E402
 from marl_api.backends import ray as ray_backend  # noqa: E402
 from marl_api.backends.ray import RayBackend  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
@@ -243,6 +243,16 @@ def test_an_unreachable_cluster_address_is_refused_before_ray_starts(scheme, mon
     monkeypatch.setattr(ray, "init", lambda *args, **kwargs: pytest.fail(f"ray.init was called with {address}"))
     with pytest.raises(BackendError, match=rf"backend.address='{address}'.*ray start --head.*backend.address=local"):
         RayBackend(address=address)
+
+
+def test_agents_the_cluster_cannot_place_stop_with_a_clear_error(local_run, tmp_path, monkeypatch):
+    """Two agents asking for 2 CPUs each on the 2-CPU instance: at most one actor starts."""
+    saved = checkpoint.load(local_run[1] / "iter_0001.pt")
+    run = trained(saved)
+    export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
+    monkeypatch.setattr(ray_agents, "START_SECONDS", 5.0)
+    with pytest.raises(BackendError, match=r"only [01] of the 2 agents' actors started .*num_cpus=2 .*2 CPUs"):
+        RayAgents(tmp_path / "export", num_cpus=2)
 
 
 def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkpoint(tmp_path, monkeypatch):

@@ -24,7 +24,9 @@ from pathlib import Path
 import ray
 import torch
 
+from marl_api.backends import BackendError
 from marl_api.backends.exported import export_files, load_export
+from marl_api.backends.ray import START_SECONDS
 from marl_api.rollout import AutonomousRollout
 
 
@@ -55,6 +57,10 @@ class Agent:
         self.agent = agent
         self.controller = autonomous_rollout(files, samples, truncation)
 
+    def ready(self) -> int:
+        """This agent's index, once its export is loaded."""
+        return self.agent
+
     def control(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         """`long[B]`: this agent's autonomous rollout control at the states `x[B]`."""
         return self.controller.agent_decide(x, self.agent, seed)
@@ -63,7 +69,8 @@ class Agent:
 class RayAgents:
     """`agents(x, generator) -> long[B, m]`: autonomous rollout, one Ray actor an agent (`num_cpus`
     each; `max_restarts` restarts of an actor whose process dies), from the export folder `folder`
-    on this machine. Call with Ray initialised."""
+    on this machine. Call with Ray initialised. `BackendError` unless every actor has started and
+    loaded the export within `START_SECONDS` (the cluster cannot place m actors of `num_cpus`)."""
 
     def __init__(self, folder, samples: int | None = None, truncation: int | None = None, num_cpus: float = 1,
                  max_restarts: int = 3):
@@ -72,6 +79,14 @@ class RayAgents:
         options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
         self.actors = [Agent.options(**options).remote(self.export, l, samples, truncation, torch.get_num_threads())
                        for l in range(json.loads(files["metadata.json"])["num_agents"])]
+        ready, _ = ray.wait([actor.ready.remote() for actor in self.actors], num_returns=len(self.actors),
+                            timeout=START_SECONDS)
+        if len(ready) < len(self.actors):
+            cpus = ray.cluster_resources().get("CPU", 0)
+            self.close()
+            raise BackendError(f"only {len(ready)} of the {len(self.actors)} agents' actors started within "
+                               f"{START_SECONDS:.0f} s: each asks for num_cpus={num_cpus:g} and the cluster has "
+                               f"{cpus:g} CPUs; give a smaller num_cpus (e.g. {cpus / len(self.actors):g}) or more CPUs")
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """One seed drawn from `generator`, as `RolloutController` draws it."""
