@@ -13,10 +13,12 @@ import copy
 import os
 import signal
 import socket
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
-from contextlib import closing
+from contextlib import closing, suppress
 from pathlib import Path
 
 import pytest
@@ -24,7 +26,7 @@ import torch
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install '.[ray]' (scripts/setup.sh does)")
 
-from marl_api.backends import BackendError, LocalBackend, ray_agents  # noqa: E402
+from marl_api.backends import BackendError, LocalBackend  # noqa: E402
 from marl_api.backends import ray as ray_backend  # noqa: E402
 from marl_api.backends.ray import RayBackend  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
@@ -42,7 +44,7 @@ from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.load import trained  # noqa: E402
 from marl_api.training.sample import sample_states  # noqa: E402
 from marl_api.training.value import cost_to_go  # noqa: E402
-from train_helpers import (TINY, assert_same_state, cli, compose_train, metrics, run_cli, train_in_process,  # noqa: E402
+from train_helpers import (TINY, assert_same_state, compose_train, metrics, run_cli, train_in_process,  # noqa: E402
                            without_timing)
 
 # (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
@@ -245,14 +247,14 @@ def test_an_unreachable_cluster_address_is_refused_before_ray_starts(scheme, mon
         RayBackend(address=address)
 
 
-def test_agents_the_cluster_cannot_place_stop_with_a_clear_error(local_run, tmp_path, monkeypatch):
+def test_agents_the_cluster_cannot_place_stop_with_a_clear_error(local_run, tmp_path):
     """Two agents asking for 2 CPUs each on the 2-CPU instance: at most one actor starts."""
     saved = checkpoint.load(local_run[1] / "iter_0001.pt")
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
-    monkeypatch.setattr(ray_agents, "START_SECONDS", 5.0)
-    with pytest.raises(BackendError, match=r"only [01] of the 2 agents' actors started .*num_cpus=2 .*2 CPUs"):
-        RayAgents(tmp_path / "export", num_cpus=2)
+    with pytest.raises(BackendError, match=r"only [01] of the 2 agents' actors, num_cpus=2 each, started within 5 s; "
+                                           r"the cluster has 2 CPUs: give a smaller num_cpus \(e.g. 1\)"):
+        RayAgents(tmp_path / "export", num_cpus=2, start_seconds=5)
 
 
 def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkpoint(tmp_path, monkeypatch):
@@ -286,33 +288,38 @@ def accepts(port: int) -> bool:
 
 
 def test_a_head_node_killed_mid_run_leaves_a_checkpoint_that_resumes(tmp_path):
-    """A real head node (`ray start --head --block`, in a process group of its own) has all its
-    processes killed while `marl-train backend=ray backend.address=host:port`, on the same
-    machine, runs iteration 1. Ray then ends the driver process itself (its node's object store is
-    gone: no Python handler runs, so no BackendError can be raised); the run stops with the first
-    checkpoint intact, and resuming it on the local backend completes the run."""
+    """A real head node (`ray start --head --block`, in a process group of its own, with a Ray
+    folder of its own so that nothing else on the machine finds it) has all its processes killed
+    while `marl-train backend=ray backend.address=host:port`, on the same machine, runs iteration 1.
+    Ray then ends the driver process itself (its node's object store is gone: no Python handler
+    runs, so no BackendError can be raised); the run stops with the first iteration's checkpoint
+    and metrics intact, and resuming it on the local backend completes the run."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
+    ray_dir = tempfile.mkdtemp(prefix="rt", dir="/tmp")  # short: Ray's socket paths live in it
     head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", f"--port={port}",
-                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
-                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    run = tmp_path / "run"
+                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats",
+                             f"--temp-dir={ray_dir}"], start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    run, log = tmp_path / "run", tmp_path / "trainer.log"
+    trainer = None
     try:
         wait_for(lambda: accepts(port), 120, "the head node did not start")
-        trainer = cli([*RUN, "trainer.iterations=3", "trainer.states=2000", "backend=ray",
-                       f"backend.address=127.0.0.1:{port}", f"hydra.run.dir={run}"], tmp_path)
-        wait_for(lambda: (run / "iter_0000.pt").exists() or trainer.poll() is not None, 300, "no first checkpoint")
-        os.killpg(head.pid, signal.SIGKILL)
-        out, _ = trainer.communicate(timeout=300)
+        with log.open("w") as out:
+            trainer = subprocess.Popen([sys.executable, "-m", "marl_api.cli.train", *RUN, "trainer.iterations=3",
+                                        "trainer.states=2000", "backend=ray", f"backend.address=127.0.0.1:{port}",
+                                        f"hydra.run.dir={run}"], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+        wait_for(lambda: first_iteration_written(run) or trainer.poll() is not None, 300, "no first iteration")
+        kill_group(head)
+        trainer.wait(timeout=300)
     finally:
-        if head.poll() is None:
-            os.killpg(head.pid, signal.SIGKILL)
+        if trainer is not None and trainer.poll() is None:
+            trainer.kill()
+        kill_group(head)
         head.wait()
-        current = Path(os.environ.get("RAY_TMPDIR", "/tmp")) / "ray" / "ray_current_cluster"  # `ray start` wrote it
-        if current.exists() and current.read_text().strip().endswith(f":{port}"):
-            current.unlink()
-    assert trainer.returncode != 0, out
+        shutil.rmtree(ray_dir, ignore_errors=True)
+    assert trainer.returncode != 0, log.read_text()
     assert [path.name for path in checkpoint.checkpoints(run)] == ["iter_0000.pt"]
     first = metrics(run)
     resumed = run_cli([f"resume={run}", "backend=local"], tmp_path)
@@ -321,12 +328,22 @@ def test_a_head_node_killed_mid_run_leaves_a_checkpoint_that_resumes(tmp_path):
     assert metrics(run)[:1] == first and len(metrics(run)) == 3
 
 
-def test_workers_the_cluster_cannot_place_stop_with_a_clear_error(monkeypatch):
+def first_iteration_written(run: Path) -> bool:
+    """Iteration 0's checkpoint and metrics line are there (both are written atomically)."""
+    return (run / "iter_0000.pt").exists() and (run / "metrics.jsonl").exists()
+
+
+def kill_group(process: subprocess.Popen) -> None:
+    """SIGKILL to the process group that `process` leads (it may have ended already)."""
+    with suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+
+
+def test_workers_the_cluster_cannot_place_stop_with_a_clear_error():
     """The local instance has 2 CPUs and a worker holds one for its life: a third never starts."""
-    monkeypatch.setattr(ray_backend, "START_SECONDS", 5.0)
-    with pytest.raises(BackendError, match=r"only [0-2] of backend.num_workers=3 Ray workers started .*lower backend"):
-        RayBackend(num_workers=3)
-    monkeypatch.undo()
+    with pytest.raises(BackendError, match=r"only [0-2] of backend.num_workers=3 Ray workers, one CPU each, started "
+                                           r"within 5 s; the cluster has 2 CPUs: lower backend.num_workers"):
+        RayBackend(num_workers=3, start_seconds=5)
     with closing(RayBackend(num_workers=2)) as backend:  # the CPUs are free again
         assert backend.map(echo, {"value": 1}, [0, 1]) == [(1, 0), (1, 1)]
 

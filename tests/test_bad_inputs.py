@@ -128,6 +128,8 @@ CASES = {
                                    "got 'head-node'"),
     "Ray address with a bad port": (lambda: backend(name="ray", address="ray://head:70000"), ConfigError,
                                     "got 'ray://head:70000'"),
+    "no time for the Ray workers to start": (lambda: backend(name="ray", start_seconds=0), ConfigError,
+                                             "backend.start_seconds must be a number > 0, got 0"),
 }
 
 

@@ -9,3 +9,4 @@ address: local     # local: start a Ray instance here; else a cluster, host:port
 num_workers: 2     # workers, one chunk each at a time (with address=local also the instance's CPUs)
 chunk_size: 1024   # states or episodes a chunk
 max_retries: 3     # tries again of a chunk whose worker died
+start_seconds: 120  # how long the workers may take to start (more for a cluster that adds nodes)

@@ -53,7 +53,7 @@ def make_backend(settings):
     from marl_api.backends.ray import RayBackend
 
     return RayBackend(address=settings.address, num_workers=settings.num_workers, chunk_size=settings.chunk_size,
-                      max_retries=settings.max_retries)
+                      max_retries=settings.max_retries, start_seconds=settings.start_seconds)
 
 
 __all__ = ["BackendError", "LocalBackend", "chunk_bounds", "cluster_endpoint", "make_backend"]

@@ -20,7 +20,7 @@ order of the chunks. Workers reuse the objects they hold: a task must not change
 in a way that changes a later chunk's result (today's tasks only read them, or, like the rollout
 controllers' work counters, take differences).
 
-The workers must all start within `START_SECONDS` (each holds one CPU for the run; a cluster with
+The workers must all start within `start_seconds` (each holds one CPU for the run; a cluster with
 fewer free CPUs raises `BackendError` instead of waiting forever).
 
 Faults: a worker whose process dies is restarted with an empty cache, fetches again what its chunk
@@ -44,7 +44,7 @@ from marl_api.backends import BackendError, cluster_endpoint
 from marl_api.backends import shared as shared_pickles
 
 CONNECT_SECONDS = 3.0
-START_SECONDS = 120.0
+CLOSE_SECONDS = 5.0
 CACHED = 32
 REMEMBERED = 64
 log = logging.getLogger(__name__)
@@ -85,6 +85,19 @@ class Worker:
 remote_worker = ray.remote(Worker)
 
 
+def started_within(actors: list, ping, seconds: float, what: str, advice: str) -> None:
+    """`BackendError` unless every actor answers `ping(actor)` within `seconds`, naming `what`
+    and the cluster's CPUs, or the error of an actor that failed to start."""
+    ready, _ = ray.wait([ping(actor) for actor in actors], num_returns=len(actors), timeout=seconds)
+    try:
+        ray.get(ready)
+    except ray.exceptions.RayError as err:
+        raise BackendError(f"{what} could not start: {type(err).__name__}: {err}") from err
+    if len(ready) < len(actors):
+        raise BackendError(f"only {len(ready)} of {what} started within {seconds:g} s; the cluster has "
+                           f"{ray.cluster_resources().get('CPU', 0):g} CPUs: {advice}")
+
+
 def check_reachable(address: str, host: str, port: int) -> None:
     """`BackendError` unless `host:port` accepts a TCP connection within `CONNECT_SECONDS`."""
     try:
@@ -101,9 +114,10 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, address: str = "local", num_workers: int = 2, chunk_size: int | None = 1024,
-                 max_retries: int = 3):
+                 max_retries: int = 3, start_seconds: float = 120.0):
         endpoint = cluster_endpoint(address)
         self.address, self.num_workers, self.chunk_size = address, num_workers, chunk_size
+        self.start_seconds = start_seconds
         self.started = not ray.is_initialized()
         if self.started:
             if endpoint is not None:
@@ -125,16 +139,16 @@ class RayBackend:
         self.wait_started()
 
     def wait_started(self) -> None:
-        """`BackendError` unless every worker is up within `START_SECONDS`: a worker holds one CPU for
+        """`BackendError` unless every worker is up within `start_seconds`: a worker holds one CPU for
         its life, and one that the cluster cannot place would leave its chunks waiting forever."""
-        ready, _ = ray.wait([worker.fetches.remote() for worker in self.workers], num_returns=len(self.workers),
-                            timeout=START_SECONDS)
-        if len(ready) < len(self.workers):
-            free = ray.available_resources().get("CPU", 0)
+        try:
+            started_within(self.workers, lambda worker: worker.fetches.remote(), self.start_seconds,
+                           f"backend.num_workers={self.num_workers} Ray workers, one CPU each,",
+                           f"lower backend.num_workers, add CPUs to the cluster at {self.address!r} or raise "
+                           f"backend.start_seconds={self.start_seconds:g}")
+        except BackendError:
             self.close()
-            raise BackendError(f"only {len(ready)} of backend.num_workers={self.num_workers} Ray workers started "
-                               f"within {START_SECONDS:.0f} s (each holds one CPU; {free:g} CPUs are free on the "
-                               f"cluster at {self.address!r}): lower backend.num_workers or free CPUs")
+            raise
 
     def put(self, shared: dict) -> tuple[dict, dict]:
         """`({name: fingerprint}, {fingerprint: object ref})` for the values of `shared` and the
@@ -185,21 +199,26 @@ class RayBackend:
             raise BackendError(f"lost the connection to the Ray cluster at {self.address!r} ({type(err).__name__}: "
                                f"{err})") from err
 
-    def fetches(self) -> list[Counter]:
+    def fetches(self, timeout: float | None = None) -> list[Counter]:
         """The pickles each worker fetched since it (re)started, by fingerprint."""
-        return ray.get([worker.fetches.remote() for worker in self.workers])
+        return ray.get([worker.fetches.remote() for worker in self.workers], timeout=timeout)
 
     def close(self) -> None:
-        """End the workers, logging what went through the object store; shut down the Ray instance
-        if this backend started it."""
-        if ray.is_initialized():
-            try:
-                fetched = [sum(worker.values()) for worker in self.fetches()] if self.puts else []
-            except ray.exceptions.RayError as err:  # closing after a failure: report it, do not mask it
-                fetched = f"unknown ({type(err).__name__})"
-            log.info("Ray backend: %d shared pickles put (%.1f MB); fetched by the workers: %s",
-                     sum(self.puts.values()), self.put_bytes / 1e6, fetched)
+        """End the workers, logging what went through the object store (asked of the workers for
+        `CLOSE_SECONDS` at most: a worker may still be busy, or gone); shut down the Ray instance if
+        this backend started it. Closing after a failure never replaces its error."""
+        if not ray.is_initialized():
+            return
+        try:
+            fetched = [sum(worker.values()) for worker in self.fetches(CLOSE_SECONDS)] if self.puts else []
+        except (ray.exceptions.RayError, ConnectionError) as err:
+            fetched = f"unknown ({type(err).__name__})"
+        log.info("Ray backend: %d shared pickles put (%.1f MB); fetched by the workers: %s",
+                 sum(self.puts.values()), self.put_bytes / 1e6, fetched)
+        try:
             for worker in self.workers:
                 ray.kill(worker)
-            if self.started:
-                ray.shutdown()
+        except (ray.exceptions.RayError, ConnectionError) as err:
+            log.warning("Ray backend: could not end the workers (%s: %s)", type(err).__name__, err)
+        if self.started:
+            ray.shutdown()

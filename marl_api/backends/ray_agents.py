@@ -26,7 +26,7 @@ import torch
 
 from marl_api.backends import BackendError
 from marl_api.backends.exported import export_files, load_export
-from marl_api.backends.ray import START_SECONDS
+from marl_api.backends.ray import started_within
 from marl_api.rollout import AutonomousRollout
 
 
@@ -70,23 +70,24 @@ class RayAgents:
     """`agents(x, generator) -> long[B, m]`: autonomous rollout, one Ray actor an agent (`num_cpus`
     each; `max_restarts` restarts of an actor whose process dies), from the export folder `folder`
     on this machine. Call with Ray initialised. `BackendError` unless every actor has started and
-    loaded the export within `START_SECONDS` (the cluster cannot place m actors of `num_cpus`)."""
+    loaded the export within `start_seconds` (the cluster cannot place m actors of `num_cpus`)."""
 
     def __init__(self, folder, samples: int | None = None, truncation: int | None = None, num_cpus: float = 1,
-                 max_restarts: int = 3):
+                 max_restarts: int = 3, start_seconds: float = 120.0):
         files = export_files(folder)
         self.export = ray.put(files)  # kept while the agents live: a restarted actor is given it again
         options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
+        agents = json.loads(files["metadata.json"])["num_agents"]
         self.actors = [Agent.options(**options).remote(self.export, l, samples, truncation, torch.get_num_threads())
-                       for l in range(json.loads(files["metadata.json"])["num_agents"])]
-        ready, _ = ray.wait([actor.ready.remote() for actor in self.actors], num_returns=len(self.actors),
-                            timeout=START_SECONDS)
-        if len(ready) < len(self.actors):
-            cpus = ray.cluster_resources().get("CPU", 0)
+                       for l in range(agents)]
+        try:
+            started_within(self.actors, lambda actor: actor.ready.remote(), start_seconds,
+                           f"the {agents} agents' actors, num_cpus={num_cpus:g} each,",
+                           f"give a smaller num_cpus (e.g. {ray.cluster_resources().get('CPU', 0) / agents:g}), more "
+                           f"CPUs, or a larger start_seconds={start_seconds:g}")
+        except BackendError:
             self.close()
-            raise BackendError(f"only {len(ready)} of the {len(self.actors)} agents' actors started within "
-                               f"{START_SECONDS:.0f} s: each asks for num_cpus={num_cpus:g} and the cluster has "
-                               f"{cpus:g} CPUs; give a smaller num_cpus (e.g. {cpus / len(self.actors):g}) or more CPUs")
+            raise
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """One seed drawn from `generator`, as `RolloutController` draws it."""

@@ -18,14 +18,17 @@ class BackendConfig:
     instance here with `num_workers` CPUs) or a cluster's address, `host:port` or
     `ray://host:port` (`ray start --head` prints it; `auto` finds one on this machine);
     `num_workers` long-lived workers run one chunk each at a time; `max_retries`: tries again of a
-    chunk whose worker died. `chunk_size`: states or episodes a chunk (null: the trainer's own
-    batching). The results do not depend on the backend, `num_workers` or `chunk_size`."""
+    chunk whose worker died; `start_seconds`: how long the workers may take to start (an
+    autoscaling cluster that adds nodes needs minutes). `chunk_size`: states or episodes a chunk
+    (null: the trainer's own batching). The results do not depend on the backend, `num_workers` or
+    `chunk_size`."""
 
     name: str = "local"
     address: str = "local"
     num_workers: int = 2
     chunk_size: Optional[int] = None
     max_retries: int = 3
+    start_seconds: float = 120.0
 
 
 def register() -> None:
@@ -43,6 +46,8 @@ def check_backend(backend) -> None:
             raise ConfigError(f"backend.{key} must be an integer >= {low}, got {value!r}")
     if backend.chunk_size is not None and (isinstance(backend.chunk_size, bool) or backend.chunk_size < 1):
         raise ConfigError(f"backend.chunk_size must be null or an integer >= 1, got {backend.chunk_size!r}")
+    if isinstance(backend.start_seconds, bool) or not backend.start_seconds > 0:
+        raise ConfigError(f"backend.start_seconds must be a number > 0, got {backend.start_seconds!r}")
     if backend.name == "ray":
         try:
             cluster_endpoint(backend.address)
