@@ -32,28 +32,41 @@ def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torc
     return torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
 
 
+def map_states(task, shared: dict, x: torch.Tensor, seeds: torch.Tensor, chunk: int, progress, work: Work,
+               backend) -> list:
+    """`task(shared, (x[a:b], seeds[a:b], arange(a, b)))` over chunks of `backend.chunk_size` (default
+    `chunk`) states; each result is a tuple whose last element, a `Work`, is added to `work`."""
+    backend = backend or LocalBackend()
+    chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
+    results = backend.map(task, shared, chunks, progress, desc="improve")
+    for *_, chunk_work in results:
+        work.add(chunk_work)
+    return results
+
+
+def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
+    """`(lengths, seeds)` of the runs of equal seeds in `seeds`."""
+    values, counts = torch.unique_consecutive(seeds, return_counts=True)
+    return counts.tolist(), values.tolist()
+
+
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
                         generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
     """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`."""
-    backend = backend or LocalBackend()
     seeds = state_seeds(x, chunk, generator)
     settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
                 "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
-    chunks = [(x[a:b], seeds[a:b]) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
-    results = backend.map(rollout_chunk, shared, chunks, progress, desc="improve")
-    for _, chunk_work in results:
-        work.add(chunk_work)
+    results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([u for u, _ in results])
 
 
 def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, Work]:
     """A backend task: `(u~[b, m], work)` for the states `x[b]`, each run of equal seeds in one call."""
-    x, seeds = chunk
+    x, seeds, _ = chunk
     controller = MultiagentRollout(shared["problem"], shared["base_policy"], **shared["settings"])
-    values, counts = torch.unique_consecutive(seeds, return_counts=True)
-    blocks = zip(x.split(counts.tolist()), values.tolist())
-    u = torch.cat([controller.decide(block, seed) for block, seed in blocks])
+    lengths, values = seed_runs(seeds)
+    u = torch.cat([controller.decide(block, seed) for block, seed in zip(x.split(lengths), values)])
     controller.work.decisions += len(x)
     return u, controller.work
 
@@ -70,17 +83,13 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
                           chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
     """`(targets[B, m], prefixes[B, m])`: agent l's rollout control after the prefix `prefixes[:, :l]`."""
-    backend = backend or LocalBackend()
     seeds = state_seeds(x, chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
     settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
                 "max_batch": rollout.max_batch, "prefix_exploration": prefix_exploration,
                 "exploration_seed": exploration_seed}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
-    chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
-    results = backend.map(reformulated_chunk, shared, chunks, progress, desc="improve")
-    for *_, chunk_work in results:
-        work.add(chunk_work)
+    results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([target for target, _, _ in results]), torch.cat([prefix for _, prefix, _ in results])
 
 
@@ -90,10 +99,9 @@ def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor,
     x, seeds, index = chunk
     settings, work = shared["settings"], Work()
     keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"])), index)
-    values, counts = torch.unique_consecutive(seeds, return_counts=True)
-    runs = zip(x.split(counts.tolist()), keys.split(counts.tolist()), values.tolist())
+    lengths, values = seed_runs(seeds)
     blocks = [reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
-              for block, block_keys, seed in runs]
+              for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values)]
     return torch.cat([target for target, _ in blocks]), torch.cat([prefix for _, prefix in blocks]), work
 
 
