@@ -13,10 +13,13 @@ defaults:
   - trainer: default
 
 # The rollouts of the improvement phase and of the evaluation: 8 Monte Carlo samples, 10 stages of
-# the base policy after the first, then the terminal cost J~_k (Sections II-F, IV-F).
+# the base policy after the first, then the terminal cost J~_k (Sections II-F, IV-F); an agent of
+# an evaluated rollout departs from the base control only when its gain exceeds one standard error
+# (the improvement step's labels take the plain argmin: trainer.improve_significance).
 rollout:
   samples: 8
   truncation: 10
+  significance: 1.0
 
 # Every iteration's controllers are evaluated on the same 1000 episodes (seed 0).
 eval:

@@ -14,11 +14,11 @@ computes, without waiting for the others:
    (common random numbers);
 3. the control with the smallest Q-factor (ties: the base policy's).
 
-Step 2 needs a simulator, and the networks need the problem's features (and, with
-`heuristic_input`, its heuristic's controls). Neither is in the export, which holds only what was
+Step 2 needs a simulator, and the networks need each robot's own view of the state (the
+problem's agent features; and, with `heuristic_input`, its heuristic's controls). Neither is in the export, which holds only what was
 learned: a robot brings the model of its own world. For spiders and flies this script carries that
 model, written here from the problem's documented rules (`SpidersFlies`: cells, moves, captures,
-random or stationary flies, the nearest-fly heuristic, the features), and checks it against the
+random or stationary flies, the nearest-fly heuristic, the features and views), and checks it against the
 features the trainer computed (`example.pt`) before it trusts it. Its disturbances come from
 `torch.rand`, not from marl_api's counter-based streams, so its decisions agree with
 `marl_api.rollout.AutonomousRollout` up to Monte Carlo noise, not bit for bit. Autonomous rollout
@@ -80,6 +80,28 @@ class SpidersFlies:
         offsets = (fl[:, None] - s[:, :, None]) * alive[:, None]
         return torch.cat([s.flatten(1), fl.flatten(1), alive.flatten(1), offsets.flatten(1)], -1)
 
+    def agent_features(self, x: torch.Tensor) -> torch.Tensor:
+        """`float[B, m, F]`: spider l's own view (as the trainer's): its cell; the flies nearest first
+        (the first on a tie, caught ones last), each with its offset, alive flag, distance and the
+        distance of the nearest other spider; the other spiders' offsets."""
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        scale = self.upper.clamp(min=1).float()
+        alive = flies[..., 0] >= 0
+        offset = (flies[:, None] - spiders[:, :, None]).float()  # [B, m, f, d]
+        dist = offset.abs().sum(-1) / scale.sum()
+        order = torch.sort(dist.masked_fill(~alive[:, None], float("inf")), dim=-1, stable=True).indices
+        live = alive[:, None].expand_as(order).gather(-1, order).float()
+        others = torch.zeros_like(dist)
+        if self.m > 1:
+            mine = torch.eye(self.m, dtype=torch.bool)[None, :, :, None]
+            others = dist[:, None].masked_fill(mine, float("inf")).amin(2)  # [B, l, f]: min over j != l
+        ego = [spiders.float() / scale, (offset / scale).gather(2, order[..., None].expand_as(offset)).flatten(2) *
+               live.repeat_interleave(len(self.size), -1), live, dist.gather(-1, order) * live,
+               others.gather(-1, order) * live]
+        mates = (spiders[:, None] - spiders[:, :, None]).float() / scale  # [B, l, j, d]: j's offset from l
+        ego.append(mates[:, ~torch.eye(self.m, dtype=torch.bool)].reshape(len(x), self.m, -1))
+        return torch.cat(ego, -1)
+
     def heuristic(self, x: torch.Tensor) -> torch.Tensor:
         """Each spider one step toward its nearest surviving fly (Manhattan; the first fly on a tie;
         along the axis where it is farther, rows on a tie; on a line right on a tie; 0 when none)."""
@@ -131,11 +153,15 @@ def load(folder: Path):
 
 
 def policy_features(metadata: dict, model: SpidersFlies, x: torch.Tensor) -> torch.Tensor:
-    features = model.features(x)
+    """`float[B, m, F]`: each agent's network input, its own view or the state's features."""
+    if metadata["features"]["view"] == "agent":
+        features = model.agent_features(x)
+    else:
+        features = model.features(x)[:, None].expand(-1, metadata["num_agents"], -1)
     if not metadata["features"]["heuristic_input"]:
         return features
-    hint = torch.nn.functional.one_hot(model.heuristic(x), metadata["num_controls"]).float()
-    return torch.cat([features, hint.flatten(1)], -1)
+    hint = torch.nn.functional.one_hot(model.heuristic(x), metadata["num_controls"]).float().flatten(1)
+    return torch.cat([features, hint[:, None].expand(-1, metadata["num_agents"], -1)], -1)
 
 
 def base_controls(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor) -> torch.Tensor:
@@ -156,7 +182,8 @@ def signaling_controls(metadata: dict, programs: dict, features: torch.Tensor, v
     signal = torch.zeros(len(features), metadata["num_agents"], dtype=torch.long)
     for l in range(metadata["num_agents"]):
         net = programs[f"signaling_agent_{l}"]
-        inputs = (features, valid[:, l], signal) if metadata["controls"]["reformulated"] else (features, valid[:, l])
+        own = features[:, l]
+        inputs = (own, valid[:, l], signal) if metadata["controls"]["reformulated"] else (own, valid[:, l])
         signal[:, l] = net(*inputs).argmax(-1)
     return signal
 

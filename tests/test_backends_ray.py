@@ -68,9 +68,9 @@ def setting():
     problem = build_problem(cfg.problem)
     x = sample_states(problem, problem.base_policy(), 300, 100, 20, 0.1, torch.Generator().manual_seed(0))
     torch.manual_seed(0)
-    features = problem.features(x).shape[-1]
-    base = NetworkPolicy(problem, PolicyNetwork(features, problem.num_agents, problem.num_controls, [16]))
-    terminal_cost = TerminalCost(problem, ValueNetwork(features, [16]))
+    base = NetworkPolicy(problem, PolicyNetwork(problem.num_agent_features, problem.num_agents, problem.num_controls,
+                                                [16]))
+    terminal_cost = TerminalCost(problem, ValueNetwork(problem.num_features, [16]))
     return cfg, problem, x, base, terminal_cost
 
 
@@ -103,7 +103,7 @@ def reformulate(setting, base, backend):
 def test_reformulated_improvement_step_equals_local(setting, num_workers, chunk_size):
     _, problem, x, _, _ = setting
     torch.manual_seed(1)
-    network = PolicyNetwork(problem.features(x).shape[-1], problem.num_agents, problem.num_controls, [16],
+    network = PolicyNetwork(problem.num_agent_features, problem.num_agents, problem.num_controls, [16],
                             reformulated=True)
     base = NetworkPolicy(problem, network)
     targets, prefixes, work = reformulate(setting, base, LocalBackend())

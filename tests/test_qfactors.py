@@ -218,3 +218,70 @@ def test_a_batch_of_states_gets_the_controls_each_state_gets_alone(name, make_pr
     batched = controller(x, torch.Generator().manual_seed(9))
     alone = torch.cat([controller(x[i:i + 1], torch.Generator().manual_seed(9)) for i in range(len(x))])
     assert torch.equal(batched, alone)
+
+
+# -- paired standard errors and the significance rule ----------------------------------------
+def test_paired_difference_standard_errors():
+    p = random_flies()
+    x = p.initial_states(6, torch.Generator().manual_seed(4))
+    candidates = all_candidates(p, 6)[:, :5]
+    reference = torch.tensor([0, 1, 2, 3, 4, 0])
+    result = q_factors(p, x, candidates, p.base_policy(), samples=12, truncation=3, seed=9, reference=reference)
+    plain = q_factors(p, x, candidates, p.base_policy(), samples=12, truncation=3, seed=9)
+    assert torch.equal(plain.mean, result.mean) and plain.diff_stderr is None
+    rows = torch.arange(6)
+    assert (result.diff_stderr[rows, reference] == 0).all()  # a candidate against itself
+    assert (result.diff_stderr > 0).sum() >= 12  # the flies move at random
+    # the same candidate twice: common random numbers make the difference exactly zero
+    twice = torch.cat([candidates[:, :1], candidates[:, :1]], dim=1)
+    same = q_factors(p, x, twice, p.base_policy(), samples=12, truncation=3, seed=9, reference=torch.ones(6).long())
+    assert (same.diff_stderr == 0).all()
+    # sd(a - b) <= sd(a) + sd(b)
+    assert (result.diff_stderr <= result.stderr + result.stderr[rows, reference].unsqueeze(1) + 1e-12).all()
+
+
+def test_significance_is_the_plain_argmin_for_exact_q_factors():
+    line = SpidersAndFlies(size=12, spiders=2, flies=2, fly_motion="stationary")
+    x = line.initial_states(200, torch.Generator().manual_seed(0))
+    base = line.base_policy()
+    plain = MultiagentRollout(line, base, samples=1)(x)
+    strict = MultiagentRollout(line, base, samples=1, significance=3.0)(x)
+    assert torch.equal(plain, strict) and not torch.equal(plain, base(x))
+
+
+def test_significance_keeps_the_base_control_unless_the_gain_is_clear():
+    p = random_flies()
+    x = p.initial_states(300, torch.Generator().manual_seed(2))
+    base = p.base_policy()
+    settings = dict(samples=8, truncation=4)
+    generator = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    controllers = {z: MultiagentRollout(p, base, significance=z, **settings) for z in (0.0, 1.0, 2.0, 1e9)}
+    u = {z: c(x, generator()) for z, c in controllers.items()}
+    departures = {z: int((u[z] != base(x)).sum()) for z in u}
+    assert departures[0.0] > departures[1.0] > departures[2.0] > 0
+    assert departures[1e9] == 0
+    work = controllers[2.0].work
+    assert work.minimisations == 300 * p.num_agents
+    assert work.departures == work.significant == departures[2.0]
+    plain = controllers[0.0].work
+    assert plain.departures == departures[0.0] and 0 < plain.significant < plain.departures
+
+
+def test_autonomous_rollout_counts_and_applies_the_significance_rule_per_agent():
+    p = random_flies()
+    x = p.initial_states(100, torch.Generator().manual_seed(3))
+    base = p.base_policy()
+    loose = AutonomousRollout(p, base, samples=8, truncation=4)
+    strict = AutonomousRollout(p, base, samples=8, truncation=4, significance=1e9)
+    assert torch.equal(strict(x, torch.Generator().manual_seed(0)), base(x))
+    u = loose(x, torch.Generator().manual_seed(0))
+    assert loose.work.minimisations == 100 * p.num_agents and loose.work.departures == int((u != base(x)).sum())
+    for agent in range(p.num_agents):
+        assert torch.equal(loose.agent_decide(x, agent, 12345), loose.decide(x, 12345)[:, agent])
+
+
+@pytest.mark.parametrize("significance", [-1.0, float("nan"), float("inf"), True, "2"])
+def test_significance_refuses_bad_values(significance):
+    p = random_flies()
+    with pytest.raises(ValueError, match="significance"):
+        MultiagentRollout(p, p.base_policy(), significance=significance)

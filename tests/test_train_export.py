@@ -52,8 +52,8 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     problem = run.problem
     generator = torch.Generator().manual_seed(7)
     x = problem.initial_states(37, generator)  # another batch size than the export's example
-    features, valid = policy_features(problem, x, True), problem.control_mask(x)
-    calls = {f"signaling_agent_{l}": (features, valid[:, l]) for l in range(problem.num_agents)}
+    features, valid = policy_features(problem, x), problem.control_mask(x)
+    calls = {f"signaling_agent_{l}": (features[:, l], valid[:, l]) for l in range(problem.num_agents)}
     calls.update(policy=(features, valid), base_policy=(features, valid), value=(problem.features(x),))
     u = torch.randint(problem.num_controls, (len(x), problem.num_agents), generator=generator)
     uniform = torch.rand(len(x), problem.num_flies, generator=generator)
@@ -64,7 +64,7 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     out = torch.load(tmp_path / "out.pt", weights_only=True)
     with torch.no_grad():
         for l in range(problem.num_agents):
-            expected = masked(run.policy_net.agent_logits(features, l), valid[:, l])
+            expected = masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
             assert torch.equal(out[f"signaling_agent_{l}"], expected)
         assert torch.equal(out["policy"], run.policy(x))
         assert torch.equal(out["base_policy"], run.base(x))
@@ -76,7 +76,7 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     metadata = json.loads((root / "export" / "metadata.json").read_text())
     assert metadata["iteration"] == 1 and metadata["problem"]["size"] == [4, 4]
     assert metadata["controls"]["encoding"] == ["stay", "+row", "-row", "+col", "-col"]
-    assert len(metadata["metrics"]) == 2 and metadata["features"]["policy"] == features.shape[1]
+    assert len(metadata["metrics"]) == 2 and metadata["features"]["policy"] == features.shape[-1]
 
 
 def test_deploy_script_runs_autonomous_rollout(exported):
@@ -150,12 +150,12 @@ def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
     x = run.problem.initial_states(5)
-    features, valid = policy_features(run.problem, x, True), run.problem.control_mask(x)
+    features, valid = policy_features(run.problem, x), run.problem.control_mask(x)
     previous = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1], [0, 0]])
     agent = torch.export.load(tmp_path / "export" / "signaling_agent_1.pt2").module()
     with torch.no_grad():
-        expected = masked(run.policy_net.agent_logits(features, 1, previous), valid[:, 1])
-    assert torch.equal(agent(features, valid[:, 1], previous), expected)
+        expected = masked(run.policy_net.agent_logits(features[:, 1], 1, previous), valid[:, 1])
+    assert torch.equal(agent(features[:, 1], valid[:, 1], previous), expected)
     policy = torch.export.load(tmp_path / "export" / "policy.pt2").module()
     assert torch.equal(policy(features, valid), run.policy(x))
     assert run.policy(x).tolist() == [[1, 1]] * 5

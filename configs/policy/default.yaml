@@ -1,6 +1,6 @@
-# One policy network an agent (marl_api.policies.networks.PolicyNetwork), input: the problem's
-# features and one-hots of its heuristic's controls; distilled by cross-entropy on the multiagent
-# rollout controls, masked logits.
+# One policy network an agent (marl_api.policies.networks.PolicyNetwork), agent l's input its own
+# view of the state (problem.agent_features); distilled by cross-entropy on the multiagent rollout
+# controls, masked logits.
 defaults:
   - /schema/policy/policy@_here_
   - _self_
@@ -8,7 +8,8 @@ defaults:
 sharing: separate         # separate: an MLP an agent; shared: one MLP with an agent one-hot
 reformulated: false       # agent l also sees u^1..u^{l-1} (Section IV-E)
 prefix_exploration: 0.0   # reformulated only: chance that a prefix control is random
-heuristic_input: true     # append one-hots of mu^0(x), the problem's heuristic
+view: agent               # agent: problem.agent_features(x), agent l's own view; state: problem.features(x)
+heuristic_input: false    # append one-hots of mu^0(x), the problem's heuristic
 hidden: [64, 64]
 lr: 0.004
 weight_decay: 0.0

@@ -7,7 +7,9 @@ trainer:
   trajectories: 10000  # episodes of mu^k they are sampled from
   horizon: 60          # stages of each of those episodes at most
   exploration: 0.1     # chance that an agent's control is random while sampling
-  chunk: 4096          # states a rollout call (one progress step)
+  holdout: 0.05       # states held out of the value fit and distillation (diagnostics)
+  chunk: 4096
+  improve_significance: 0.0  # significance rule of the improvement step (rollout.significance: the evaluation's)          # states a rollout call (one progress step)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   seed: 0
   keep_last: 3         # checkpoints kept

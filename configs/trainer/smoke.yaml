@@ -27,7 +27,9 @@ trainer:
   trajectories: 200
   horizon: 20
   exploration: 0.1
+  holdout: 0.05
   chunk: 500
+  improve_significance: 0.0
   terminal_cost: true
   seed: 0
   keep_last: 3

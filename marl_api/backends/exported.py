@@ -32,26 +32,26 @@ class Exported(NamedTuple):
 class ProgramPolicy:
     """`x -> long[B, m]` from a policy program `(features, valid) -> long[B, m]`."""
 
-    def __init__(self, problem, program, heuristic_input: bool):
-        self.problem, self.program, self.heuristic_input = problem, program, heuristic_input
+    def __init__(self, problem, program, inputs: dict):
+        self.problem, self.program, self.inputs = problem, program, inputs
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return self.program(policy_features(self.problem, x, self.heuristic_input), self.problem.control_mask(x))
+        return self.program(policy_features(self.problem, x, **self.inputs), self.problem.control_mask(x))
 
 
 class SignalingPolicy:
     """`x -> long[B, m]`: every agent's argmax of its signaling program's masked logits."""
 
-    def __init__(self, problem, agents: list, heuristic_input: bool, reformulated: bool):
+    def __init__(self, problem, agents: list, inputs: dict, reformulated: bool):
         self.problem, self.agents = problem, agents
-        self.heuristic_input, self.reformulated = heuristic_input, reformulated
+        self.inputs, self.reformulated = inputs, reformulated
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        features = policy_features(self.problem, x, self.heuristic_input)
+        features = policy_features(self.problem, x, **self.inputs)
         valid = self.problem.control_mask(x)
         signal = torch.zeros(len(x), len(self.agents), dtype=torch.long)
         for l, program in enumerate(self.agents):
-            inputs = (features, valid[:, l], signal) if self.reformulated else (features, valid[:, l])
+            inputs = (features[:, l], valid[:, l], signal) if self.reformulated else (features[:, l], valid[:, l])
             signal[:, l] = program(*inputs).argmax(-1)
         return signal
 
@@ -82,10 +82,10 @@ def load_export(export: Path | dict[str, bytes]) -> Exported:
     problem = build_problem(metadata["problem"])
     programs = {name: torch.export.load(io.BytesIO(files[spec["file"]])).module()
                 for name, spec in metadata["programs"].items()}
-    heuristic_input = metadata["features"]["heuristic_input"]
-    base = (ProgramPolicy(problem, programs["base_policy"], heuristic_input) if "base_policy" in programs
+    inputs = {"view": metadata["features"]["view"], "heuristic_input": metadata["features"]["heuristic_input"]}
+    base = (ProgramPolicy(problem, programs["base_policy"], inputs) if "base_policy" in programs
             else problem.base_policy())
     agents = [programs[f"signaling_agent_{l}"] for l in range(metadata["num_agents"])]
-    signaling = SignalingPolicy(problem, agents, heuristic_input, metadata["controls"]["reformulated"])
+    signaling = SignalingPolicy(problem, agents, inputs, metadata["controls"]["reformulated"])
     terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
     return Exported(problem, base, signaling, terminal_cost, metadata)

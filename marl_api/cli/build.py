@@ -39,7 +39,8 @@ def rollout_settings(problem: Problem, rollout) -> dict:
     """The `RolloutController` keyword arguments of the `rollout` settings, checked against `problem`."""
     check_rollout(rollout)
     check_rollout_for(problem, rollout)
-    return {"samples": rollout.samples, "truncation": rollout.truncation, "max_batch": rollout.max_batch}
+    return {"samples": rollout.samples, "truncation": rollout.truncation, "max_batch": rollout.max_batch,
+            "significance": rollout.significance}
 
 
 def _order(order):

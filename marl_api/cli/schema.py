@@ -98,7 +98,9 @@ class RolloutConfig:
     the first (null: until termination); `max_batch`: trajectories held at once;
     `max_candidates`: the most joint controls standard rollout accepts; `order`: the agent order of
     multiagent rollout (null: 0..m-1, a permutation, or "optimized", Section II-E); `passes`:
-    rounds of multiagent rollout (Section IV-B)."""
+    rounds of multiagent rollout (Section IV-B); `significance`: a one-agent minimisation keeps the
+    base control unless another's Q-factor is lower by more than this many standard errors of the
+    paired difference (0: the plain argmin)."""
 
     samples: int = 16
     truncation: Optional[int] = None
@@ -106,6 +108,7 @@ class RolloutConfig:
     max_candidates: int = 4096
     order: Any = None
     passes: int = 1
+    significance: float = 0.0
 
 
 @dataclass

@@ -26,15 +26,18 @@ class PolicyConfig:
 
     `sharing`: `separate` (one MLP an agent) or `shared` (one MLP with an agent one-hot);
     `reformulated`: agent l also sees u^1..u^{l-1} (Section IV-E), improved after prefixes whose
-    components are random with probability `prefix_exploration`; `heuristic_input`: the input
-    also holds one-hots of the problem's heuristic controls mu^0(x); `hidden`: layer widths;
+    components are random with probability `prefix_exploration`; `view`: agent l's input is its
+    own view `problem.agent_features(x)` (`agent`) or the state's `problem.features(x)` (`state`);
+    `heuristic_input`: the input also holds one-hots of the problem's heuristic controls mu^0(x);
+    `hidden`: layer widths;
     Adam with `lr` and `weight_decay`, `epochs` passes over the sampled states in minibatches of
     `batch_size`."""
 
     sharing: str = "separate"
     reformulated: bool = False
     prefix_exploration: float = 0.0
-    heuristic_input: bool = True
+    view: str = "agent"
+    heuristic_input: bool = False
     hidden: List[int] = field(default_factory=lambda: [64, 64])
     lr: float = 4e-3
     weight_decay: float = 0.0
@@ -61,7 +64,11 @@ class ValueConfig:
 class TrainerConfig:
     """The loop (Fig. 7). `iterations` of policy iteration; per iteration `states` states sampled
     from `trajectories` episodes of mu^k of at most `horizon` stages, each agent's control random
-    with probability `exploration`; rollout in chunks of `chunk` states; `terminal_cost`: use
+    with probability `exploration`, the fraction `holdout` of them kept out of the value fit and
+    the distillation to measure both; rollout in chunks of `chunk` states, its one-agent
+    minimisations under the significance rule `improve_significance` (`rollout.significance` is
+    that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
+    the network averages their noise out); `terminal_cost`: use
     J~_k as the terminal cost of truncated rollout (else zero); every phase's randomness comes from
     `seed` (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
@@ -72,7 +79,9 @@ class TrainerConfig:
     trajectories: int = 10000
     horizon: int = 60
     exploration: float = 0.1
+    holdout: float = 0.05
     chunk: int = 4096
+    improve_significance: float = 0.0
     terminal_cost: bool = True
     seed: int = 0
     keep_last: int = 3
@@ -129,6 +138,8 @@ def check_training(cfg) -> None:
     p, v, t = cfg.policy, cfg.value, cfg.trainer
     if p.sharing not in ("separate", "shared"):
         raise ConfigError(f"policy.sharing must be 'separate' or 'shared', got {p.sharing!r}")
+    if p.view not in ("agent", "state"):
+        raise ConfigError(f"policy.view must be 'agent' or 'state', got {p.view!r}")
     for group, node in (("policy", p), ("value", v)):
         if len(node.hidden) == 0:
             raise ConfigError(f"{group}.hidden is empty: give at least one layer width")
@@ -154,6 +165,10 @@ def check_training(cfg) -> None:
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.threads", t.threads, 0)
     _unit("trainer.exploration", t.exploration)
+    if not 0.0 <= t.improve_significance < float("inf"):
+        raise ConfigError(f"trainer.improve_significance must be a finite number >= 0, got {t.improve_significance!r}")
+    if not 0.0 < t.holdout < 0.5:
+        raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
     if cfg.eval.reference not in (None, "base"):
         raise ConfigError(f"eval.reference must be null or 'base' in marl-train (differences are paired against "
                           f"mu^k), got {cfg.eval.reference!r}")

@@ -55,6 +55,8 @@ def check_rollout(rollout, key: str = "rollout") -> None:
     _at_least(f"{key}.max_batch", rollout.max_batch, 1)
     _at_least(f"{key}.max_candidates", rollout.max_candidates, 1)
     _at_least(f"{key}.passes", rollout.passes, 1)
+    if not 0.0 <= rollout.significance < float("inf"):  # NaN fails too
+        raise ConfigError(f"{key}.significance must be a finite number >= 0, got {rollout.significance!r}")
     order = rollout.order
     is_list = isinstance(order, (list, ListConfig)) and all(
         isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in order)

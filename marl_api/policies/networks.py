@@ -3,14 +3,16 @@
 - `ValueNetwork`: the cost-to-go approximation J~ of the evaluation step, an MLP on
   `problem.features(x)`; `TerminalCost` turns it into the terminal cost of truncated rollout
   (Sections II-F, IV-F).
-- `PolicyNetwork`: logits of the agents' components mu^1..mu^m. `sharing="separate"` keeps one
-  MLP an agent; `sharing="shared"` one MLP whose input ends with a one-hot of the agent.
+- `PolicyNetwork`: logits of the agents' components mu^1..mu^m, agent l's from its own input
+  (`policy_features`): by default `problem.agent_features(x)`, agent l's egocentric view
+  (`view="agent"`), or the whole state's `problem.features(x)` (`view="state"`).
+  `sharing="separate"` keeps one MLP an agent (run together as batched matrix products,
+  `AgentMLPs`); `sharing="shared"` one MLP whose input ends with a one-hot of the agent.
   `reformulated=True` is the input of the reformulated problem (Section IV-E, eqs. 20-22): agent
   l also sees one-hots of the controls u^1..u^{l-1} already chosen at this stage.
-  `heuristic_input=True` appends one-hots of the problem's heuristic controls mu^0(x) to the
-  features (`policy_features`): the network then learns where the rollout departs from the
-  heuristic instead of relearning the heuristic itself (a nearest-fly argmin is hard for an MLP
-  on coordinates). mu^0 is fixed, so mu^{k+1} depends on x alone, not on a chain of policies.
+  `heuristic_input=True` appends one-hots of the problem's heuristic controls mu^0(x), so that
+  the network learns where the rollout departs from the heuristic; mu^0 is fixed, so mu^{k+1}
+  still depends on x alone.
 - `NetworkPolicy`: the policy `x -> long[*batch, m]` of a `PolicyNetwork`, the argmax of the
   logits with the invalid controls (`problem.control_mask`) removed. It serves as a base policy
   and as the signaling policy of autonomous rollout (Section V).
@@ -21,6 +23,8 @@ import torch
 from torch import nn
 
 from marl_api.problems import validation
+
+BLOCK = 2048  # states a network policy evaluates at once
 
 
 def mlp(inputs: int, hidden: list[int], outputs: int) -> nn.Sequential:
@@ -70,49 +74,97 @@ class TerminalCost:
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
-def policy_features(problem, x: torch.Tensor, heuristic_input: bool) -> torch.Tensor:
-    """`float[B, F (+ m q)]`: `problem.features(x)`, then one-hots of mu^0(x) if `heuristic_input`."""
-    features = problem.features(x)
+def policy_features(problem, x: torch.Tensor, view: str = "agent", heuristic_input: bool = False) -> torch.Tensor:
+    """`float[B, m, F]`: each agent's policy input. `view="agent"`: `problem.agent_features(x)`,
+    agent l's own view; `"state"`: `problem.features(x)` for every agent. With `heuristic_input`,
+    one-hots of every agent's mu^0(x) follow."""
+    features = problem.agent_features(x) if view == "agent" else problem.features(x).unsqueeze(-2).expand(
+        *x.shape[: x.dim() - len(problem.state_shape)], problem.num_agents, -1)
     if not heuristic_input:
         return features
-    hint = nn.functional.one_hot(problem.base_policy()(x), problem.num_controls).to(features.dtype)
-    return torch.cat([features, hint.flatten(-2)], dim=-1)
+    hint = nn.functional.one_hot(problem.base_policy()(x), problem.num_controls).to(features.dtype).flatten(-2)
+    return torch.cat([features, hint.unsqueeze(-2).expand(*features.shape[:-1], hint.shape[-1])], dim=-1)
+
+
+class AgentMLPs(nn.Module):
+    """m MLPs of the same widths, one an agent, run as one batched matrix product a layer:
+    `inputs[B, m, F] -> [B, m, out]` (agent l's row through agent l's MLP). Each layer starts as
+    `nn.Linear` does (uniform in +-1/sqrt(fan_in))."""
+
+    def __init__(self, count: int, inputs: int, hidden: list[int], outputs: int):
+        super().__init__()
+        widths = [inputs, *hidden, outputs]
+        self.weights = nn.ParameterList(nn.Parameter(torch.empty(count, a, b)) for a, b in zip(widths, widths[1:]))
+        self.biases = nn.ParameterList(nn.Parameter(torch.empty(count, 1, b)) for b in widths[1:])
+        for weight, bias in zip(self.weights, self.biases):
+            bound = weight.shape[1] ** -0.5
+            nn.init.uniform_(weight, -bound, bound)
+            nn.init.uniform_(bias, -bound, bound)
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        h = inputs.transpose(0, 1)  # [m, B, F]
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(bias, h, weight)
+            if i < len(self.weights) - 1:
+                h = torch.relu(h)
+        return h.transpose(0, 1)
+
+    def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
+        """`[B, out]`: agent l's MLP alone on `inputs[B, F]`."""
+        h = inputs
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            h = torch.addmm(bias[agent], h, weight[agent])
+            if i < len(self.weights) - 1:
+                h = torch.relu(h)
+        return h
 
 
 class PolicyNetwork(nn.Module):
-    """Logits `[B, m, q]` of the m agents' controls from `features[B, F]` (`policy_features`)."""
+    """Logits `[B, m, q]` of the m agents' controls from their inputs `features[B, m, F]`
+    (`policy_features`)."""
 
     def __init__(self, num_features: int, num_agents: int, num_controls: int, hidden: list[int],
-                 sharing: str = "separate", reformulated: bool = False, heuristic_input: bool = False):
+                 sharing: str = "separate", reformulated: bool = False, view: str = "agent",
+                 heuristic_input: bool = False):
         super().__init__()
         self.sharing = validation.choice("sharing", sharing, {"separate", "shared"})
+        self.view = validation.choice("view", view, {"agent", "state"})
         self.reformulated, self.heuristic_input = bool(reformulated), bool(heuristic_input)
         self.num_agents, self.num_controls = num_agents, num_controls
         inputs = num_features + (num_agents * num_controls if heuristic_input else 0)
         inputs += num_agents if sharing == "shared" else 0
         inputs += (num_agents - 1) * num_controls if reformulated else 0
-        self.nets = nn.ModuleList(mlp(inputs, hidden, num_controls)
-                                  for _ in range(1 if sharing == "shared" else num_agents))
+        self.nets = AgentMLPs(1 if sharing == "shared" else num_agents, inputs, hidden, num_controls)
+        # [agent l, slot j * q + c]: whether agent l's input holds u^j (j < l), reformulated only
+        prefix = torch.arange(num_agents).unsqueeze(1) > torch.arange(num_agents - 1).repeat_interleave(num_controls)
+        self.register_buffer("prefix", prefix.to(torch.float32), persistent=False)
 
-    def agent_input(self, features: torch.Tensor, agent: int, previous: torch.Tensor | None) -> torch.Tensor:
-        """Agent l's input: the features, [its one-hot,] [one-hots of u^1..u^{l-1}, zeros after]."""
+    def extra_inputs(self, batch: int, agents: torch.Tensor, previous: torch.Tensor | None) -> list[torch.Tensor]:
+        """The agents' one-hots (shared) and prefix one-hots (reformulated): `[B, len(agents), *]` each."""
         m, q = self.num_agents, self.num_controls
-        parts = [features]
+        parts = []
         if self.sharing == "shared":
-            parts.append(nn.functional.one_hot(torch.tensor(agent), m).to(features.dtype).expand(features.shape[0], m))
+            parts.append(nn.functional.one_hot(agents, m).to(torch.float32).expand(batch, -1, -1))
         if self.reformulated:
-            before = nn.functional.one_hot(previous[:, :agent], q).to(features.dtype).reshape(features.shape[0], -1)
-            parts += [before, features.new_zeros(features.shape[0], (m - 1 - agent) * q)]
-        return torch.cat(parts, dim=-1)
-
-    def agent_logits(self, features: torch.Tensor, agent: int, previous: torch.Tensor | None = None) -> torch.Tensor:
-        """`[B, q]`: agent l's logits (`previous[B, m]`: the stage's controls so far, reformulated only)."""
-        net = self.nets[0 if self.sharing == "shared" else agent]
-        return net(self.agent_input(features, agent, previous))
+            before = nn.functional.one_hot(previous[:, : m - 1], q).to(torch.float32).flatten(1)
+            parts.append(before.unsqueeze(1) * self.prefix[agents])
+        return parts
 
     def forward(self, features: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
-        """All agents' logits; a reformulated network reads the prefix controls from `previous`."""
-        return torch.stack([self.agent_logits(features, l, previous) for l in range(self.num_agents)], dim=1)
+        """All agents' logits; a reformulated network reads the prefix controls from `previous[B, m]`
+        (agent l its components before l)."""
+        agents = torch.arange(self.num_agents)
+        inputs = torch.cat([features, *self.extra_inputs(features.shape[0], agents, previous)], dim=-1)
+        if self.sharing == "shared":
+            return self.nets(inputs.reshape(-1, 1, inputs.shape[-1])).reshape(*inputs.shape[:2], -1)
+        return self.nets(inputs)
+
+    def agent_logits(self, features: torch.Tensor, agent: int, previous: torch.Tensor | None = None) -> torch.Tensor:
+        """`[B, q]`: agent l's logits from its own input `features[B, F]` (`previous[B, m]`: the
+        stage's controls so far, reformulated only)."""
+        extra = self.extra_inputs(features.shape[0], torch.tensor([agent]), previous)
+        inputs = torch.cat([features, *(part[:, 0] for part in extra)], dim=-1)
+        return self.nets.one(inputs, 0 if self.sharing == "shared" else agent)
 
 
 class NetworkPolicy:
@@ -131,18 +183,26 @@ class NetworkPolicy:
 
     def complete(self, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
         """`u[B, m]` with the components of agents `start..m-1` chosen by the policy, agents before
-        `start` keeping theirs (what the reformulated problem's agents see, Section IV-E)."""
+        `start` keeping theirs (what the reformulated problem's agents see, Section IV-E). The
+        states go through in blocks of `BLOCK`, whose activations stay in the processor's cache
+        (three times faster than one large batch on 65,536 states)."""
         u = u.clone()
-        with torch.no_grad():
-            features = policy_features(self.problem, x, self.network.heuristic_input)
-            mask = self.problem.control_mask(x)
-            if not self.network.reformulated:
-                u[:, start:] = masked(self.network(features), mask)[:, start:].argmax(-1)
-                return u
-            for agent in range(start, self.problem.num_agents):
-                u[:, agent] = masked(self.network.agent_logits(features, agent, u), mask[:, agent]).argmax(-1)
+        with torch.inference_mode():
+            for a in range(0, len(x), BLOCK):
+                self._complete(x[a:a + BLOCK], u[a:a + BLOCK], start)
         return u
+
+    def _complete(self, x: torch.Tensor, u: torch.Tensor, start: int) -> None:
+        features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
+        mask = self.problem.control_mask(x)
+        if not self.network.reformulated:
+            u[:, start:] = masked(self.network(features), mask)[:, start:].argmax(-1)
+            return
+        for agent in range(start, self.problem.num_agents):
+            logits = self.network.agent_logits(features[:, agent], agent, u)
+            u[:, agent] = masked(logits, mask[:, agent]).argmax(-1)
 
     def __repr__(self) -> str:
         net = self.network
-        return f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, heuristic_input={net.heuristic_input})"
+        return (f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, view={net.view!r}, "
+                f"heuristic_input={net.heuristic_input})")

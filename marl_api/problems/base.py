@@ -51,6 +51,15 @@ class Problem(abc.ABC):
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """`float[*batch, F]`: the input of value and policy networks."""
 
+    def agent_features(self, x: torch.Tensor) -> torch.Tensor:
+        """`float[*batch, m, F_a]`: agent l's own view of x, the input of its policy network (the
+        signaling networks of Section V, one an agent). The default gives every agent
+        `features(x)`; problems whose agents are alike override it with an egocentric view (the
+        others' positions relative to the agent, targets sorted by distance), from which networks
+        learn the rollout controls far better."""
+        f = self.features(x)
+        return f.unsqueeze(-2).expand(*f.shape[:-1], self.num_agents, f.shape[-1])
+
     @abc.abstractmethod
     def base_policy(self):
         """The problem's heuristic, a `Policy` mapping `x[*batch]` to `long[*batch, m]`."""
@@ -79,3 +88,7 @@ class Problem(abc.ABC):
     @property
     def num_features(self) -> int:
         return self.features(self.initial_states(1, torch.Generator().manual_seed(0))).shape[-1]
+
+    @property
+    def num_agent_features(self) -> int:
+        return self.agent_features(self.initial_states(1, torch.Generator().manual_seed(0))).shape[-1]

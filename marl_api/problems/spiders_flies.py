@@ -117,6 +117,16 @@ class SpidersAndFlies(Problem):
         self.slot_offsets = (slot * cells * width).to(torch.int32)
         # at s (cells + 1) + c + 1: the control toward c of a spider at s (0 toward a caught fly)
         self.toward = torch.cat([torch.zeros(cells, 1, dtype=torch.long), toward], dim=1).flatten()
+        # Agent views: at s (cells + 1) + c + 1 the offset of c from s and their distance, scaled
+        # to [-1, 1] (zeros for a caught c); the key of the distance, FAR for a caught c.
+        scale = upper.clamp(min=1).to(torch.float32)
+        view = torch.cat([offset / scale, distance.unsqueeze(-1) / scale.sum()], dim=-1)
+        self.view_table = torch.cat([torch.zeros(cells, 1, self.dim + 1), view], dim=1).flatten(0, 1)
+        self.view_key = torch.cat([torch.full((cells, 1), FAR), distance], dim=1).flatten().to(torch.int32)
+        self.cell_position = coords / scale
+        self.reach = float(scale.sum())
+        spiders = range(self.num_spiders)
+        self.other_spiders = [torch.tensor([j for j in spiders if j != l], dtype=torch.long) for l in spiders]
         self.row_length = width
         self._scratch_cache = {}
 
@@ -295,6 +305,34 @@ class SpidersAndFlies(Problem):
         batch = x.shape[:-1]
         return torch.cat([spiders.reshape(*batch, -1), flies.reshape(*batch, -1),
                           alive.reshape(*batch, -1), offsets.reshape(*batch, -1)], dim=-1)
+
+    def agent_features(self, x: torch.Tensor) -> torch.Tensor:
+        """Spider l's egocentric view, scaled to [-1, 1]: its own cell; the flies sorted by their
+        distance from it (nearest first, the first slot on a tie, caught flies last), each with
+        its offset from the spider, distance, alive flag and the distance of the nearest other
+        spider to it; then the other spiders' offsets in their index order. Caught flies' entries
+        are 0. Read from the pair tables `view_table` and `view_key`."""
+        m, f, d = self.num_spiders, self.num_flies, self.dim
+        batch = x.shape[:-1]
+        x = x.reshape(-1, m + f).to(torch.int32)
+        n = len(x)
+        spiders = x[:, :m]
+        origin = (spiders * self.row_length + 1).unsqueeze(-1)                       # [n, m, 1]
+        fly_pair = origin + x[:, m:].unsqueeze(-2)                                    # [n, m, f]
+        distance = self.view_key.index_select(0, fly_pair.view(-1)).view(n, m, f)   # FAR when caught
+        key = (distance * self.fly_slots + torch.arange(f, dtype=torch.int32)).sort(dim=-1).values
+        order = (key & (self.fly_slots - 1)).long()
+        alive = key < FAR * self.fly_slots
+        flies = self.view_table.index_select(0, fly_pair.gather(-1, order).view(-1)).view(n, m, f * (d + 1))
+        if m > 1:  # for spider l, the distance of the nearest spider j != l to each fly
+            others = torch.stack([distance.index_select(1, rest).amin(1) for rest in self.other_spiders], dim=1)
+            others = others.gather(-1, order).masked_fill(~alive, 0).to(torch.float32) / self.reach
+        else:
+            others = torch.zeros(n, m, f)
+        mates = (origin + spiders.unsqueeze(-2))[:, ~torch.eye(m, dtype=torch.bool)]       # [n, m (m - 1)]
+        mates = self.view_table.index_select(0, mates.view(-1))[:, :d].reshape(n, m, (m - 1) * d)
+        own = self.cell_position.index_select(0, spiders.reshape(-1)).view(n, m, d)
+        return torch.cat([own, flies, alive.to(torch.float32), others, mates], dim=-1).reshape(*batch, m, -1)
 
     def base_policy(self) -> NearestFlyPolicy:
         return NearestFlyPolicy(self)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from marl_api.rollout.base import RolloutController, argmin_prefer
+from marl_api.rollout.base import RolloutController
 
 
 class AutonomousRollout(RolloutController):
@@ -24,10 +24,12 @@ class AutonomousRollout(RolloutController):
         signal = self.signaling_policy(x)
         before = torch.arange(m).unsqueeze(1) > torch.arange(m)  # [agent l, component j]: j < l
         context = torch.where(before, signal.unsqueeze(1), base.unsqueeze(1))  # [B, l, m]
-        candidates = self.one_agent_candidates(context, torch.arange(m))
+        candidates = self.one_agent_candidates(context, torch.arange(m)).reshape(len(x) * m, q, m)
         mask = self.problem.control_mask(x)
-        mean = self.q(x, candidates, mask.reshape(len(x), m * q), seed).reshape(len(x) * m, q)
-        return argmin_prefer(mean, base.reshape(-1)).reshape(len(x), m)
+        # agent l's minimisation at state b as the row b m + l (its Q-factors do not depend on the row)
+        chosen = self.minimise(x.repeat_interleave(m, dim=0), candidates, mask.reshape(len(x) * m, q), seed,
+                               base.reshape(-1))
+        return chosen.reshape(len(x), m)
 
     def agent_decide(self, x: torch.Tensor, agent: int, seed: int) -> torch.Tensor:
         """`long[B]`: agent l's own component of `decide(x, seed)`, computed by that agent alone from
@@ -36,5 +38,4 @@ class AutonomousRollout(RolloutController):
         base = self.base_policy(x)
         context = torch.where(torch.arange(self.problem.num_agents) < agent, self.signaling_policy(x), base)
         candidates = self.one_agent_candidates(context.unsqueeze(1), torch.tensor([agent]))
-        mean = self.q(x, candidates, self.problem.control_mask(x)[:, agent], seed)
-        return argmin_prefer(mean, base[:, agent])
+        return self.minimise(x, candidates, self.problem.control_mask(x)[:, agent], seed, base[:, agent])

@@ -21,15 +21,36 @@ def argmin_prefer(mean: torch.Tensor, preferred: torch.Tensor, tolerance: float 
     return torch.where(keep, preferred, first)
 
 
+def significant_argmin(q, preferred: torch.Tensor, significance: float) -> torch.Tensor:
+    """`argmin_prefer(q.mean, preferred)`, except that `preferred[B]` (the base control) stays
+    unless the minimum is below it by more than `significance` standard errors of their paired
+    difference (`q.diff_stderr`, taken against `preferred`); an invalid `preferred` never stays."""
+    chosen = argmin_prefer(q.mean, preferred)
+    if significance == 0.0:
+        return chosen
+    rows = torch.arange(len(preferred))
+    kept = q.mean[rows, preferred]
+    clear = (kept - q.mean[rows, chosen] > significance * q.diff_stderr[rows, chosen]) | torch.isinf(kept)
+    return torch.where(clear, chosen, preferred)
+
+
 class RolloutController:
     """A controller `controller(x[B], generator) -> u[B, m]` built on `q_factors`.
 
     Each call draws one seed from `generator`; every Q-factor of that call uses it, so all the
     minimisations of one decision see common random numbers.
+
+    `significance=z > 0` makes a one-agent minimisation keep the base policy's control unless the
+    minimising control's Q-factor is below it by more than z standard errors of their paired
+    difference: with Monte Carlo Q-factors the plain argmin over q noisy estimates departs from the
+    base on noise alone (the minimum of noisy estimates is biased low), which can make rollout of
+    a good base policy worse than the base. With exact Q-factors (one sample of a deterministic
+    problem) the standard error is 0 and the rule is the plain argmin.
     """
 
     def __init__(self, problem, base_policy: Callable, samples: int = 16, truncation: int | None = None,
-                 terminal_cost: Callable | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000):
+                 terminal_cost: Callable | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000,
+                 significance: float = 0.0):
         if not callable(base_policy):
             raise TypeError(f"base_policy must be a policy (a callable x -> u), got {base_policy!r}")
         if terminal_cost is not None and not callable(terminal_cost):
@@ -43,6 +64,9 @@ class RolloutController:
         self.terminal_cost = terminal_cost
         self.max_batch = validation.positive_int("max_batch", max_batch)
         self.max_steps = validation.positive_int("max_steps", max_steps)
+        if isinstance(significance, bool) or not isinstance(significance, (int, float)) or not 0 <= significance < float("inf"):
+            raise ValueError(f"significance must be a finite number >= 0, got {significance!r}")
+        self.significance = float(significance)
         self.work = Work()
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -55,9 +79,24 @@ class RolloutController:
         raise NotImplementedError
 
     def q(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int) -> torch.Tensor:
+        return self.q_factors(x, candidates, valid, seed).mean
+
+    def q_factors(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int,
+                  reference: torch.Tensor | None = None):
+        """`QFactors` of `candidates[B, C, m]` with this controller's settings (`q_factors`)."""
         return q_factors(self.problem, x, candidates, self.base_policy, samples=self.samples,
                          truncation=self.truncation, terminal_cost=self.terminal_cost, seed=seed, valid=valid,
-                         max_batch=self.max_batch, max_steps=self.max_steps, work=self.work).mean
+                         max_batch=self.max_batch, max_steps=self.max_steps, work=self.work, reference=reference)
+
+    def minimise(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int,
+                 base: torch.Tensor) -> torch.Tensor:
+        """`long[B]`: the argmin over one agent's q candidates `candidates[B, q, m]` (candidate u is
+        that agent's control u), ties to the base policy's control `base[B]`, under the
+        `significance` rule; tallied in `work`."""
+        q = self.q_factors(x, candidates, valid, seed, reference=base)
+        chosen = significant_argmin(q, base, self.significance)
+        self.work.tally(q, chosen, base)
+        return chosen
 
     def one_agent_candidates(self, context: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
         """`[B, A * q, m]`: for the a-th agent of `agents[A]`, the joint controls `context[B, a]`

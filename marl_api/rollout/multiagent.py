@@ -49,8 +49,7 @@ class MultiagentRollout(RolloutController):
     def _round(self, x, u, mask, seed):
         for agent in self.order:
             candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent]))
-            mean = self.q(x, candidates, mask[:, agent], seed)
-            u[:, agent] = argmin_prefer(mean, u[:, agent])
+            u[:, agent] = self.minimise(x, candidates, mask[:, agent], seed, u[:, agent])
 
     def _optimized_round(self, x, u, mask, seed):
         q, m = self.problem.num_controls, self.problem.num_agents

@@ -22,34 +22,53 @@ from marl_api.problems import validation
 
 @dataclass
 class Work:
-    """Work done: Q-factors computed, agent-steps simulated (one agent for one stage), decisions."""
+    """Work done: Q-factors computed, agent-steps simulated (one agent for one stage), decisions;
+    and what the one-agent minimisations found: `minimisations` (one agent at one state),
+    `departures` (those whose control differs from the base policy's) and `significant` (the
+    departures whose Q-factor is below the base control's by more than twice the standard error
+    of their paired difference)."""
 
     q_factors: int = 0
     agent_steps: int = 0
     decisions: int = 0
+    minimisations: int = 0
+    departures: int = 0
+    significant: int = 0
 
     def add(self, other: "Work") -> None:
-        self.q_factors += other.q_factors
-        self.agent_steps += other.agent_steps
-        self.decisions += other.decisions
+        for key, value in vars(other).items():
+            setattr(self, key, getattr(self, key) + value)
+
+    def tally(self, q: "QFactors", chosen: torch.Tensor, base: torch.Tensor) -> None:
+        """Count the one-agent minimisations at B states that chose `chosen[B]` among candidates
+        whose Q-factors `q` were taken with the base control `base[B]` as reference."""
+        rows = torch.arange(len(chosen))
+        gap = q.mean[rows, base] - q.mean[rows, chosen]
+        departed = chosen != base
+        self.minimisations += len(chosen)
+        self.departures += int(departed.sum())
+        self.significant += int((departed & (gap > 2 * q.diff_stderr[rows, chosen])).sum())
 
 
 class QFactors(NamedTuple):
     mean: torch.Tensor    # float64[B, C]; +inf where a candidate is not valid
     stderr: torch.Tensor  # float64[B, C]; 0 with one sample
+    diff_stderr: torch.Tensor | None = None  # float64[B, C]: of the paired difference to `reference`
 
 
 def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: Callable, samples: int = 1,
               truncation: int | None = None, terminal_cost: Callable | None = None, seed: int = 0,
               valid: torch.Tensor | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000,
-              work: Work | None = None) -> QFactors:
+              work: Work | None = None, reference: torch.Tensor | None = None) -> QFactors:
     """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
 
     `truncation=T` simulates T base-policy stages after the first and adds `alpha^(T+1) J~`
     (`terminal_cost`, zero if None); `truncation=None` simulates until termination and raises if a
     trajectory is still running after `max_steps` stages. `valid[B, C]` marks the candidates to
     compute. For a problem whose disturbance support has one element one sample is exact, and
-    `samples` is taken as 1.
+    `samples` is taken as 1. With `reference[B]`, a candidate index a state, `diff_stderr` is
+    the standard error of each candidate's per-sample difference to that candidate (common random
+    numbers make it far smaller than the two standard errors together; 0 with one sample).
     """
     if candidates.dim() != 3 or candidates.shape[0] != x.shape[0] or candidates.shape[2] != problem.num_agents:
         raise ValueError(f"candidates must have shape [B, C, m] = [{x.shape[0]}, C, {problem.num_agents}] "
@@ -89,10 +108,18 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
     mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
     if n > 1:
         stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n ** 0.5
+    diff_stderr = None
+    if reference is not None:
+        diff_stderr = torch.zeros(B, C, dtype=torch.float64)
+        if n > 1:
+            per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64)
+            per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
+            diff = per_sample - per_sample[torch.arange(B), reference].unsqueeze(1)
+            diff_stderr = (diff.std(-1) / n ** 0.5).nan_to_num(nan=float("inf"))
     if work is not None:
         work.q_factors += len(pairs)
         work.agent_steps += steps * m
-    return QFactors(mean, stderr)
+    return QFactors(mean, stderr, diff_stderr)
 
 
 def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_steps):

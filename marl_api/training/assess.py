@@ -20,7 +20,7 @@ COMPARISONS = [("autonomous", "autonomous_base"), ("autonomous", "multiagent")]
 
 def rollout_settings(rollout, terminal_cost) -> dict:
     return {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
-            "max_batch": rollout.max_batch}
+            "max_batch": rollout.max_batch, "significance": rollout.significance}
 
 
 def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, heuristic=None) -> dict:

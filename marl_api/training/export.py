@@ -2,10 +2,12 @@
 
 The folder holds, each with a dynamic batch size:
 
-- `signaling_agent_<l>.pt2`: agent l's signaling network mu^{k+1, l}: policy features
-  `float[B, F]`, its valid controls `bool[B, q]` (and, on the reformulated input, the stage's
-  controls so far `long[B, m]`) to masked logits `float[B, q]` (-inf outside U^l(x));
-- `policy.pt2`: the distilled policy mu^{k+1}: `(features, valid bool[B, m, q]) -> long[B, m]`;
+- `signaling_agent_<l>.pt2`: agent l's signaling network mu^{k+1, l}: its own policy input
+  `float[B, F]` (agent l's row of the policy features), its valid controls `bool[B, q]` (and, on
+  the reformulated input, the stage's controls so far `long[B, m]`) to masked logits
+  `float[B, q]` (-inf outside U^l(x));
+- `policy.pt2`: the distilled policy mu^{k+1}: `(features float[B, m, F], valid bool[B, m, q])
+  -> long[B, m]`;
 - `base_policy.pt2`: the base policy mu^k of autonomous rollout, the same signature, when it is a
   network (from iteration 1 on; at iteration 0 mu^k is the problem's heuristic, which the
   metadata names);
@@ -62,7 +64,7 @@ class PolicyProgram(nn.Module):
             return masked(self.network(features), valid).argmax(-1)
         u = torch.zeros(features.shape[0], self.network.num_agents, dtype=torch.long)
         for agent in range(self.network.num_agents):
-            logits = masked(self.network.agent_logits(features, agent, u), valid[:, agent])
+            logits = masked(self.network.agent_logits(features[:, agent], agent, u), valid[:, agent])
             u = torch.cat([u[:, :agent], logits.argmax(-1, keepdim=True), u[:, agent + 1:]], dim=1)
         return u
 
@@ -79,10 +81,10 @@ def control_names(problem) -> list[str]:
 
 def programs(problem, policy_net, base, value_net, x: torch.Tensor) -> dict:
     """`{name: (module, example inputs)}` for every program of the folder, on example states `x`."""
-    features = policy_features(problem, x, policy_net.heuristic_input)
+    features = policy_features(problem, x, policy_net.view, policy_net.heuristic_input)
     valid = problem.control_mask(x)
     previous = (problem.base_policy()(x),) if policy_net.reformulated else ()
-    out = {f"signaling_agent_{l}": (SignalingAgent(policy_net, l), (features, valid[:, l], *previous))
+    out = {f"signaling_agent_{l}": (SignalingAgent(policy_net, l), (features[:, l], valid[:, l], *previous))
            for l in range(problem.num_agents)}
     out["policy"] = (PolicyProgram(policy_net), (features, valid))
     if isinstance(base, NetworkPolicy):
@@ -103,7 +105,8 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
     cfg = saved["config"]
     x = problem.initial_states(64, torch.Generator().manual_seed(cfg["eval"]["seed"]))
     torch.save({"states": x, "value_features": problem.features(x), "valid": problem.control_mask(x),
-                "policy_features": policy_features(problem, x, policy_net.heuristic_input)}, out / "example.pt")
+                "policy_features": policy_features(problem, x, policy_net.view, policy_net.heuristic_input)},
+               out / "example.pt")
     signatures = {}
     for name, (module, inputs) in programs(problem, policy_net, base, value_net, x).items():
         program = export_program(module, inputs)
@@ -112,6 +115,9 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
             torch.onnx.export(program, inputs, str(out / f"{name}.onnx"), dynamo=True)
         signatures[name] = {"file": f"{name}.pt2", "inputs": [f"{t.dtype} {list(t.shape[1:])}" for t in inputs]}
     features = problem.features(x).shape[-1]
+    view = problem.agent_features if policy_net.view == "agent" else problem.features
+    policy_inputs = (problem.num_agent_features if policy_net.view == "agent" else features)
+    layout = " ".join((view.__doc__ or "").split())
     metadata = {
         "format": FORMAT, "iteration": saved["iteration"], "problem": problem.config(),
         "num_agents": problem.num_agents, "num_controls": problem.num_controls, "discount": problem.discount,
@@ -119,10 +125,12 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
                   "layout": " ".join((inspect.getmodule(problem).__doc__ or "").split())},
         "disturbance": {"shape": list(problem.disturbance_shape)},
         "features": {"value": features, "layout": " ".join((problem.features.__doc__ or "").split()),
-                     "heuristic_input": policy_net.heuristic_input,
-                     "policy": features + (problem.num_agents * problem.num_controls if policy_net.heuristic_input else 0),
-                     "policy_layout": "the value features, then for each agent a one-hot of the heuristic's control"
-                     if policy_net.heuristic_input else "the value features"},
+                     "view": policy_net.view, "heuristic_input": policy_net.heuristic_input,
+                     "policy": policy_inputs + (problem.num_agents * problem.num_controls
+                                                if policy_net.heuristic_input else 0),
+                     "policy_layout": f"a row an agent: {layout}"
+                     + (" Then for each agent a one-hot of the heuristic's control." if policy_net.heuristic_input
+                        else "")},
         "controls": {"encoding": control_names(problem), "reformulated": policy_net.reformulated},
         "base_policy": "heuristic" if saved["networks"]["base"] is None else "network",
         "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation")},

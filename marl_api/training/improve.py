@@ -23,7 +23,7 @@ from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
-from marl_api.rollout.base import argmin_prefer
+from marl_api.rollout.base import significant_argmin
 from marl_api.rollout.qfactors import Work, q_factors
 
 
@@ -51,11 +51,14 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
 
 
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
-                        generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
-    """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`."""
+                        generator: torch.Generator, progress, work: Work, backend=None,
+                        significance: float = 0.0) -> torch.Tensor:
+    """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`, the minimisations under
+    the `significance` rule (`RolloutController`)."""
     seeds = state_seeds(x, chunk, generator)
     settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
-                "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch}
+                "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch,
+                "significance": significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([u for u, _ in results])
@@ -81,13 +84,14 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 
 def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
-                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
+                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None,
+                          significance: float = 0.0):
     """`(targets[B, m], prefixes[B, m])`: agent l's rollout control after the prefix `prefixes[:, :l]`."""
     seeds = state_seeds(x, chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
     settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
                 "max_batch": rollout.max_batch, "prefix_exploration": prefix_exploration,
-                "exploration_seed": exploration_seed}
+                "exploration_seed": exploration_seed, "significance": significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([target for target, _, _ in results]), torch.cat([prefix for _, prefix, _ in results])
@@ -121,10 +125,11 @@ def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor
             trial = prefix.clone()
             trial[:, agent] = control
             candidates.append(complete(base_policy, x, trial, agent + 1))
-        mean = q_factors(problem, x, torch.stack(candidates, dim=1), base_policy, samples=settings["samples"],
-                         truncation=settings["truncation"], terminal_cost=settings["terminal_cost"], seed=seed,
-                         valid=mask[:, agent], max_batch=settings["max_batch"], work=work).mean
-        target[:, agent] = argmin_prefer(mean, preferred)
+        estimate = q_factors(problem, x, torch.stack(candidates, dim=1), base_policy, samples=settings["samples"],
+                             truncation=settings["truncation"], terminal_cost=settings["terminal_cost"], seed=seed,
+                             valid=mask[:, agent], max_batch=settings["max_batch"], work=work, reference=preferred)
+        target[:, agent] = significant_argmin(estimate, preferred, settings["significance"])
+        work.tally(estimate, target[:, agent], preferred)
         draws = streams.uniforms(keys, agent, (1 + q,))
         explore = draws[:, 0] < settings["prefix_exploration"]
         random_control = draws[:, 1:].masked_fill(~mask[:, agent], 2.0).argmin(-1)

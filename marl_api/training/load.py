@@ -75,7 +75,8 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
     problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
     check_rollout_for(problem, rollout_cfg)
     order = rollout_cfg.order if rollout_cfg.order is None or isinstance(rollout_cfg.order, str) else list(rollout_cfg.order)
-    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation, "max_batch": rollout_cfg.max_batch}
+    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation, "max_batch": rollout_cfg.max_batch,
+                "significance": rollout_cfg.significance}
     multiagent = {"order": order, "passes": rollout_cfg.passes}
     build = {
         "base": lambda: run.heuristic,

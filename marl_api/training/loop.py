@@ -37,7 +37,7 @@ from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.sample import sample_states
 from marl_api.training.seeding import phase_generator
 from marl_api.training.state import TrainerState, to_checkpoint
-from marl_api.training.value import cost_to_go, fit_value
+from marl_api.training.value import cost_to_go, fit_value, held_out_error
 
 
 class TrainingDiverged(RuntimeError):
@@ -71,44 +71,69 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
     x = sample_states(problem, base, cfg.trainer.states, cfg.trainer.trajectories, cfg.trainer.horizon,
                       cfg.trainer.exploration, phase_generator(seed, k, "sample"))
+    fit, held = held_out(len(x), cfg.trainer.holdout)
     lap("sample")
 
     generator = phase_generator(seed, k, "value")
     targets = cost_to_go(problem, base, x, cfg.value.samples, cfg.value.truncation, generator,
                          cfg.rollout.max_batch, work, backend)
-    value_loss = fit_value(state.value, state.value_optimizer, problem.features(x), targets, cfg.value.epochs,
+    value_features = problem.features(x)
+    value_loss = fit_value(state.value, state.value_optimizer, value_features[fit], targets[fit], cfg.value.epochs,
                            cfg.value.batch_size, generator, bar)
     check_finite("the value loss", value_loss, k, run_dir)
+    value_held_out = held_out_error(state.value, value_features[held], targets[held])
     terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
     lap("value")
 
     generator = phase_generator(seed, k, "improve")
+    improve_work = Work()
     if cfg.policy.reformulated:
         controls, previous = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost,
                                                    cfg.policy.prefix_exploration, cfg.trainer.chunk, generator,
-                                                   bar, work, backend)
+                                                   bar, improve_work, backend, cfg.trainer.improve_significance)
     else:
         controls = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, cfg.trainer.chunk,
-                                       generator, bar, work, backend)
+                                       generator, bar, improve_work, backend, cfg.trainer.improve_significance)
         previous = controls
+    work.add(improve_work)
     lap("improve")
 
-    features, mask = policy_features(problem, x, cfg.policy.heuristic_input), problem.control_mask(x)
-    policy_loss = distil(state.policy, state.policy_optimizer, features, mask, controls, previous,
+    features, mask = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input), problem.control_mask(x)
+    policy_loss = distil(state.policy, state.policy_optimizer, features[fit], mask[fit], controls[fit], previous[fit],
                          cfg.policy.epochs, cfg.policy.batch_size, phase_generator(seed, k, "distil"), bar)
     check_finite("the policy loss", policy_loss, k, run_dir)
-    agent_accuracy = accuracy(state.policy, features, mask, controls, previous)
+    agent_accuracy = accuracy(state.policy, features[fit], mask[fit], controls[fit], previous[fit])
+    held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
     lap("distil")
 
     controllers = iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout,
                                         terminal_cost, heuristic if k > 0 else None)
     _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend)
     lap("eval")
-    entry = {"iteration": k, "states": len(x),
-             "train": {"value_loss": value_loss, "policy_loss": policy_loss, "policy_accuracy": agent_accuracy},
+    entry = {"iteration": k, "states": len(x), "held_out": int(held.sum()),
+             "train": {"value_loss": value_loss, "value_held_out": value_held_out,
+                       "improvement": improvement_summary(improve_work),
+                       "policy_loss": policy_loss, "policy_accuracy": agent_accuracy,
+                       "policy_held_out_accuracy": held_accuracy},
              "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
              "eval": evaluation, "time": seconds}
     return entry, controllers
+
+
+def held_out(n: int, fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """`(fit, held)`, `bool[n]` each: `floor(n fraction)` states spread evenly over the sample are
+    held out of the value fit and the distillation, to measure both on states they did not see."""
+    i = torch.arange(n + 1, dtype=torch.float64)
+    steps = torch.floor(i * fraction)
+    held = steps[1:] > steps[:-1]
+    return ~held, held
+
+
+def improvement_summary(work: Work) -> dict:
+    """What the improvement step's one-agent minimisations found (`Work.tally`), as fractions."""
+    n = max(work.minimisations, 1)
+    return {"minimisations": work.minimisations, "departures": work.departures / n,
+            "significant": work.significant / n}
 
 
 def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[dict]:

@@ -1,10 +1,15 @@
 """What a run writes besides checkpoints: TensorBoard events, `metrics.jsonl`, the learning curve,
 and tqdm progress bars.
 
-A metrics entry (one an iteration) holds `iteration`, `states` (sampled), `train` (`value_loss`,
-`policy_loss`, `policy_accuracy` per agent), `work` (`q_factors`, `agent_steps` of the iteration's
-training phases), `eval` (per controller the evaluation's JSON, see `assess`) and `time`
-(seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ between
+A metrics entry (one an iteration) holds `iteration`, `states` (sampled), `held_out` (of them
+kept out of the fits), `train` (`value_loss`; `value_held_out`: `mse` and `explained_variance` of
+J~_k on the held-out states against their Monte Carlo targets; `improvement`: the one-agent
+minimisations of the improvement step and the fractions of them that departed from mu^k's control
+(`departures`) and did so by more than twice the standard error of the paired Q-factor difference
+(`significant`); `policy_loss`; `policy_accuracy` and `policy_held_out_accuracy`, per agent, the
+fraction of training and of held-out states where mu^{k+1} picks the rollout control), `work`
+(`q_factors`, `agent_steps` of the iteration's training phases), `eval` (per controller the
+evaluation's JSON, see `assess`) and `time` (seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ between
 two runs with the same config.
 """
 from __future__ import annotations
@@ -45,10 +50,17 @@ def log_iteration(writer, entry: dict) -> None:
     k = entry["iteration"]
     for name, result in entry["eval"].items():
         writer.add_scalar(f"eval/{name}/mean_cost", result["mean_cost"], k)
-    writer.add_scalar("train/value_loss", entry["train"]["value_loss"], k)
-    writer.add_scalar("train/policy_loss", entry["train"]["policy_loss"], k)
-    for agent, value in enumerate(entry["train"]["policy_accuracy"]):
+    train = entry["train"]
+    writer.add_scalar("train/value_loss", train["value_loss"], k)
+    for key, value in train["value_held_out"].items():
+        writer.add_scalar(f"train/value_held_out/{key}", value, k)
+    for key in ("departures", "significant"):
+        writer.add_scalar(f"train/improvement/{key}", train["improvement"][key], k)
+    writer.add_scalar("train/policy_loss", train["policy_loss"], k)
+    for agent, value in enumerate(train["policy_accuracy"]):
         writer.add_scalar(f"train/policy_accuracy/agent_{agent}", value, k)
+    for agent, value in enumerate(train["policy_held_out_accuracy"]):
+        writer.add_scalar(f"train/policy_held_out_accuracy/agent_{agent}", value, k)
     for phase, seconds in entry["time"].items():
         writer.add_scalar(f"time/{phase}_s", seconds, k)
     for key, value in entry["work"].items():
@@ -91,6 +103,16 @@ def iteration_table(entry: dict) -> str:
         diff = "" if name == "base" else f"{d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
         lo, hi = r["ci95"]
         rows.append(f"{name:<17}{r['mean_cost']:>10.3f}{f'[{lo:.3f}, {hi:.3f}]':>19}{diff:>27}{r['terminated']:>11.3f}")
-    d = entry["eval"]["autonomous"]["paired_diff_vs_autonomous_base"]
-    rows.append(f"autonomous - autonomous_base: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]")
+    for reference in ("autonomous_base", "multiagent"):
+        d = entry["eval"]["autonomous"][f"paired_diff_vs_{reference}"]
+        share = d["mean"] / entry["eval"][reference]["mean_cost"]
+        rows.append(f"autonomous - {reference}: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] "
+                    f"({share:+.1%})")
+    t = entry["train"]
+    held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
+    rows.append(f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "
+                f"{t['value_held_out']['explained_variance']:.3f}; improvement: {t['improvement']['departures']:.1%} "
+                f"of agent decisions depart from the base, {t['improvement']['significant']:.1%} significantly; "
+                f"distilled policy held-out accuracy per agent: {held}")
+    rows.append("seconds: " + ", ".join(f"{phase} {s:.1f}" for phase, s in entry["time"].items()))
     return "\n".join(rows)

@@ -27,8 +27,9 @@ class TrainerState:
 
 
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
-    return PolicyNetwork(problem.num_features, problem.num_agents, problem.num_controls, list(policy_cfg.hidden),
-                         sharing=policy_cfg.sharing, reformulated=policy_cfg.reformulated,
+    features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
+    return PolicyNetwork(features, problem.num_agents, problem.num_controls, list(policy_cfg.hidden),
+                         sharing=policy_cfg.sharing, reformulated=policy_cfg.reformulated, view=policy_cfg.view,
                          heuristic_input=policy_cfg.heuristic_input)
 
 

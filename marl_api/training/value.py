@@ -38,6 +38,16 @@ def cost_to_go_chunk(shared: dict, x: torch.Tensor) -> tuple[torch.Tensor, Work]
     return estimate.mean[:, 0].to(torch.float32), work
 
 
+def held_out_error(network, features: torch.Tensor, targets: torch.Tensor) -> dict:
+    """`{"mse", "explained_variance"}` of `network` on states it was not fitted on: the mean squared
+    error to their Monte Carlo targets and `1 - Var(target - J~) / Var(target)`."""
+    with torch.no_grad():
+        error = targets - network(features)
+    variance = float(targets.var()) if len(targets) > 1 else float("nan")
+    explained = 1.0 - float(error.var()) / variance if len(targets) > 1 and variance > 0 else float("nan")
+    return {"mse": float(error.square().mean()), "explained_variance": explained}
+
+
 def fit_value(network, optimizer, features: torch.Tensor, targets: torch.Tensor, epochs: int, batch_size: int,
               generator: torch.Generator, progress) -> float:
     """Minimise the mean squared error of `network(features)` to `targets`; the last epoch's mean loss."""
