@@ -12,14 +12,16 @@ defaults:
   - _self_
   - trainer: default
 
-# The rollouts of the improvement phase and of the evaluation: 8 Monte Carlo samples, 10 stages of
-# the base policy after the first, then the terminal cost J~_k (Sections II-F, IV-F); an agent of
-# an evaluated rollout departs from the base control only when its gain exceeds one standard error
-# (the improvement step's labels take the plain argmin: trainer.improve_significance).
+# The rollouts of the evaluation (the improvement step's samples: trainer.improve_samples): 8 Monte
+# Carlo samples, 10 stages of the base policy after the first, then the terminal cost J~_k
+# (Sections II-F, IV-F); an agent departs from its base control (in autonomous rollout with the
+# learned signaling policy: from its signaling control) only when its gain exceeds two standard
+# errors. The improvement step's labels take the plain argmin (trainer.improve_significance).
 rollout:
   samples: 8
   truncation: 10
-  significance: 1.0
+  significance: 2.0
+  fallback: signal
 
 # Every iteration's controllers are evaluated on the same 1000 episodes (seed 0).
 eval:

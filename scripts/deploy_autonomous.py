@@ -82,8 +82,8 @@ class SpidersFlies:
 
     def agent_features(self, x: torch.Tensor) -> torch.Tensor:
         """`float[B, m, F]`: spider l's own view (as the trainer's): its cell; the flies nearest first
-        (the first on a tie, caught ones last), each with its offset, alive flag, distance and the
-        distance of the nearest other spider; the other spiders' offsets."""
+        (the first on a tie, caught ones last), each with its offset and distance; their alive
+        flags; the distance of the nearest other spider to each; the other spiders' offsets."""
         spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
         scale = self.upper.clamp(min=1).float()
         alive = flies[..., 0] >= 0
@@ -95,9 +95,9 @@ class SpidersFlies:
         if self.m > 1:
             mine = torch.eye(self.m, dtype=torch.bool)[None, :, :, None]
             others = dist[:, None].masked_fill(mine, float("inf")).amin(2)  # [B, l, f]: min over j != l
-        ego = [spiders.float() / scale, (offset / scale).gather(2, order[..., None].expand_as(offset)).flatten(2) *
-               live.repeat_interleave(len(self.size), -1), live, dist.gather(-1, order) * live,
-               others.gather(-1, order) * live]
+        flies = torch.cat([(offset / scale).gather(2, order[..., None].expand_as(offset)),
+                           dist.gather(-1, order)[..., None]], -1) * live[..., None]  # [B, m, f, d + 1]
+        ego = [spiders.float() / scale, flies.flatten(2), live, others.gather(-1, order) * live]
         mates = (spiders[:, None] - spiders[:, :, None]).float() / scale  # [B, l, j, d]: j's offset from l
         ego.append(mates[:, ~torch.eye(self.m, dtype=torch.bool)].reshape(len(x), self.m, -1))
         return torch.cat(ego, -1)

@@ -12,6 +12,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from marl_api.cli.schema import RolloutConfig
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import masked, policy_features
 from marl_api.training import checkpoint
@@ -89,8 +90,7 @@ def test_deploy_script_runs_autonomous_rollout(exported):
 
 def test_marl_eval_gets_the_runs_controllers(exported):
     root, run = exported
-    rollout = OmegaConf.create({"samples": 2, "truncation": 4, "max_batch": 65536, "max_candidates": 4096,
-                                "order": None, "passes": 1})
+    rollout = OmegaConf.structured(RolloutConfig(samples=2, truncation=4))
     names = ["base", "multiagent", "policy", "policy_multiagent", "autonomous", "autonomous_base"]
     problem, controllers = checkpoint_controllers(str(root / "run"), names, rollout)
     assert list(controllers) == names

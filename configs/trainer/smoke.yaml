@@ -29,6 +29,7 @@ trainer:
   exploration: 0.1
   holdout: 0.05
   chunk: 500
+  improve_samples: [2]
   improve_significance: 0.0
   terminal_cost: true
   seed: 0

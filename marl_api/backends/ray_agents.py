@@ -33,7 +33,8 @@ from marl_api.rollout import AutonomousRollout
 def rollout_settings(metadata: dict, samples: int | None, truncation: int | None) -> dict:
     """The Q-factor settings: the run's samples and truncation unless given."""
     return {"samples": samples or metadata["rollout"]["samples"],
-            "truncation": truncation if truncation is not None else metadata["rollout"]["truncation"]}
+            "truncation": truncation if truncation is not None else metadata["rollout"]["truncation"],
+            "significance": metadata["rollout"]["significance"], "fallback": metadata["rollout"]["fallback"]}
 
 
 def autonomous_rollout(export: Path | dict[str, bytes], samples: int | None = None,

@@ -100,7 +100,9 @@ class RolloutConfig:
     multiagent rollout (null: 0..m-1, a permutation, or "optimized", Section II-E); `passes`:
     rounds of multiagent rollout (Section IV-B); `significance`: a one-agent minimisation keeps the
     base control unless another's Q-factor is lower by more than this many standard errors of the
-    paired difference (0: the plain argmin)."""
+    paired difference (0: the plain argmin); `fallback`: what an agent of autonomous rollout keeps
+    when no control is (clearly) better, its base control (`base`) or its signaling control
+    (`signal`)."""
 
     samples: int = 16
     truncation: Optional[int] = None
@@ -109,6 +111,7 @@ class RolloutConfig:
     order: Any = None
     passes: int = 1
     significance: float = 0.0
+    fallback: str = "base"
 
 
 @dataclass

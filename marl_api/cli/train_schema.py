@@ -65,7 +65,9 @@ class TrainerConfig:
     """The loop (Fig. 7). `iterations` of policy iteration; per iteration `states` states sampled
     from `trajectories` episodes of mu^k of at most `horizon` stages, each agent's control random
     with probability `exploration`, the fraction `holdout` of them kept out of the value fit and
-    the distillation to measure both; rollout in chunks of `chunk` states, its one-agent
+    the distillation to measure both; rollout in chunks of `chunk` states with
+    `improve_samples[k]` Monte Carlo samples a Q-factor at iteration k (the last entry for later
+    iterations: the Q-factor margins of a better base policy are smaller), its one-agent
     minimisations under the significance rule `improve_significance` (`rollout.significance` is
     that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
     the network averages their noise out); `terminal_cost`: use
@@ -81,6 +83,7 @@ class TrainerConfig:
     exploration: float = 0.1
     holdout: float = 0.05
     chunk: int = 4096
+    improve_samples: List[int] = field(default_factory=lambda: [8])
     improve_significance: float = 0.0
     terminal_cost: bool = True
     seed: int = 0
@@ -165,6 +168,10 @@ def check_training(cfg) -> None:
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.threads", t.threads, 0)
     _unit("trainer.exploration", t.exploration)
+    if len(t.improve_samples) == 0:
+        raise ConfigError("trainer.improve_samples is empty: give the samples of iteration 0 (and later ones)")
+    for i, samples in enumerate(t.improve_samples):
+        _integer(f"trainer.improve_samples[{i}]", samples, 1)
     if not 0.0 <= t.improve_significance < float("inf"):
         raise ConfigError(f"trainer.improve_significance must be a finite number >= 0, got {t.improve_significance!r}")
     if not 0.0 < t.holdout < 0.5:

@@ -57,6 +57,8 @@ def check_rollout(rollout, key: str = "rollout") -> None:
     _at_least(f"{key}.passes", rollout.passes, 1)
     if not 0.0 <= rollout.significance < float("inf"):  # NaN fails too
         raise ConfigError(f"{key}.significance must be a finite number >= 0, got {rollout.significance!r}")
+    if rollout.fallback not in ("base", "signal"):
+        raise ConfigError(f"{key}.fallback must be 'base' or 'signal', got {rollout.fallback!r}")
     order = rollout.order
     is_list = isinstance(order, (list, ListConfig)) and all(
         isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in order)

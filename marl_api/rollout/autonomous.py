@@ -8,15 +8,22 @@ from __future__ import annotations
 
 import torch
 
+from marl_api.problems import validation
 from marl_api.rollout.base import RolloutController
 
 
 class AutonomousRollout(RolloutController):
-    def __init__(self, problem, base_policy, signaling_policy=None, **settings):
+    """`fallback`: the control an agent keeps on a tie, or under the significance rule when no
+    control is clearly better: its base policy's (`"base"`, the paper's tie rule) or its own
+    signaling control (`"signal"`). With a learned signaling policy, `"signal"` keeps what the
+    agents after it assumed this agent would do unless it has clear evidence against it."""
+
+    def __init__(self, problem, base_policy, signaling_policy=None, fallback: str = "base", **settings):
         super().__init__(problem, base_policy, **settings)
         if signaling_policy is not None and not callable(signaling_policy):
             raise TypeError(f"signaling_policy must be None or a policy (a callable x -> u), got {signaling_policy!r}")
         self.signaling_policy = base_policy if signaling_policy is None else signaling_policy
+        self.fallback = validation.choice("fallback", fallback, {"base", "signal"})
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         q, m = self.problem.num_controls, self.problem.num_agents
@@ -27,15 +34,17 @@ class AutonomousRollout(RolloutController):
         candidates = self.one_agent_candidates(context, torch.arange(m)).reshape(len(x) * m, q, m)
         mask = self.problem.control_mask(x)
         # agent l's minimisation at state b as the row b m + l (its Q-factors do not depend on the row)
+        kept = signal if self.fallback == "signal" else base
         chosen = self.minimise(x.repeat_interleave(m, dim=0), candidates, mask.reshape(len(x) * m, q), seed,
-                               base.reshape(-1))
+                               kept.reshape(-1))
         return chosen.reshape(len(x), m)
 
     def agent_decide(self, x: torch.Tensor, agent: int, seed: int) -> torch.Tensor:
         """`long[B]`: agent l's own component of `decide(x, seed)`, computed by that agent alone from
         the broadcast state (Fig. 1): the Q-factors of its q controls with the signaling controls
         of the agents before it and the base controls of those after it."""
-        base = self.base_policy(x)
-        context = torch.where(torch.arange(self.problem.num_agents) < agent, self.signaling_policy(x), base)
+        base, signal = self.base_policy(x), self.signaling_policy(x)
+        context = torch.where(torch.arange(self.problem.num_agents) < agent, signal, base)
         candidates = self.one_agent_candidates(context.unsqueeze(1), torch.tensor([agent]))
-        return self.minimise(x, candidates, self.problem.control_mask(x)[:, agent], seed, base[:, agent])
+        kept = signal if self.fallback == "signal" else base
+        return self.minimise(x, candidates, self.problem.control_mask(x)[:, agent], seed, kept[:, agent])

@@ -30,7 +30,8 @@ def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, 
                    "multiagent": MultiagentRollout(problem, base_policy, order=rollout.order, passes=rollout.passes,
                                                    **settings),
                    "policy": policy,
-                   "autonomous": AutonomousRollout(problem, base_policy, signaling_policy=policy, **settings),
+                   "autonomous": AutonomousRollout(problem, base_policy, signaling_policy=policy,
+                                                   fallback=rollout.fallback, **settings),
                    "autonomous_base": AutonomousRollout(problem, base_policy, **settings)}
     if heuristic is not None:
         controllers["heuristic"] = heuristic

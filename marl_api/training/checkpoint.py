@@ -25,7 +25,7 @@ import torch
 
 import marl_api
 
-FORMAT = "marl_api.train/1"
+FORMAT = "marl_api.train/2"
 KEYS = ("format", "iteration", "config", "networks", "optimizers", "generators", "metrics", "versions")
 NAME = re.compile(r"^iter_(\d{4,})\.pt$")
 

@@ -38,7 +38,7 @@ from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
 
-FORMAT = "marl_api.export/1"
+FORMAT = "marl_api.export/2"
 
 
 class SignalingAgent(nn.Module):
@@ -133,7 +133,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
                         else "")},
         "controls": {"encoding": control_names(problem), "reformulated": policy_net.reformulated},
         "base_policy": "heuristic" if saved["networks"]["base"] is None else "network",
-        "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation")},
+        "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation", "significance", "fallback")},
         "terminal_cost": cfg["trainer"]["terminal_cost"],
         "programs": signatures, "metrics": saved["metrics"], "versions": saved["versions"],
     }

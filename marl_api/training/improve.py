@@ -51,14 +51,13 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
 
 
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
-                        generator: torch.Generator, progress, work: Work, backend=None,
-                        significance: float = 0.0) -> torch.Tensor:
+                        generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
     """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`, the minimisations under
-    the `significance` rule (`RolloutController`)."""
+    the significance rule of `rollout.significance` (`RolloutController`)."""
     seeds = state_seeds(x, chunk, generator)
     settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
                 "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch,
-                "significance": significance}
+                "significance": rollout.significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([u for u, _ in results])
@@ -84,14 +83,13 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 
 def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
-                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None,
-                          significance: float = 0.0):
+                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
     """`(targets[B, m], prefixes[B, m])`: agent l's rollout control after the prefix `prefixes[:, :l]`."""
     seeds = state_seeds(x, chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
     settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
                 "max_batch": rollout.max_batch, "prefix_exploration": prefix_exploration,
-                "exploration_seed": exploration_seed, "significance": significance}
+                "exploration_seed": exploration_seed, "significance": rollout.significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([target for target, _, _ in results]), torch.cat([prefix for _, prefix, _ in results])

@@ -85,7 +85,7 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
         "policy": lambda: policy,
         "policy_multiagent": lambda: MultiagentRollout(problem, policy, **multiagent, **settings),
         "autonomous": lambda: AutonomousRollout(problem, base, signaling_policy=policy, terminal_cost=value,
-                                                **settings),
+                                                fallback=rollout_cfg.fallback, **settings),
         "autonomous_base": lambda: AutonomousRollout(problem, base, terminal_cost=value, **settings),
     }
     log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])

@@ -87,13 +87,14 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
     generator = phase_generator(seed, k, "improve")
     improve_work = Work()
+    rollout = improvement_settings(cfg, k)
     if cfg.policy.reformulated:
-        controls, previous = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost,
+        controls, previous = reformulated_controls(problem, base, x, rollout, terminal_cost,
                                                    cfg.policy.prefix_exploration, cfg.trainer.chunk, generator,
-                                                   bar, improve_work, backend, cfg.trainer.improve_significance)
+                                                   bar, improve_work, backend)
     else:
-        controls = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, cfg.trainer.chunk,
-                                       generator, bar, improve_work, backend, cfg.trainer.improve_significance)
+        controls = multiagent_controls(problem, base, x, rollout, terminal_cost, cfg.trainer.chunk,
+                                       generator, bar, improve_work, backend)
         previous = controls
     work.add(improve_work)
     lap("improve")
@@ -118,6 +119,15 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
              "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
              "eval": evaluation, "time": seconds}
     return entry, controllers
+
+
+def improvement_settings(cfg, k: int):
+    """The rollout settings of iteration k's improvement step: `rollout`'s, with the samples
+    `trainer.improve_samples[k]` (the last entry after the list) and the significance
+    `trainer.improve_significance`."""
+    schedule = cfg.trainer.improve_samples
+    return OmegaConf.merge(cfg.rollout, {"samples": schedule[min(k, len(schedule) - 1)],
+                                         "significance": cfg.trainer.improve_significance})
 
 
 def held_out(n: int, fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
