@@ -15,6 +15,8 @@ checkpoint: null
 # Where the episodes run: model (the batched problem) or pettingzoo (PettingZoo's pursuit_v5
 # itself, for problem=pursuit; needs pip install 'marl_api[pettingzoo]').
 env: model
+# torch threads (0: torch's default, one a core); one intra-op thread is the fastest on 2 cores.
+threads: 1
 
 hydra:
   job:

@@ -1,6 +1,7 @@
 """The distilled policies mu^{k+1} of several checkpoints, evaluated paired on the same episodes
 (the README's experiments behind the trainer's defaults): mean cost, 95% interval and the paired
-difference to the first checkpoint's policy, with the problem's heuristic beside them.
+difference to the first checkpoint's policy, with the problem's heuristic beside them. A policy is named
+`<run folder>/<checkpoint>`.
 
     .venv/bin/python scripts/compare_policies.py checkpoints/a/iter_0000.pt checkpoints/b/iter_0000.pt \
         [--episodes 1000] [--seed 0] [--max-steps 200]
@@ -31,7 +32,8 @@ def main() -> None:
         _, path, saved = checkpoint.resolve(target)
         if saved is None:
             raise SystemExit(f"{target}: no checkpoint")
-        runs[str(path)] = trained(saved)
+        name = f"{path.parent.name}/{path.stem}"
+        runs[name if name not in runs else str(path)] = trained(saved)
     problems = {repr(run.problem.config()) for run in runs.values()}
     if len(problems) > 1:
         raise SystemExit(f"the checkpoints hold different problems: {sorted(problems)}")

@@ -285,3 +285,22 @@ def test_significance_refuses_bad_values(significance):
     p = random_flies()
     with pytest.raises(ValueError, match="significance"):
         MultiagentRollout(p, p.base_policy(), significance=significance)
+
+
+def test_autonomous_rollout_falls_back_to_its_signaling_control_when_told():
+    p = random_flies()
+    x = p.initial_states(100, torch.Generator().manual_seed(6))
+    base = p.base_policy()
+
+    def signal(states):  # another policy: every spider stays
+        return torch.zeros(len(states), p.num_agents, dtype=torch.long)
+
+    settings = dict(samples=8, truncation=4, signaling_policy=signal)
+    stubborn = AutonomousRollout(p, base, fallback="signal", significance=1e9, **settings)
+    assert torch.equal(stubborn(x, torch.Generator().manual_seed(0)), signal(x))
+    assert torch.equal(AutonomousRollout(p, base, significance=1e9, **settings)(x), base(x))
+    # with the base policy as signaling policy the two fallbacks are one rule
+    same = [AutonomousRollout(p, base, fallback=f, significance=1.0, samples=8, truncation=4) for f in ("base", "signal")]
+    assert torch.equal(same[0](x, torch.Generator().manual_seed(1)), same[1](x, torch.Generator().manual_seed(1)))
+    with pytest.raises(ValueError, match="fallback"):
+        AutonomousRollout(p, base, fallback="neither")

@@ -6,6 +6,8 @@ import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import OmegaConfBaseException
 
+import torch
+
 from marl_api.cli import train as train_cli
 from marl_api.cli.validate import ConfigError
 from train_helpers import TINY, compose_train, run_cli, train_in_process
@@ -31,6 +33,15 @@ BAD = [  # (override, what the error must name)
     ("value.batch_size=0", "value.batch_size"),
     ("rollout.samples=0", "rollout.samples"),
     ("rollout.order=[0,0]", "rollout.order"),
+    ("rollout.significance=-1", "rollout.significance"),
+    ("rollout.significance=nan", "rollout.significance"),
+    ("rollout.fallback=anything", "rollout.fallback"),
+    ("policy.view=everything", "policy.view"),
+    ("trainer.improve_samples=[]", "trainer.improve_samples"),
+    ("trainer.improve_samples=[8,0]", "trainer.improve_samples[1]"),
+    ("trainer.improve_significance=-0.5", "trainer.improve_significance"),
+    ("trainer.holdout=0", "trainer.holdout"),
+    ("trainer.holdout=0.7", "trainer.holdout"),
     ("eval.episodes=0", "eval.episodes"),
     ("eval.reference=policy", "eval.reference"),
     ("problem.spiders=0", "spiders"),
@@ -69,3 +80,19 @@ def test_resume_refuses_overrides_that_change_the_problem(tmp_path):
     cfg, _, _, state = train_cli.start(compose_train([f"resume={run_dir}", "trainer.iterations=2"]), run_dir,
                                        [f"resume={run_dir}", "trainer.iterations=2"])
     assert cfg.trainer.iterations == 2 and cfg.problem.size == [4, 4] and state.iteration == 0
+
+
+def test_held_out_states_are_spread_evenly():
+    from marl_api.training.loop import held_out
+    fit, held = held_out(100, 0.05)
+    assert int(held.sum()) == 5 and torch.equal(fit, ~held)
+    assert held.nonzero().squeeze(1).tolist() == [19, 39, 59, 79, 99]
+    assert int(held_out(7, 0.05)[1].sum()) == 0
+
+
+def test_the_improvement_samples_follow_the_schedule():
+    from marl_api.training.loop import improvement_settings
+    cfg = compose_train(["trainer.improve_samples=[8,16]", "trainer.improve_significance=0.5", "rollout.samples=4"])
+    assert [improvement_settings(cfg, k).samples for k in range(4)] == [8, 16, 16, 16]
+    assert improvement_settings(cfg, 0).significance == 0.5 and cfg.rollout.significance == 2.0
+    assert improvement_settings(cfg, 0).truncation == cfg.rollout.truncation

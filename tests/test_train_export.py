@@ -91,9 +91,12 @@ def test_deploy_script_runs_autonomous_rollout(exported):
 def test_marl_eval_gets_the_runs_controllers(exported):
     root, run = exported
     rollout = OmegaConf.structured(RolloutConfig(samples=2, truncation=4))
-    names = ["base", "multiagent", "policy", "policy_multiagent", "autonomous", "autonomous_base"]
+    names = ["base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent",
+             "autonomous", "autonomous_base"]
     problem, controllers = checkpoint_controllers(str(root / "run"), names, rollout)
     assert list(controllers) == names
+    x = problem.initial_states(9, torch.Generator().manual_seed(3))
+    assert torch.equal(controllers["trained_base"](x), run.base(x))  # mu^1 of the iteration-1 checkpoint
     report = evaluate(problem, controllers, problem.initial_states(20, torch.Generator().manual_seed(0)), max_steps=50)
     assert all(r.terminated > 0.5 for r in report.values())
 

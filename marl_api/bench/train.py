@@ -54,8 +54,9 @@ def run(settings, quick: bool) -> SuiteResult:
     figures = [Figure("one iteration", "s", totals, work=work)]
     figures += [Figure(f"phase {phase}", "s", seconds) for phase, seconds in phases.items()]
     notes = [f"config `{settings.config}` with overrides {list(settings.overrides)}: {problem!r}, "
-             f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, rollout {cfg.rollout.samples} "
-             f"samples, truncation {cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"]
+             f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, improvement "
+             f"{cfg.trainer.improve_samples[0]} samples, evaluation rollouts {cfg.rollout.samples} samples, truncation "
+             f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"]
     targets = [] if quick else [Target("train: one iteration of the default config", figures[0].median,
                                        settings.target_seconds, at_most=True, unit="s")]
     return SuiteResult("train", asdict(settings), figures, targets, notes=notes)

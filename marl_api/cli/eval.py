@@ -95,6 +95,10 @@ def prepare(cfg: DictConfig) -> tuple:
 def run(cfg: DictConfig, out_dir: Path):
     """Evaluate (on the model, or in PettingZoo with `env=pettingzoo`), print the table and write
     `out_dir/eval.json`; the report is an `EvaluationReport` or an `EnvReport`."""
+    if cfg.threads < 0:
+        raise ConfigError(f"threads must be an integer >= 0, got {cfg.threads!r}")
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     problem, controllers, initial_states = prepare(cfg)
     log.info("evaluating %s on %r (env=%s), %d episodes, seed %d", list(controllers), problem, cfg.env,
              cfg.eval.episodes, cfg.eval.seed)

@@ -130,7 +130,8 @@ class EvalSettings:
 class EvalConfig:
     """`marl-eval`: evaluate `controllers` on `problem`, or a trained run's controllers when
     `checkpoint` is set (the problem then comes from the checkpoint); `env`: `model` (the batched
-    problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`)."""
+    problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`); `threads`: torch
+    threads (0: torch's default; one is faster here and leaves the other cores to other jobs)."""
 
     problem: ProblemConfig = MISSING
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -138,6 +139,7 @@ class EvalConfig:
     controllers: List[str] = field(default_factory=lambda: ["base", "multiagent", "standard"])
     checkpoint: Optional[str] = None
     env: str = "model"
+    threads: int = 1
 
 
 PROBLEM_SCHEMAS = {"spiders_flies": SpidersFliesConfig, "team_game": TeamGameConfig, "repair": RepairConfig,

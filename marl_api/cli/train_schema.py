@@ -3,7 +3,7 @@
 The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
 the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. The
 defaults below are the default run (`marl-train` with no arguments: 10x10 grid, 3 spiders, 6
-random flies), tuned to finish in under 10 minutes on 2 cores.
+random flies), tuned to finish in under 15 minutes on 2 cores.
 Ranges and choices that types cannot express are checked by `check_training`.
 """
 from __future__ import annotations
@@ -76,7 +76,7 @@ class TrainerConfig:
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count); `gif`: animate one evaluation episode at the end."""
 
-    iterations: int = 2
+    iterations: int = 4
     states: int = 60000
     trajectories: int = 10000
     horizon: int = 60

@@ -3,9 +3,10 @@
 On a fixed set of evaluation episodes (the same initial states and disturbance streams every
 iteration, `marl_api.evaluation`): the base policy mu^k (`base`), its multiagent rollout
 (`multiagent`, eq. 8), the distilled mu^{k+1} (`policy`), autonomous rollout with base mu^k and
-signaling policy mu^{k+1} (`autonomous`, eq. 24) and with the base policy as signaling policy
-(`autonomous_base`, eq. 10); from iteration 1 on also the problem's heuristic mu^0 (`heuristic`).
-Rollouts use truncation T and the terminal cost J~_k.
+signaling policy mu^{k+1} (`autonomous`, eq. 24; an agent keeps the control of `rollout.fallback`
+when none is clearly better) and with the base policy as signaling policy (`autonomous_base`,
+eq. 10); from iteration 1 on also the problem's heuristic mu^0 (`heuristic`). Rollouts use the
+samples, truncation and significance rule of `rollout`, and the terminal cost J~_k.
 """
 from __future__ import annotations
 

@@ -3,6 +3,8 @@
 From the newest good checkpoint of a run (or the file given), with iteration k done:
 
 - `base`: the problem's heuristic mu^0; `multiagent`: its multiagent rollout (eq. 8);
+- `trained_base`: mu^k, the base policy of iteration k (mu^0 at k = 0); `trained_base_multiagent`:
+  its multiagent rollout, as the trainer evaluated it (`multiagent` of the iteration's table);
 - `policy`: the distilled mu^{k+1}; `policy_multiagent`: multiagent rollout with `policy` as base;
 - `autonomous`: autonomous rollout (eq. 24) with base mu^k and signaling policy mu^{k+1};
 - `autonomous_base`: autonomous rollout with base mu^k as its own signaling policy (eq. 10).
@@ -26,7 +28,8 @@ from marl_api.training import checkpoint
 from marl_api.training.state import policy_network, value_network
 
 log = logging.getLogger(__name__)
-NAMES = ("base", "multiagent", "policy", "policy_multiagent", "autonomous", "autonomous_base")
+NAMES = ("base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent", "autonomous",
+         "autonomous_base")
 
 
 class Trained(NamedTuple):
@@ -82,6 +85,8 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
         "base": lambda: run.heuristic,
         "multiagent": lambda: MultiagentRollout(problem, run.heuristic, **multiagent, **settings,
                                                 terminal_cost=value if base is run.heuristic else None),
+        "trained_base": lambda: base,
+        "trained_base_multiagent": lambda: MultiagentRollout(problem, base, **multiagent, **settings, terminal_cost=value),
         "policy": lambda: policy,
         "policy_multiagent": lambda: MultiagentRollout(problem, policy, **multiagent, **settings),
         "autonomous": lambda: AutonomousRollout(problem, base, signaling_policy=policy, terminal_cost=value,

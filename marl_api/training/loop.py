@@ -2,9 +2,11 @@
 
 Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 
-1. sample states from trajectories of mu^k (`sample`);
+1. sample states from trajectories of mu^k (`sample`); a fraction `trainer.holdout` of them,
+   spread evenly, is held out of the fits of phases 2 and 4 to measure them;
 2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`);
-3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k (`improve`);
+3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
+   `trainer.improve_samples[k]` samples a Q-factor (`improve`);
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`);
 5. paired evaluation on the fixed evaluation episodes (`assess`), log, checkpoint.
 

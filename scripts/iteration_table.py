@@ -1,0 +1,43 @@
+"""The learning curve of one or more `marl-train` runs as a Markdown table, from their
+`metrics.jsonl`: per iteration k the base mu^k, its multiagent rollout, the distilled mu^{k+1} with
+its paired difference to mu^k, autonomous rollout with the learned signaling policy and its paired
+differences to autonomous rollout with the base as signaling policy and to multiagent rollout,
+each with its 95% interval, and the iteration's seconds.
+
+    .venv/bin/python scripts/iteration_table.py checkpoints/default [checkpoints/seed1 ...]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def interval(r: dict) -> str:
+    return f"{r['mean_cost']:.3f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]"
+
+
+def difference(d: dict) -> str:
+    return f"{d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders")
+    args = parser.parse_args()
+    print("| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | autonomous | - autonomous_base "
+          "| - multiagent | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for run in args.runs:
+        for line in (run / "metrics.jsonl").read_text().splitlines():
+            e = json.loads(line)
+            ev = e["eval"]
+            auto = ev["autonomous"]
+            print(f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['multiagent'])} "
+                  f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {interval(auto)} "
+                  f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
+                  f"| {difference(auto['paired_diff_vs_multiagent'])} | {sum(e['time'].values()):.0f} |")
+
+
+if __name__ == "__main__":
+    main()
