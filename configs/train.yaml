@@ -1,4 +1,4 @@
-# marl-train: approximate multiagent policy iteration (marl_api/cli/train.py, DESIGN.md section 5).
+# marl-train: approximate multiagent policy iteration (marl_api/cli/train.py).
 # Each group holds one concern; every file is checked against its schema (marl_api/cli/schema.py,
 # marl_api/cli/train_schema.py). `trainer` comes last: a preset (trainer=smoke) may set any key.
 defaults:

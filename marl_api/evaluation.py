@@ -1,4 +1,4 @@
-"""Paired evaluation of controllers (DESIGN.md section 4).
+"""Paired evaluation of controllers.
 
 Every controller starts from the same initial states and meets the same disturbance stream: the
 disturbance of episode e at stage t is a pure function of (seed, e, t). All episodes of a

@@ -2,7 +2,7 @@
 
 `lookup(table, i, j)` is `table[i, j]` for non-negative integer tensors, computed as one
 `index_select` on the flattened table: on CPU several times faster than advanced indexing, which
-this sort of lookup spends most of a simulated step in (DESIGN.md section 6).
+this sort of lookup spends most of a simulated step in.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Autonomous rollout with one Ray actor an agent (issue 6; the paper's Fig. 1, eq. 24).
+"""Autonomous rollout with one Ray actor an agent (the paper's Fig. 1, eq. 24).
 
     marl-train trainer=smoke name=smoke && marl-export checkpoint=checkpoints/smoke out=exports/smoke
     python scripts/ray_autonomous_agents.py exports/smoke [--address auto] [--episodes 64]

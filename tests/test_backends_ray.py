@@ -1,4 +1,4 @@
-"""The Ray backend and distributed autonomous agents (issue 6): on one local Ray instance with 2
+"""The Ray backend and distributed autonomous agents: on one local Ray instance with 2
 CPUs, the improvement step (multiagent and reformulated), the value targets and the evaluation
 equal the local backend's, whatever the number of workers or the chunk size, and so does a whole
 training run; the long-lived workers receive the problem and the weights of mu^k once, though three

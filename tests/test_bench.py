@@ -1,4 +1,4 @@
-"""`marl-bench` (issue 4): `quick=true` runs every suite and writes a complete report whose work
+"""`marl-bench`: `quick=true` runs every suite and writes a complete report whose work
 counts are exact. No assertion here is about time."""
 from __future__ import annotations
 

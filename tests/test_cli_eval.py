@@ -1,5 +1,5 @@
 """`marl-eval`: config composition and checks (in process), builders, and end-to-end runs of
-`python -m marl_api.cli.eval` (issue 2, item 7)."""
+`python -m marl_api.cli.eval`."""
 from __future__ import annotations
 
 import functools

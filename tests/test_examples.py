@@ -1,4 +1,4 @@
-"""The paper's Examples 2-7 and Section IV-E's PI (DESIGN.md section 3), with exact DP as the oracle.
+"""The paper's Examples 2-7 and Section IV-E's PI, with exact DP as the oracle.
 
 Example 2 is exhaustive on a line of 12 cells: every placement of the two spiders (any cells,
 possibly the same) and of the two flies (distinct cells, not under a spider). The controllers are

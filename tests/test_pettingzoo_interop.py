@@ -1,5 +1,5 @@
 """Controllers acting in the real PettingZoo environment, `marl-eval env=pettingzoo`, the generic
-`ParallelEnv` adapter and the throughput measurement (issue 5, items 3-5)."""
+`ParallelEnv` adapter and the throughput measurement."""
 import json
 
 import pytest

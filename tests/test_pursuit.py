@@ -1,4 +1,4 @@
-"""The batched pursuit model (issue 5, item 1) on its own: the order of events within a step,
+"""The batched pursuit model on its own: the order of events within a step,
 captures, the reward, termination, the initial law, the base policies. Its equality with
 PettingZoo step for step is in tests/test_pursuit_pettingzoo.py."""
 import pytest

@@ -1,4 +1,4 @@
-"""The pursuit model against PettingZoo's `pursuit_v5` step for step (issue 5, "What it must show"),
+"""The pursuit model against PettingZoo's `pursuit_v5` step for step,
 and the state bridge. Every step compares, exactly: the model's next state with the environment's
 (positions, which evaders are caught, the frame count), termination and truncation, and the state
 of PettingZoo's generator after the step with a copy advanced by the model's survivors; rewards

@@ -1,5 +1,5 @@
 """`marl-train` refuses a wrong key, a wrong type or an impossible value before any work, naming
-the key (issue 3, item 1); a resumed run refuses overrides that change its problem (item 5)."""
+the key; a resumed run refuses overrides that change its problem."""
 from __future__ import annotations
 
 import pytest

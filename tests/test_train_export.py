@@ -1,6 +1,6 @@
-"""`marl-export` (issue 3, item 7): the exported programs, loaded in a fresh process that does not
+"""`marl-export`: the exported programs, loaded in a fresh process that does not
 import marl_api, give the networks' outputs; the deployment example's model matches the problem;
-`marl-eval checkpoint=` gets the run's controllers (item 8)."""
+`marl-eval checkpoint=` gets the run's controllers."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Resume (issue 3, items 5, 6): a run killed with SIGKILL mid-iteration and resumed equals an
+"""Resume: a run killed with SIGKILL mid-iteration and resumed equals an
 uninterrupted run bit for bit; a corrupt checkpoint is named and skipped; a NaN loss stops."""
 from __future__ import annotations
 

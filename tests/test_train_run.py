@@ -1,5 +1,4 @@
-"""`marl-train trainer=smoke`: a complete two-iteration run on a tiny grid and everything it writes
-(issue 3, items 1, 4, 9)."""
+"""`marl-train trainer=smoke`: a complete two-iteration run on a tiny grid and everything it writes."""
 from __future__ import annotations
 
 import json

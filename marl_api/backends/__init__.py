@@ -1,4 +1,4 @@
-"""Where batched work runs (DESIGN.md section 4, issue 6): in-process or on a Ray cluster.
+"""Where batched work runs: in-process or on a Ray cluster.
 
 A backend maps a task over chunks: `backend.map(task, shared, chunks)` returns
 `[task(shared, chunk) for chunk in chunks]`, in the order of `chunks`. `task` is a module-level

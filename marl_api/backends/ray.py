@@ -1,4 +1,4 @@
-"""The Ray backend (`backend=ray`, issue 6): chunks on a pool of long-lived Ray workers, on a local
+"""The Ray backend (`backend=ray`): chunks on a pool of long-lived Ray workers, on a local
 Ray instance or a cluster.
 
 `address="local"` starts a Ray instance in this machine (unless one is already running in this

@@ -1,4 +1,4 @@
-"""Distributed autonomous agents (issue 6, item 2; the paper's Fig. 1, eq. 24): one Ray actor an
+"""Distributed autonomous agents (the paper's Fig. 1, eq. 24): one Ray actor an
 agent.
 
 The cloud broadcasts the state `x` and the stage's seed; each agent's actor computes its own

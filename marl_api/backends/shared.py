@@ -1,4 +1,4 @@
-"""Content-addressed pickles of what a backend's chunks share (issue 6): what travels to the Ray
+"""Content-addressed pickles of what a backend's chunks share: what travels to the Ray
 workers, each object once.
 
 `SharedPickles.key(value)` pickles `value` and returns its fingerprint, a hash of the pickle. Every

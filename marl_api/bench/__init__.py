@@ -1,5 +1,5 @@
-"""`marl-bench`'s suites (issue 4, DESIGN.md section 6), one file a suite: `simulate`, `decision`,
-`evaluate`, `train`, `memory`, and `pursuit` (issue 5: the batched `Pursuit` model against
+"""`marl-bench`'s suites, one file a suite: `simulate`, `decision`,
+`evaluate`, `train`, `memory`, and `pursuit` (the batched `Pursuit` model against
 PettingZoo's own `step`, skipped where PettingZoo is not installed); each has
 `run(settings, quick) -> SuiteResult`. `measure` holds the timing and memory tools, `report` writes BENCHMARKS.md and its JSON, `reference` is the
 plain-Python simulator that `simulate` compares against."""

@@ -1,4 +1,4 @@
-"""Suite `evaluate`: paired evaluation at scale (`marl_api.evaluation`, DESIGN.md section 4).
+"""Suite `evaluate`: paired evaluation at scale (`marl_api.evaluation`).
 
 The base policy and multiagent rollout (eq. 8) each run all `episodes` episodes of grid spiders
 and flies with stationary flies and the `moves` cost, in one batch, on the same initial states

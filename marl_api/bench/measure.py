@@ -45,7 +45,7 @@ class Figure:
 
 @dataclass
 class Target:
-    """A speed target of issue 4: `measured` must be at most (`at_most`) or at least `limit`."""
+    """A speed target: `measured` must be at most (`at_most`) or at least `limit`."""
 
     description: str
     measured: float

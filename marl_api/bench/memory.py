@@ -1,4 +1,4 @@
-"""Suite `memory`: peak memory of a Q-factor computation (`q_factors`, DESIGN.md section 6).
+"""Suite `memory`: peak memory of a Q-factor computation (`q_factors`).
 
 `q_factors` holds at most `max_batch` trajectories at once, so its peak memory should follow
 `max_batch` and not the work (states x candidates x samples). Two series at `states` states of

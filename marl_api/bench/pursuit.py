@@ -1,6 +1,5 @@
 """Suite `pursuit`: agent-steps per second of the batched `Pursuit` model against PettingZoo's own
-`step` on the same machine (issue 5, "What it must show": at least 1,000 times faster per
-agent-step).
+`step` on the same machine (the target: at least 1,000 times faster per agent-step).
 
 One repeat is one call of `marl_api.pettingzoo.throughput.pursuit_throughput`: uniformly random
 pursuer actions, drawn before the clock starts, for `model_steps` stages of `batch` model states

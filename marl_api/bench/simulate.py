@@ -1,4 +1,4 @@
-"""Suite `simulate`: base-policy simulation throughput (DESIGN.md section 6).
+"""Suite `simulate`: base-policy simulation throughput.
 
 The batched engine computes Monte Carlo costs-to-go of the base policy, `q_factors` with the single
 candidate mu(x) (what the trainer's value phase runs), for `states x samples` trajectories of grid

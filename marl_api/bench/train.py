@@ -1,4 +1,4 @@
-"""Suite `train`: one iteration of approximate multiagent policy iteration (DESIGN.md section 5,
+"""Suite `train`: one iteration of approximate multiagent policy iteration (the paper's
 Fig. 7), phase by phase.
 
 It composes the trainer's config (`configs/<config>.yaml` with `overrides`), checks it and builds

@@ -1,5 +1,4 @@
-"""`marl-bench` (also `python -m marl_api.cli.bench`): the benchmark suites of `marl_api.bench`
-(issue 4, DESIGN.md section 6).
+"""`marl-bench` (also `python -m marl_api.cli.bench`): the benchmark suites of `marl_api.bench`.
 
     marl-bench                  # every suite at full size; writes BENCHMARKS.md and BENCHMARKS.json
     marl-bench suite=decision   # one suite

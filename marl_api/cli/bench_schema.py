@@ -1,5 +1,5 @@
 """Dataclass schemas of `marl-bench`'s config (`configs/bench.yaml`, group `configs/bench/`),
-registered in Hydra's ConfigStore like those of `marl_api.cli.schema` (DESIGN.md section 7).
+registered in Hydra's ConfigStore like those of `marl_api.cli.schema`.
 
 One schema a suite, holding its sizes, repeats and target. A size written `${pick:FULL,QUICK}` in
 the YAML is FULL, or QUICK when `quick=true` (the `pick` resolver registered here), so that one

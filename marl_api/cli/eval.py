@@ -1,5 +1,5 @@
 """`marl-eval` (also `python -m marl_api.cli.eval`): paired evaluation of controllers from the
-command line (issue 2, item 7; DESIGN.md section 4, "Evaluation").
+command line.
 
     marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
 
@@ -12,7 +12,7 @@ with a message that names its key.
 
     marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
 
-plays the episodes in PettingZoo's `pursuit_v5` itself (issue 5; `marl_api.pettingzoo.evaluate`):
+plays the episodes in PettingZoo's `pursuit_v5` itself (`marl_api.pettingzoo.evaluate`):
 the controllers decide from the model's copy of each state and act in the environment; the table
 gives PettingZoo's episode reward, the evaders caught and the steps to catch all.
 """

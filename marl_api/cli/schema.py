@@ -1,4 +1,4 @@
-"""Dataclass schemas of the Hydra config tree (DESIGN.md section 7), registered in a ConfigStore.
+"""Dataclass schemas of the Hydra config tree, registered in a ConfigStore.
 
 Each YAML file of `configs/` names its schema first in its defaults list, so that composition
 refuses a key the schema lacks or a value of the wrong type, naming the key. One schema per

@@ -1,5 +1,5 @@
 """`marl-train` (also `python -m marl_api.cli.train`): approximate multiagent policy iteration from
-the command line (issue 3; DESIGN.md section 5; `marl_api.training.loop`).
+the command line (the paper's Fig. 7; `marl_api.training.loop`).
 
     marl-train                                  # the default run: 10x10 grid, 3 spiders, 6 flies
     marl-train trainer=smoke                    # two iterations on a 4x4 grid, in seconds
@@ -8,7 +8,7 @@ the command line (issue 3; DESIGN.md section 5; `marl_api.training.loop`).
     marl-train resume=checkpoints/<run>         # continue a run (folder or checkpoint file)
 
 composes `configs/train.yaml` (groups `problem`, `policy`, `value`, `rollout`, `trainer`, `eval`,
-`backend`: `backend=ray backend.address=<cluster>` runs the phases on Ray, issue 6),
+`backend`: `backend=ray backend.address=<cluster>` runs the phases on Ray),
 checks every value before any work (a bad one stops the command with a message naming its key),
 and trains in the run folder `checkpoints/<name or date_time>`. `resume=` takes the run's own
 config from its newest good checkpoint (or from `config.yaml` before the first one); overrides

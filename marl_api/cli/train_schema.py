@@ -1,4 +1,4 @@
-"""Dataclass schemas of `marl-train` (DESIGN.md section 7), registered in Hydra's ConfigStore.
+"""Dataclass schemas of `marl-train`, registered in Hydra's ConfigStore.
 
 The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
 the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. The

@@ -1,4 +1,4 @@
-"""The tabular model of a small problem (DESIGN.md section 4, "Exact DP").
+"""The tabular model of a small problem.
 
 `TabularModel.from_problem` explores the states reachable from given initial states with the
 problem's own batched `step`, applying every joint control `u = (u^1, ..., u^m)` (all `q^m` of

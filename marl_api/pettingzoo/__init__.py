@@ -1,4 +1,4 @@
-"""PettingZoo interop (issue 5; needs `pip install 'marl_api[pettingzoo]'`).
+"""PettingZoo interop (needs `pip install 'marl_api[pettingzoo]'`).
 
 - `bridge`: the state bridge between a live `pursuit_v5` environment and the batched `Pursuit`
   model (read, write, the disturbance that reproduces the environment's next step);

@@ -1,5 +1,5 @@
-"""A `Problem` over any PettingZoo `ParallelEnv` whose state the user can save and restore (issue 5,
-item 4): slow but general, for environments without a batched model.
+"""A `Problem` over any PettingZoo `ParallelEnv` whose state the user can save and restore: slow
+but general, for environments without a batched model.
 
 The user gives three functions: `save(env) -> Tensor`, the environment's full state as a 1-D
 tensor of a fixed shape and dtype; `restore(env, state, seed)`, which puts the environment into

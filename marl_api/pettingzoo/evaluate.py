@@ -1,4 +1,4 @@
-"""Controllers acting in the real PettingZoo `pursuit_v5` environment (issue 5, item 3).
+"""Controllers acting in the real PettingZoo `pursuit_v5` environment.
 
 Each controller plays the same episodes: episode e is a `pursuit_v5.parallel_env` reset with the
 e-th PettingZoo seed drawn from `seed`, so the initial states and the evaders' random moves (drawn

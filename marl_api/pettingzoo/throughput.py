@@ -1,5 +1,5 @@
-"""Agent-steps per second of the batched `Pursuit` model against PettingZoo's own `step` (issue 5,
-"What it must show": the target is a ratio of at least 1,000), for the `marl-bench` harness.
+"""Agent-steps per second of the batched `Pursuit` model against PettingZoo's own `step` (the
+target is a ratio of at least 1,000), for the `marl-bench` harness.
 
 Both sides play uniformly random pursuer actions, drawn before the clock starts. The model steps
 `batch` states at once, drawing its disturbances (`sample_disturbance`) inside the timed region as

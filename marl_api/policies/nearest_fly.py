@@ -8,7 +8,7 @@ the axis on which the fly is farther, rows first on a tie. When every fly is cau
 names the nearest fly, the first on a tie; `toward` the control toward a cell.
 
 The batch is the last dimension of every intermediate tensor (`[agents, n]`, `[flies, spiders,
-n]`), so that each operation runs along long contiguous rows (DESIGN.md section 6).
+n]`), so that each operation runs along long contiguous rows.
 """
 from __future__ import annotations
 

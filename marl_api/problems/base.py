@@ -1,4 +1,4 @@
-"""The `Problem` contract (DESIGN.md section 4): a batched dynamic system x' = f(x, u, w).
+"""The `Problem` contract: a batched dynamic system x' = f(x, u, w).
 
 A problem holds no randomness of its own: the disturbance `w` is an argument of `step`, drawn by
 the caller from uniform numbers (`disturbance_from_uniform`). This is what lets the Q-factor engine

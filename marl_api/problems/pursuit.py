@@ -1,4 +1,4 @@
-"""Pursuit: a batched model of PettingZoo's SISL `pursuit_v5` (DESIGN.md section 4, "Problems").
+"""Pursuit: a batched model of PettingZoo's SISL `pursuit_v5`.
 
 The order of events follows `pettingzoo/sisl/pursuit/pursuit_base.py` (PettingZoo 1.27) for one
 parallel step, i.e. one AEC cycle of `raw_env.step` over the pursuers in order:

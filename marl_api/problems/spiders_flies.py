@@ -12,7 +12,7 @@ spider's cell is caught. Stage cost `time`: 1 while a fly is alive (the paper); 
 number of spiders whose cell changed. The state with every fly caught is terminal.
 
 Moves, distances and the base policy's keys and directions are lookup tables over cells, so a
-stage is a few gathers and comparisons on int16 and int32 tensors (DESIGN.md section 6). The
+stage is a few gathers and comparisons on int16 and int32 tensors. The
 tables of the hot path (`spider_moves`, `fly_moves`, `nearest_key`, `toward`) are flat, read with
 `index_select` at computed offsets; those over a cell that may be a caught fly hold it at offset
 0, so a cell c is read at c + 1. The tables of evasive flies (`fly_move_table`, `distance`) have

@@ -1,5 +1,5 @@
 """What every rollout controller shares: the base policy, the Q-factor settings, the work counter,
-and the tie rule (ties go to the base policy's control, DESIGN.md section 2)."""
+and the tie rule (ties go to the base policy's control)."""
 from __future__ import annotations
 
 from typing import Callable

@@ -1,4 +1,4 @@
-"""The Q-factor engine (DESIGN.md section 4): Monte Carlo Q-factors of a base policy, all batched.
+"""The Q-factor engine: Monte Carlo Q-factors of a base policy, all batched.
 
     Q_mu(x, u) = E{ g(x, u, w_0) + sum_{t=1..T} alpha^t g(x_t, mu(x_t), w_t) + alpha^(T+1) J~(x_{T+1}) }
 

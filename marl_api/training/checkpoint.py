@@ -1,4 +1,4 @@
-"""Checkpoints of a training run (DESIGN.md section 5; Stable-Baselines3's save and load).
+"""Checkpoints of a training run (Stable-Baselines3's save and load).
 
 `<run>/iter_0003.pt` is written at the end of iteration 3 and holds what iteration 4 needs to run
 as if the process had never stopped (format `FORMAT`):

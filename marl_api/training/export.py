@@ -1,4 +1,4 @@
-"""Export a trained run as `torch.export` programs that plain torch loads (issue 3, item 7).
+"""Export a trained run as `torch.export` programs that plain torch loads.
 
 The folder holds, each with a dynamic batch size:
 

@@ -1,4 +1,4 @@
-"""A trained run's controllers, for `marl-eval checkpoint=<run folder or file>` (issue 3, item 8).
+"""A trained run's controllers, for `marl-eval checkpoint=<run folder or file>`.
 
 From the newest good checkpoint of a run (or the file given), with iteration k done:
 

@@ -1,4 +1,4 @@
-"""The approximate multiagent policy iteration loop (DESIGN.md section 5, Fig. 7, Section IV-D).
+"""The approximate multiagent policy iteration loop (Fig. 7, Section IV-D).
 
 Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 
