@@ -37,8 +37,8 @@ schema.register()
 train_schema.register()
 backend_schema.register()
 # Keys a resumed run may not change: its problem, and the shapes of its networks.
-FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.view", "policy.heuristic_input",
-                   "value.hidden")
+FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.view",
+                   "policy.heuristic_input", "value.hidden")
 GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
 
 

@@ -22,6 +22,13 @@ def probability(name: str, value) -> float:
     return float(value)
 
 
+def nonnegative_real(name: str, value) -> float:
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and 0.0 <= float(value) < float("inf")
+    if not ok:  # NaN fails the comparison too
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def discount(name: str, value, allow_one: bool = True) -> float:
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
     ok = ok and 0.0 < float(value) <= 1.0 and (allow_one or float(value) < 1.0)

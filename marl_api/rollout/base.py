@@ -64,9 +64,7 @@ class RolloutController:
         self.terminal_cost = terminal_cost
         self.max_batch = validation.positive_int("max_batch", max_batch)
         self.max_steps = validation.positive_int("max_steps", max_steps)
-        if isinstance(significance, bool) or not isinstance(significance, (int, float)) or not 0 <= significance < float("inf"):
-            raise ValueError(f"significance must be a finite number >= 0, got {significance!r}")
-        self.significance = float(significance)
+        self.significance = validation.nonnegative_real("significance", significance)
         self.work = Work()
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -78,15 +78,16 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
     problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
     check_rollout_for(problem, rollout_cfg)
     order = rollout_cfg.order if rollout_cfg.order is None or isinstance(rollout_cfg.order, str) else list(rollout_cfg.order)
-    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation, "max_batch": rollout_cfg.max_batch,
-                "significance": rollout_cfg.significance}
+    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation,
+                "max_batch": rollout_cfg.max_batch, "significance": rollout_cfg.significance}
     multiagent = {"order": order, "passes": rollout_cfg.passes}
     build = {
         "base": lambda: run.heuristic,
         "multiagent": lambda: MultiagentRollout(problem, run.heuristic, **multiagent, **settings,
                                                 terminal_cost=value if base is run.heuristic else None),
         "trained_base": lambda: base,
-        "trained_base_multiagent": lambda: MultiagentRollout(problem, base, **multiagent, **settings, terminal_cost=value),
+        "trained_base_multiagent": lambda: MultiagentRollout(problem, base, **multiagent, **settings,
+                                                             terminal_cost=value),
         "policy": lambda: policy,
         "policy_multiagent": lambda: MultiagentRollout(problem, policy, **multiagent, **settings),
         "autonomous": lambda: AutonomousRollout(problem, base, signaling_policy=policy, terminal_cost=value,

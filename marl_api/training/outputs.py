@@ -1,16 +1,16 @@
 """What a run writes besides checkpoints: TensorBoard events, `metrics.jsonl`, the learning curve,
 and tqdm progress bars.
 
-A metrics entry (one an iteration) holds `iteration`, `states` (sampled), `held_out` (of them
-kept out of the fits), `train` (`value_loss`; `value_held_out`: `mse` and `explained_variance` of
-J~_k on the held-out states against their Monte Carlo targets; `improvement`: the one-agent
-minimisations of the improvement step and the fractions of them that departed from mu^k's control
-(`departures`) and did so by more than twice the standard error of the paired Q-factor difference
-(`significant`); `policy_loss`; `policy_accuracy` and `policy_held_out_accuracy`, per agent, the
-fraction of training and of held-out states where mu^{k+1} picks the rollout control), `work`
-(`q_factors`, `agent_steps` of the iteration's training phases), `eval` (per controller the
-evaluation's JSON, see `assess`) and `time` (seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ between
-two runs with the same config.
+A metrics entry (one an iteration) holds `iteration`, `states` (sampled), `held_out` (of them kept
+out of the fits), `train` (`value_loss`; `value_held_out`: `mse` and `explained_variance` of J~_k on
+the held-out states against their Monte Carlo targets; `improvement`: the one-agent minimisations of
+the improvement step and the fractions of them that departed from mu^k's control (`departures`) and
+did so by more than twice the standard error of the paired Q-factor difference (`significant`);
+`policy_loss`; `policy_accuracy` and `policy_held_out_accuracy`, per agent, the fraction of training
+and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_factors`, `agent_steps`
+of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`) and
+`time` (seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ
+between two runs with the same config.
 """
 from __future__ import annotations
 
