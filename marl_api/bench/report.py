@@ -9,7 +9,6 @@ rewritten.
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 NOTES_HEADING = "## Profile and fixes"

@@ -1,0 +1,9 @@
+# pre-commit install: the linter that scripts/test.sh (and so CI) runs, before each commit.
+repos:
+  - repo: local
+    hooks:
+      - id: ruff
+        name: ruff check (pyproject.toml)
+        entry: .venv/bin/ruff check
+        language: system
+        types: [python]
