@@ -8,6 +8,7 @@ compute exact expectations over a finite support (`disturbance_support`).
 from __future__ import annotations
 
 import abc
+import functools
 
 import torch
 
@@ -15,9 +16,16 @@ import torch
 class Problem(abc.ABC):
     """A cooperative m-agent problem with shared state, shared cost and discount alpha.
 
-    States are tensors `[*batch, *state_shape]`; a joint control is `long[*batch, m]` with
-    component l in `U^l(x) = {u : control_mask(x)[..., l, u]}`; a disturbance is
-    `[*batch, *disturbance_shape]`. Terminal states are absorbing and cost-free.
+    A user's problem subclasses `Problem` and implements the abstract methods. States are tensors
+    `state_dtype[*batch, *state_shape]` (integer states for exact DP, which holds each state
+    once); a joint control is `long[*batch, m]` with component l in
+    `U^l(x) = {u : control_mask(x)[..., l, u]}`, never empty at a non-terminal state; a
+    disturbance is `[*batch, *disturbance_shape]`. `step` returns next states of the same shape
+    and `state_dtype` and finite floating costs `[*batch]`, draws no randomness of its own (all of
+    it is in `w`) and treats each state on its own, whatever the batch. Terminal states are
+    absorbing and cost-free. A finite `disturbance_support()` lists every value
+    `disturbance_from_uniform` can give, with probabilities that sum to 1. `config()` returns the
+    constructor arguments as a dict. `marl_api.check_problem(problem)` checks all of this.
     """
 
     num_agents: int
@@ -77,11 +85,11 @@ class Problem(abc.ABC):
         shape = tuple(batch_shape) + tuple(self.disturbance_shape)
         return self.disturbance_from_uniform(torch.rand(shape, generator=generator))
 
-    @property
+    @functools.cached_property
     def is_deterministic(self) -> bool:
-        """True when the disturbance support has one element: then one sample is exact.
-
-        Problems with a large support override this so that the support is never built."""
+        """True when the disturbance support has one element: then one sample is exact. Computed
+        once a problem (every Q-factor call reads it); problems with a large support override it
+        so that the support is never built."""
         support = self.disturbance_support()
         return support is not None and support[1].numel() == 1
 

@@ -242,6 +242,7 @@ class Pursuit(Problem):
         return (x[..., self.n_pursuers:-1] < 0).all(-1) | (x[..., -1] >= self.max_cycles)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
+        validation.step_controls(self, x, u)
         batch = x.shape[:-1]
         x, u, w = x.reshape(-1, x.shape[-1]), u.reshape(-1, self.n_pursuers), w.reshape(-1, self.n_evaders)
         B, n, N = len(x), self.n_pursuers, self.num_cells

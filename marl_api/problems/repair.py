@@ -201,6 +201,7 @@ class Repair(Problem):
         return torch.zeros(x.shape[:-1], dtype=torch.bool)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
+        validation.step_controls(self, x, u)
         m = self.num_robots
         moved = self.neighbours[x[..., :m].long(), u]
         occupied = torch.zeros(*x.shape[:-1], self.num_sites, dtype=torch.bool).scatter_(-1, moved, True)

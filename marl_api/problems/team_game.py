@@ -65,6 +65,7 @@ class TeamGame(Problem):
         return x[..., 0] == 1
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
+        validation.step_controls(self, x, u)
         index = u[..., 0]
         for l in range(1, self.num_agents):
             index = index * self.num_controls + u[..., l]

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numbers
 
+import torch
+
 
 def positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
@@ -42,3 +44,20 @@ def choice(name: str, value, options) -> str:
     if value not in options:
         raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
     return value
+
+
+def step_controls(problem, x, u) -> None:
+    """Refuse joint controls that `problem.step(x, u, w)` cannot apply: not `long[*batch, m]` for
+    the states `x[*batch, *state_shape]` (no broadcasting of one row to every state), or with a
+    component outside [0, q), which a table lookup would read as another cell's or another joint
+    control's entry."""
+    batch = tuple(x.shape[: x.dim() - len(problem.state_shape)])
+    m, q = problem.num_agents, problem.num_controls
+    if tuple(u.shape) != (*batch, m) or u.dtype != torch.long:
+        raise ValueError(f"step: controls must be long{[*batch, m]} for states of shape {tuple(x.shape)}, got "
+                         f"{u.dtype} of shape {tuple(u.shape)}")
+    if u.numel():
+        low, high = torch.aminmax(u)
+        if int(low) < 0 or int(high) >= q:
+            bad = u[(u < 0) | (u >= q)][0].item()
+            raise ValueError(f"step: a control must lie in [0, {q}), got {bad}")
