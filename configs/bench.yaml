@@ -5,7 +5,7 @@ defaults:
   - bench: default
   - _self_
 
-# all, or one suite: simulate, decision, evaluate, train, memory, pursuit (needs PettingZoo; skipped without it)
+# all, or one suite: simulate, decision, evaluate, train, network, memory, pursuit (needs PettingZoo; skipped without it)
 suite: all
 # true: every suite small (the second value of each ${pick:FULL,QUICK}), a smoke test under a minute
 quick: false

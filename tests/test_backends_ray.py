@@ -77,25 +77,25 @@ def setting():
 def improve(setting, backend):
     cfg, problem, x, base, terminal_cost = setting
     work = Work()
-    u = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None,
-                            work, backend)
-    return u, work
+    u, q_table = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
+                                     torch.Generator().manual_seed(1), None, work, backend)
+    return u, q_table, work
 
 
 @pytest.mark.parametrize("num_workers, chunk_size", LAYOUTS)
 def test_improvement_step_equals_local(setting, num_workers, chunk_size):
-    u_local, work_local = improve(setting, LocalBackend())
+    u_local, q_local, work_local = improve(setting, LocalBackend())
     with closing(RayBackend(num_workers=num_workers, chunk_size=chunk_size)) as backend:
-        u_ray, work_ray = improve(setting, backend)
-    assert torch.equal(u_local, u_ray)
+        u_ray, q_ray, work_ray = improve(setting, backend)
+    assert torch.equal(u_local, u_ray) and torch.equal(q_local, q_ray)
     assert work_local == work_ray
 
 
 def reformulate(setting, base, backend):
     cfg, problem, x, _, terminal_cost = setting
     work = Work()
-    targets, prefixes = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost, 0.3, 128,
-                                              torch.Generator().manual_seed(6), None, work, backend)
+    targets, prefixes, _ = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost, 0.3, 128,
+                                                 torch.Generator().manual_seed(6), None, work, backend)
     return targets, prefixes, work
 
 
@@ -143,12 +143,12 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
         assert sum(backend.puts.values()) == puts
         with torch.no_grad():
             terminal_cost.network.body[0].bias.add_(0.5)
-        u_ray = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
-                                    torch.Generator().manual_seed(1), None, Work(), backend)
+        u_ray, _ = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
+                                       torch.Generator().manual_seed(1), None, Work(), backend)
         assert backend.puts[SharedPickles().key(terminal_cost.network)] == 1
         assert sum(backend.puts.values()) > puts
-    u_local = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1),
-                                  None, Work(), LocalBackend())
+    u_local, _ = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
+                                     torch.Generator().manual_seed(1), None, Work(), LocalBackend())
     assert torch.equal(u_ray, u_local)
 
 
@@ -188,7 +188,7 @@ def test_evaluation_equals_local(setting):
 
 
 def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_path, monkeypatch):
-    u_local, _ = improve(setting, LocalBackend())
+    u_local, _, _ = improve(setting, LocalBackend())
     marker, victim = str(tmp_path / "killed"), setting[2][64]
 
     def killing_rollout_chunk(shared, chunk):
@@ -201,7 +201,7 @@ def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_pa
 
     monkeypatch.setattr(improve_module, "rollout_chunk", killing_rollout_chunk)
     with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
-        u_ray, _ = improve(setting, backend)
+        u_ray, _, _ = improve(setting, backend)
     assert os.path.exists(marker), "no worker was killed"
     assert torch.equal(u_local, u_ray)
 

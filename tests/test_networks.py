@@ -99,3 +99,50 @@ def test_the_default_view_is_the_state_features_for_every_agent():
     assert view.shape == (4, 2, problem.num_features)
     assert torch.equal(view[:, 0], problem.features(x)) and torch.equal(view[:, 1], problem.features(x))
     assert torch.equal(policy_features(problem, x, "state"), view)
+
+
+def plain_view(problem, state: list[int]) -> list[list[float]]:
+    """The spiders' egocentric view of one state, spider by spider in plain Python: the oracle of
+    the batched table-driven `agent_features`."""
+    m, f, size = problem.num_spiders, problem.num_flies, problem.size
+    scale = [max(s - 1, 1) for s in size]
+    reach = sum(scale)
+
+    def coords(cell):
+        return [cell // size[1], cell % size[1]] if len(size) == 2 else [cell]
+
+    spiders, flies = [coords(c) for c in state[:m]], [None if c < 0 else coords(c) for c in state[m:]]
+
+    def distance(a, b):
+        return sum(abs(i - j) for i, j in zip(a, b))
+
+    views = []
+    for l, s in enumerate(spiders):
+        order = sorted(range(f), key=lambda j: (flies[j] is None, 0 if flies[j] is None else distance(s, flies[j]), j))
+        view = [c / k for c, k in zip(s, scale)]
+        for j in order:
+            fly = flies[j]
+            view += [0.0] * (len(s) + 1) if fly is None else [
+                *[(a - b) / k for a, b, k in zip(fly, s, scale)], distance(s, fly) / reach]
+        view += [0.0 if flies[j] is None else 1.0 for j in order]
+        view += [0.0 if flies[j] is None else min(distance(o, flies[j]) for i, o in enumerate(spiders) if i != l) / reach
+                 for j in order] if m > 1 else [0.0] * f
+        for i, o in enumerate(spiders):
+            if i != l:
+                view += [(a - b) / k for a, b, k in zip(o, s, scale)]
+        views.append(view)
+    return views
+
+
+@pytest.mark.parametrize("size, spiders, flies", [((10, 10), 3, 6), ((10, 10), 1, 3), (12, 2, 2), ((6, 9), 5, 10)])
+def test_the_spiders_view_equals_a_plain_python_computation(size, spiders, flies):
+    problem = SpidersAndFlies(size=size, spiders=spiders, flies=flies, fly_motion="random")
+    generator = torch.Generator().manual_seed(3)
+    x = problem.initial_states(40, generator)
+    for _ in range(6):  # later states have caught flies and spiders on one cell
+        u = torch.randint(problem.num_controls, (40, spiders), generator=generator)
+        x = torch.cat([x, problem.step(x[-40:], u, problem.sample_disturbance((40,), generator))[0]])
+    view = problem.agent_features(x)
+    expected = torch.tensor([plain_view(problem, state) for state in x.tolist()])
+    torch.testing.assert_close(view, expected)
+    assert (x[:, spiders:] < 0).any(), "some states should hold caught flies"

@@ -39,7 +39,12 @@ BAD = [  # (override, what the error must name)
     ("policy.view=everything", "policy.view"),
     ("trainer.improve_samples=[]", "trainer.improve_samples"),
     ("trainer.improve_samples=[8,0]", "trainer.improve_samples[1]"),
-    ("trainer.improve_significance=-0.5", "trainer.improve_significance"),
+    ("trainer.improve_significance=[]", "trainer.improve_significance"),
+    ("policy.loss=hinge", "policy.loss"),
+    ("policy.temperature=0", "policy.temperature"),
+    ("policy.lr=inf", "policy.lr"),
+    ("value.weight_decay=nan", "value.weight_decay"),
+    ("trainer.improve_significance=[0,-0.5]", "trainer.improve_significance[1]"),
     ("trainer.holdout=0", "trainer.holdout"),
     ("trainer.holdout=0.7", "trainer.holdout"),
     ("eval.episodes=0", "eval.episodes"),
@@ -92,7 +97,8 @@ def test_held_out_states_are_spread_evenly():
 
 def test_the_improvement_samples_follow_the_schedule():
     from marl_api.training.loop import improvement_settings
-    cfg = compose_train(["trainer.improve_samples=[8,16]", "trainer.improve_significance=0.5", "rollout.samples=4"])
+    cfg = compose_train(["trainer.improve_samples=[8,16]", "trainer.improve_significance=[0.5,2]", "rollout.samples=4"])
     assert [improvement_settings(cfg, k).samples for k in range(4)] == [8, 16, 16, 16]
-    assert improvement_settings(cfg, 0).significance == 0.5 and cfg.rollout.significance == 2.0
+    assert [improvement_settings(cfg, k).significance for k in range(3)] == [0.5, 2.0, 2.0]
+    assert cfg.rollout.significance == 2.0
     assert improvement_settings(cfg, 0).truncation == cfg.rollout.truncation

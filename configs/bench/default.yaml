@@ -12,7 +12,7 @@ simulate:               # base-policy simulation, 10x10 grid, 10 spiders, 3 rand
   reference_states: ${pick:64,128}  # the plain-Python reference runs these states (quick: all)
   reference_repeats: ${pick:3,1}
   repeats: ${pick:15,2}          # a batch takes about 0.1 s: many repeats, for a median a load spike spares
-  target_agent_steps_per_s: 4.0e7
+  target_ratio: 100.0           # engine / plain-Python reference agent-steps/s, at least (same run)
 
 decision:               # one state, 20x20 grid, q = 5, 6 random flies
   size: [20, 20]
@@ -40,6 +40,19 @@ train:                  # one iteration of the trainer's config
   overrides: ${pick:[],['trainer=smoke']}   # quick: the trainer's smoke preset (4x4 grid)
   repeats: 1
   target_seconds: 60.0
+
+network:                # a policy network as base policy, the trainer's default problem and networks
+  config: train
+  checkpoint: null              # a run or checkpoint file: its trained networks; null: distilled from the heuristic
+  states: ${pick:65536,4096}
+  distil_epochs: ${pick:10,2}
+  rollout_states: ${pick:256,16}
+  samples: 8                    # the trainer's rollouts: 8 samples, truncation 10, terminal cost J~
+  truncation: 10
+  repeats: ${pick:7,2}
+  target_policy_ratio: 3.0      # NetworkPolicy / problem.step, at most
+  target_rollout_ratio: 2.5     # rollout batch on the network / on the heuristic, at most
+  target_gflops: 60.0           # the agents' MLPs, at least
 
 memory:                 # peak memory of q_factors as max_batch grows, and as the work grows
   size: [10, 10]

@@ -1,6 +1,6 @@
 # One policy network an agent (marl_api.policies.networks.PolicyNetwork), agent l's input its own
-# view of the state (problem.agent_features); distilled by cross-entropy on the multiagent rollout
-# controls, masked logits.
+# view of the state (problem.agent_features); distilled from the multiagent rollout's Q-factors
+# (marl_api.training.distil): cross-entropy of the masked logits against softmax(-Q / temperature).
 defaults:
   - /schema/policy/policy@_here_
   - _self_
@@ -11,6 +11,8 @@ prefix_exploration: 0.0   # reformulated only: chance that a prefix control is r
 view: agent               # agent: problem.agent_features(x), agent l's own view; state: problem.features(x)
 heuristic_input: false    # append one-hots of mu^0(x), the problem's heuristic
 hidden: [64, 64]
+loss: soft_q              # soft_q; cross_entropy on the rollout controls; q_regression on their Q-factors
+temperature: 0.25         # soft_q's, in units of the cost (stages on the default problem)
 lr: 0.004
 weight_decay: 0.0
 epochs: 40

@@ -8,9 +8,9 @@ trainer:
   horizon: 60          # stages of each of those episodes at most
   exploration: 0.1     # chance that an agent's control is random while sampling
   holdout: 0.05       # states held out of the value fit and distillation (diagnostics)
-  chunk: 4096
+  chunk: 4096         # states a rollout call (one progress step)
   improve_samples: [8]       # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
-  improve_significance: 0.0  # significance rule of the improvement step (rollout.significance: the evaluation's)          # states a rollout call (one progress step)
+  improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   seed: 0
   keep_last: 3         # checkpoints kept

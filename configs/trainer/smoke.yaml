@@ -30,7 +30,7 @@ trainer:
   holdout: 0.05
   chunk: 500
   improve_samples: [2]
-  improve_significance: 0.0
+  improve_significance: [0.0]
   terminal_cost: true
   seed: 0
   keep_last: 3

@@ -1,9 +1,10 @@
 """`marl-bench`'s suites, one file a suite: `simulate`, `decision`,
-`evaluate`, `train`, `memory`, and `pursuit` (the batched `Pursuit` model against
+`evaluate`, `train`, `network`, `memory`, and `pursuit` (the batched `Pursuit` model against
 PettingZoo's own `step`, skipped where PettingZoo is not installed); each has
-`run(settings, quick) -> SuiteResult`. `measure` holds the timing and memory tools, `report` writes BENCHMARKS.md and its JSON, `reference` is the
-plain-Python simulator that `simulate` compares against."""
-from marl_api.bench import decision, evaluate, memory, pursuit, simulate, train
+`run(settings, quick) -> SuiteResult`. `measure` holds the timing and memory tools, `report`
+writes BENCHMARKS.md and its JSON, `reference` is the plain-Python simulator that `simulate`
+compares against."""
+from marl_api.bench import decision, evaluate, memory, network, pursuit, simulate, train
 
 SUITES = {"simulate": simulate.run, "decision": decision.run, "evaluate": evaluate.run, "train": train.run,
-          "memory": memory.run, "pursuit": pursuit.run}
+          "network": network.run, "memory": memory.run, "pursuit": pursuit.run}

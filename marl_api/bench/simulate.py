@@ -6,7 +6,8 @@ spiders and flies with random flies, in one batch until every trajectory termina
 agent-steps per second (one agent for one stage; the engine's exact count), of wall time and of
 the process's CPU time (which a loaded machine inflates less). Beside it the
 plain-Python reference (`marl_api.bench.reference`) simulates the first `reference_states` states
-one trajectory at a time; the ratio of the two rates is the speed-up of batching. Checks: the
+one trajectory at a time; the ratio of the two rates, measured in the same run, is the speed-up
+of batching and the target (at least `target_ratio`; a rate alone differs between machines). Checks: the
 reference's costs equal the engine's, and with the `time` cost (1 a stage) the engine's count of
 agent-steps equals spiders x samples x the total cost.
 """
@@ -66,8 +67,8 @@ def run(settings, quick: bool) -> SuiteResult:
     }
     if len(subset) == len(x):
         checks["engine agent-steps = reference agent-steps"] = work.agent_steps == ref_steps
-    targets = [] if quick else [Target("simulate: engine agent-steps/s", engine_rate.median,
-                                       settings.target_agent_steps_per_s, at_most=False, unit="agent-steps/s")]
+    targets = [] if quick else [Target("simulate: engine / plain-Python reference, agent-steps/s", ratio.median,
+                                       settings.target_ratio, at_most=False, unit="x")]
     notes = [f"{problem!r}; {len(x)} states x {settings.samples} samples = {len(x) * settings.samples} "
              f"trajectories in one batch, simulated until termination ({work.agent_steps} agent-steps)"]
     return SuiteResult("simulate", asdict(settings), [engine_rate, engine_cpu, engine_time, ref_rate, ratio], targets, checks, notes)

@@ -13,7 +13,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-SUITE_NAMES = ("simulate", "decision", "evaluate", "train", "memory", "pursuit")
+SUITE_NAMES = ("simulate", "decision", "evaluate", "train", "network", "memory", "pursuit")
 
 
 @dataclass
@@ -32,7 +32,7 @@ class SimulateSettings:
     reference_repeats: int = 3
     repeats: int = 15
     seed: int = 0
-    target_agent_steps_per_s: float = 4.0e7
+    target_ratio: float = 100.0  # engine / plain-Python reference agent-steps per second, at least
 
 
 @dataclass
@@ -80,6 +80,26 @@ class TrainSettings:
 
 
 @dataclass
+class NetworkSettings:
+    """A policy network as base policy, call by call at `states` states, and multiagent rollout
+    at `rollout_states` of them on it and on the heuristic (`marl_api.bench.network`); the trainer's
+    config `config` gives the problem and networks, `checkpoint` (a run or file) trained weights."""
+
+    config: str = "train"
+    checkpoint: Optional[str] = None
+    states: int = 65536
+    distil_epochs: int = 10
+    rollout_states: int = 256
+    samples: int = 8
+    truncation: int = 10
+    repeats: int = 7
+    seed: int = 0
+    target_policy_ratio: float = 3.0   # NetworkPolicy / problem.step, at most
+    target_rollout_ratio: float = 2.5  # rollout batch on the network / on the heuristic, at most
+    target_gflops: float = 60.0        # the agents' MLPs, at least
+
+
+@dataclass
 class MemorySettings:
     """Peak memory of `q_factors` at `states` states: for each `max_batch` on the last `work`
     entry, and for each `work` entry `[candidates, samples]` at `fixed_max_batch`."""
@@ -121,6 +141,7 @@ class BenchSettings:
     decision: DecisionSettings = field(default_factory=DecisionSettings)
     evaluate: EvaluateSettings = field(default_factory=EvaluateSettings)
     train: TrainSettings = field(default_factory=TrainSettings)
+    network: NetworkSettings = field(default_factory=NetworkSettings)
     memory: MemorySettings = field(default_factory=MemorySettings)
     pursuit: PursuitSettings = field(default_factory=PursuitSettings)
 

@@ -29,9 +29,10 @@ class PolicyConfig:
     components are random with probability `prefix_exploration`; `view`: agent l's input is its
     own view `problem.agent_features(x)` (`agent`) or the state's `problem.features(x)` (`state`);
     `heuristic_input`: the input also holds one-hots of the problem's heuristic controls mu^0(x);
-    `hidden`: layer widths;
-    Adam with `lr` and `weight_decay`, `epochs` passes over the sampled states in minibatches of
-    `batch_size`."""
+    `hidden`: layer widths; `loss`: `cross_entropy` against the rollout controls, `q_regression`
+    of the centred logits against the centred negated Q-factors, or `soft_q`, cross-entropy
+    against the Q-factors' Boltzmann distribution at `temperature` (`marl_api.training.distil`); Adam with `lr` and `weight_decay`, `epochs` passes over the
+    sampled states in minibatches of `batch_size`."""
 
     sharing: str = "separate"
     reformulated: bool = False
@@ -39,6 +40,8 @@ class PolicyConfig:
     view: str = "agent"
     heuristic_input: bool = False
     hidden: List[int] = field(default_factory=lambda: [64, 64])
+    loss: str = "soft_q"
+    temperature: float = 0.25
     lr: float = 4e-3
     weight_decay: float = 0.0
     epochs: int = 40
@@ -68,7 +71,7 @@ class TrainerConfig:
     the distillation to measure both; rollout in chunks of `chunk` states with
     `improve_samples[k]` Monte Carlo samples a Q-factor at iteration k (the last entry for later
     iterations: the Q-factor margins of a better base policy are smaller), its one-agent
-    minimisations under the significance rule `improve_significance` (`rollout.significance` is
+    minimisations under the significance rule `improve_significance[k]` (`rollout.significance` is
     that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
     the network averages their noise out); `terminal_cost`: use
     J~_k as the terminal cost of truncated rollout (else zero); every phase's randomness comes from
@@ -84,7 +87,7 @@ class TrainerConfig:
     holdout: float = 0.05
     chunk: int = 4096
     improve_samples: List[int] = field(default_factory=lambda: [8])
-    improve_significance: float = 0.0
+    improve_significance: List[float] = field(default_factory=lambda: [0.0])
     terminal_cost: bool = True
     seed: int = 0
     keep_last: int = 3
@@ -126,8 +129,8 @@ def _integer(key: str, value, low: int) -> None:
 
 
 def _positive(key: str, value) -> None:
-    if not float(value) > 0.0 or value != value:
-        raise ConfigError(f"{key} must be > 0, got {value!r}")
+    if not 0.0 < float(value) < float("inf"):
+        raise ConfigError(f"{key} must be a finite number > 0, got {value!r}")
 
 
 def _unit(key: str, value) -> None:
@@ -143,14 +146,17 @@ def check_training(cfg) -> None:
         raise ConfigError(f"policy.sharing must be 'separate' or 'shared', got {p.sharing!r}")
     if p.view not in ("agent", "state"):
         raise ConfigError(f"policy.view must be 'agent' or 'state', got {p.view!r}")
+    if p.loss not in ("cross_entropy", "q_regression", "soft_q"):
+        raise ConfigError(f"policy.loss must be 'cross_entropy', 'q_regression' or 'soft_q', got {p.loss!r}")
+    _positive("policy.temperature", p.temperature)
     for group, node in (("policy", p), ("value", v)):
         if len(node.hidden) == 0:
             raise ConfigError(f"{group}.hidden is empty: give at least one layer width")
         for i, width in enumerate(node.hidden):
             _integer(f"{group}.hidden[{i}]", width, 1)
         _positive(f"{group}.lr", node.lr)
-        if node.weight_decay < 0:
-            raise ConfigError(f"{group}.weight_decay must be >= 0, got {node.weight_decay!r}")
+        if not 0.0 <= node.weight_decay < float("inf"):
+            raise ConfigError(f"{group}.weight_decay must be a finite number >= 0, got {node.weight_decay!r}")
         _integer(f"{group}.epochs", node.epochs, 1)
         _integer(f"{group}.batch_size", node.batch_size, 1)
     _unit("policy.prefix_exploration", p.prefix_exploration)
@@ -172,8 +178,11 @@ def check_training(cfg) -> None:
         raise ConfigError("trainer.improve_samples is empty: give the samples of iteration 0 (and later ones)")
     for i, samples in enumerate(t.improve_samples):
         _integer(f"trainer.improve_samples[{i}]", samples, 1)
-    if not 0.0 <= t.improve_significance < float("inf"):
-        raise ConfigError(f"trainer.improve_significance must be a finite number >= 0, got {t.improve_significance!r}")
+    if len(t.improve_significance) == 0:
+        raise ConfigError("trainer.improve_significance is empty: give the significance of iteration 0 (and later ones)")
+    for i, z in enumerate(t.improve_significance):
+        if not 0.0 <= z < float("inf"):
+            raise ConfigError(f"trainer.improve_significance[{i}] must be a finite number >= 0, got {z!r}")
     if not 0.0 < t.holdout < 0.5:
         raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
     if cfg.eval.reference not in (None, "base"):

@@ -57,10 +57,13 @@ class TerminalCost:
     """`x -> J~(x)`, zero at terminal states (they are cost-free): the terminal cost of truncated
     rollout (Section II-F).
 
-    The network runs once on each distinct state of the batch: a float32 layer's output for one row
-    can change in its last bits with the rows beside it, and candidates whose trajectories end in the
-    same state must get the same J~, or their tie (broken for the base control) would depend on how
-    the states are batched or chunked (`marl_api.backends`)."""
+    A float32 layer's output for one row can change in its last bits with the rows beside it, and
+    J~ must not depend on how the states are batched or chunked (`marl_api.backends`): candidates
+    whose trajectories end in the same state must get the same J~, or their tie (broken for the
+    base control) would depend on the batching, and the Q-factors the trainer regresses on
+    (`policy.loss=q_regression`) must be the same numbers on every backend. So the network runs
+    in float64, whose last-bit differences vanish when the result is rounded to float32, once on
+    each distinct state of the batch."""
 
     def __init__(self, problem, network: ValueNetwork):
         self.problem, self.network = problem, network
@@ -70,7 +73,11 @@ class TerminalCost:
         flat = x.reshape(-1, *self.problem.state_shape)
         distinct, inverse = torch.unique(flat.flatten(1), dim=0, return_inverse=True)
         with torch.no_grad():
-            value = self.network(self.problem.features(distinct.reshape(-1, *self.problem.state_shape)))[inverse]
+            h = self.problem.features(distinct.reshape(-1, *self.problem.state_shape)).double()
+            for layer in self.network.body:
+                h = nn.functional.linear(h, layer.weight.double(), layer.bias.double()) \
+                    if isinstance(layer, nn.Linear) else layer(h)
+            value = h.squeeze(-1).float()[inverse]
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
@@ -154,7 +161,8 @@ class PolicyNetwork(nn.Module):
         """All agents' logits; a reformulated network reads the prefix controls from `previous[B, m]`
         (agent l its components before l)."""
         agents = torch.arange(self.num_agents)
-        inputs = torch.cat([features, *self.extra_inputs(features.shape[0], agents, previous)], dim=-1)
+        extra = self.extra_inputs(features.shape[0], agents, previous)
+        inputs = torch.cat([features, *extra], dim=-1) if extra else features
         if self.sharing == "shared":
             return self.nets(inputs.reshape(-1, 1, inputs.shape[-1])).reshape(*inputs.shape[:2], -1)
         return self.nets(inputs)
@@ -184,17 +192,18 @@ class NetworkPolicy:
     def complete(self, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
         """`u[B, m]` with the components of agents `start..m-1` chosen by the policy, agents before
         `start` keeping theirs (what the reformulated problem's agents see, Section IV-E). The
-        states go through in blocks of `BLOCK`, whose activations stay in the processor's cache
-        (three times faster than one large batch on 65,536 states)."""
+        inputs are computed for the whole batch (their many small operations pay off on long
+        rows); the networks run on blocks of `BLOCK` states, whose activations stay in the
+        processor's cache (three times faster than one large batch on 65,536 states)."""
         u = u.clone()
         with torch.inference_mode():
+            features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
+            mask = self.problem.control_mask(x)
             for a in range(0, len(x), BLOCK):
-                self._complete(x[a:a + BLOCK], u[a:a + BLOCK], start)
+                self._complete(features[a:a + BLOCK], mask[a:a + BLOCK], u[a:a + BLOCK], start)
         return u
 
-    def _complete(self, x: torch.Tensor, u: torch.Tensor, start: int) -> None:
-        features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
-        mask = self.problem.control_mask(x)
+    def _complete(self, features: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, start: int) -> None:
         if not self.network.reformulated:
             u[:, start:] = masked(self.network(features), mask)[:, start:].argmax(-1)
             return

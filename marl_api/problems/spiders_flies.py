@@ -39,6 +39,20 @@ MAX_SUPPORT = 1_000_000
 FAR = 1 << 14  # the distance to a caught fly
 
 
+
+def sorted_columns(columns: list[torch.Tensor]) -> list[torch.Tensor]:
+    """The element-wise sorted order of equally shaped tensors: `out[0] <= out[1] <= ...` at every
+    position. Up to 8 columns by odd-even transposition (compare-exchange rounds of `minimum` and
+    `maximum`, many times faster than `torch.sort` along a short last dimension), else by sorting."""
+    if len(columns) > 8:
+        return list(torch.stack(columns, dim=-1).sort(dim=-1).values.unbind(-1))
+    columns = list(columns)
+    for round_ in range(len(columns)):
+        for i in range(round_ % 2, len(columns) - 1, 2):
+            low, high = columns[i], columns[i + 1]
+            columns[i], columns[i + 1] = torch.minimum(low, high), torch.maximum(low, high)
+    return columns
+
 class SpidersAndFlies(Problem):
     """m spiders catch f flies on a line (`size=n` or `(n,)`) or a grid (`size=(rows, cols)`)."""
 
@@ -122,11 +136,18 @@ class SpidersAndFlies(Problem):
         scale = upper.clamp(min=1).to(torch.float32)
         view = torch.cat([offset / scale, distance.unsqueeze(-1) / scale.sum()], dim=-1)
         self.view_table = torch.cat([torch.zeros(cells, 1, self.dim + 1), view], dim=1).flatten(0, 1)
-        self.view_key = torch.cat([torch.full((cells, 1), FAR), distance], dim=1).flatten().to(torch.int32)
+        self.view_key = torch.cat([torch.full((cells, 1), FAR), distance], dim=1).flatten()
         self.cell_position = coords / scale
         self.reach = float(scale.sum())
+        self.view_columns = [self.view_table[:, c].contiguous() for c in range(self.dim + 1)]
         spiders = range(self.num_spiders)
-        self.other_spiders = [torch.tensor([j for j in spiders if j != l], dtype=torch.long) for l in spiders]
+        self.mate_index = torch.tensor([[j for j in spiders if j != l] for l in spiders], dtype=torch.long)
+        # The fly sort key of the agent views: distance | slot | cell + 1 | nearest other spider's distance
+        # (at most the reach, below FAR, a power of two: FAR & key_mask[1] is 0)
+        other_bits, cell_bits = int(scale.sum()).bit_length(), width.bit_length()
+        slot_bits = (self.num_flies - 1).bit_length()
+        self.key_shift = (slot_bits + cell_bits + other_bits, cell_bits + other_bits, other_bits)
+        self.key_mask = ((1 << cell_bits) - 1, (1 << other_bits) - 1)
         self.row_length = width
         self._scratch_cache = {}
 
@@ -207,7 +228,13 @@ class SpidersAndFlies(Problem):
         return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
 
     def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
-        return (uniform * DISTURBANCE_LEVELS).long().clamp_(max=DISTURBANCE_LEVELS - 1)
+        """A fly's disturbance: one of `DISTURBANCE_LEVELS` levels (evasive flies pick among their
+        best moves by it); a random fly's is the level modulo its number of moves (the move it
+        makes), a stationary fly's 0: each the values of `disturbance_support`."""
+        if self.fly_motion == "stationary":
+            return torch.zeros(uniform.shape, dtype=torch.long)
+        w = (uniform * DISTURBANCE_LEVELS).long().clamp_(max=DISTURBANCE_LEVELS - 1)
+        return w.remainder_(self.fly_move_table.shape[1]) if self.fly_motion == "random" else w
 
     @property
     def is_deterministic(self) -> bool:
@@ -227,12 +254,14 @@ class SpidersAndFlies(Problem):
         return x[..., self.num_spiders:].amax(-1) < 0  # every fly caught
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
-        """One stage (module docstring); controls must be in [0, q): they index `spider_moves`."""
+        """One stage (module docstring); controls must be `long[*batch, m]` in [0, q) (they index
+        `spider_moves`)."""
+        validation.step_controls(self, x, u)
         m, f, batch = self.num_spiders, self.num_flies, x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
         spiders, flies = x[:, :m], x[:, m:]
         live = flies.amax(-1) >= 0
-        index = torch.broadcast_to(u, (*batch, m)).reshape(-1, m).to(torch.int32, copy=True)
+        index = u.reshape(-1, m).to(torch.int32, copy=True)
         moved = self.spider_moves.index_select(0, index.add_(spiders, alpha=self.num_controls).view(-1)).view(-1, m)
         if not bool(live.all()):
             moved = torch.where(live.unsqueeze(-1), moved, spiders)
@@ -311,28 +340,53 @@ class SpidersAndFlies(Problem):
         distance from it (nearest first, the first slot on a tie, caught flies last), each with
         its offset from the spider, distance, alive flag and the distance of the nearest other
         spider to it; then the other spiders' offsets in their index order. Caught flies' entries
-        are 0. Read from the pair tables `view_table` and `view_key`."""
+        are 0.
+
+        Computed column by column on `[m, n]` tensors, the batch last (as the heuristic is): each
+        fly's sort key packs (distance from spider l, slot, cell, distance of the nearest other
+        spider) into one `int64`, so that one compare-exchange network over the f keys
+        (`sorted_columns`) sorts the flies and carries what their columns need; the offsets come
+        from the pair tables `view_columns`. The result is a `[*B, m, F]` view of a `[m, F, n]`
+        tensor (a matrix product reads it without a copy)."""
         m, f, d = self.num_spiders, self.num_flies, self.dim
         batch = x.shape[:-1]
-        x = x.reshape(-1, m + f).to(torch.int32)
-        n = len(x)
-        spiders = x[:, :m]
-        origin = (spiders * self.row_length + 1).unsqueeze(-1)                       # [n, m, 1]
-        fly_pair = origin + x[:, m:].unsqueeze(-2)                                    # [n, m, f]
-        distance = self.view_key.index_select(0, fly_pair.view(-1)).view(n, m, f)   # FAR when caught
-        key = (distance * self.fly_slots + torch.arange(f, dtype=torch.int32)).sort(dim=-1).values
-        order = (key & (self.fly_slots - 1)).long()
-        alive = key < FAR * self.fly_slots
-        flies = self.view_table.index_select(0, fly_pair.gather(-1, order).view(-1)).view(n, m, f * (d + 1))
-        if m > 1:  # for spider l, the distance of the nearest spider j != l to each fly
-            others = torch.stack([distance.index_select(1, rest).amin(1) for rest in self.other_spiders], dim=1)
-            others = others.gather(-1, order).masked_fill(~alive, 0).to(torch.float32) / self.reach
-        else:
-            others = torch.zeros(n, m, f)
-        mates = (origin + spiders.unsqueeze(-2))[:, ~torch.eye(m, dtype=torch.bool)]       # [n, m (m - 1)]
-        mates = self.view_table.index_select(0, mates.view(-1))[:, :d].reshape(n, m, (m - 1) * d)
-        own = self.cell_position.index_select(0, spiders.reshape(-1)).view(n, m, d)
-        return torch.cat([own, flies, alive.to(torch.float32), others, mates], dim=-1).reshape(*batch, m, -1)
+        cells = torch.empty(m + f, x[..., 0].numel(), dtype=torch.int64).copy_(x.reshape(-1, m + f).t())
+        spiders = cells[:m]
+        rows = spiders * self.row_length                                        # [m, n]
+        keys = []
+        for j in range(f):
+            cell = cells[m + j] + 1                                              # [n]: 0 when caught
+            distance = self.view_key.index_select(0, (rows + cell).view(-1)).view(rows.shape)
+            key = (distance << self.key_shift[0]).bitwise_or_((cell << self.key_shift[2]) | (j << self.key_shift[1]))
+            if m > 1:  # a caught fly's FAR has no bit in the mask
+                key.bitwise_or_(self._nearest_other(distance).bitwise_and_(self.key_mask[1]))
+            keys.append(key)
+        keys = sorted_columns(keys)
+        columns = [self.cell_position[:, c].index_select(0, spiders.reshape(-1)).view(rows.shape) for c in range(d)]
+        alive, nearest = [], []
+        for key in keys:
+            pair = (rows + ((key >> self.key_shift[2]) & self.key_mask[0])).view(-1)
+            columns += [table.index_select(0, pair).view(rows.shape) for table in self.view_columns]
+            alive.append((key < FAR << self.key_shift[0]).to(torch.float32))
+            nearest.append((key & self.key_mask[1]).to(torch.float32) / self.reach)
+        columns += alive + nearest
+        mates = (rows.unsqueeze(1) + spiders[self.mate_index] + 1).view(-1)       # [m, m - 1, n]
+        mate_view = [table.index_select(0, mates).view(m, m - 1, rows.shape[1]) for table in self.view_columns[:d]]
+        columns += [mate_view[c][:, k] for k in range(m - 1) for c in range(d)]
+        return torch.stack(columns, dim=1).permute(2, 0, 1).reshape(*batch, m, len(columns))
+
+    def _nearest_other(self, distance: torch.Tensor) -> torch.Tensor:
+        """`[m, n]`: for spider l, the least of `distance[j, n]` over the spiders j != l (the
+        lesser of the minima before l and after l, element-wise: a reduction over a short first
+        dimension is many times slower)."""
+        m = len(distance)
+        before, after = [None] * m, [None] * m
+        for l in range(1, m):
+            before[l] = distance[0] if l == 1 else torch.minimum(before[l - 1], distance[l - 1])
+        for l in range(m - 2, -1, -1):
+            after[l] = distance[m - 1] if l == m - 2 else torch.minimum(after[l + 1], distance[l + 1])
+        return torch.stack([a if b is None else b if a is None else torch.minimum(a, b)
+                            for a, b in zip(after, before)])
 
     def base_policy(self) -> NearestFlyPolicy:
         return NearestFlyPolicy(self)

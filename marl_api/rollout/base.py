@@ -91,7 +91,11 @@ class RolloutController:
         """`long[B]`: the argmin over one agent's q candidates `candidates[B, q, m]` (candidate u is
         that agent's control u), ties to the base policy's control `base[B]`, under the
         `significance` rule; tallied in `work`."""
-        q = self.q_factors(x, candidates, valid, seed, reference=base)
+        return self.choose(self.q_factors(x, candidates, valid, seed, reference=base), base)
+
+    def choose(self, q, base: torch.Tensor) -> torch.Tensor:
+        """`long[B]`: the minimising candidate of the Q-factors `q` (taken with `base[B]` as
+        reference) under the `significance` rule; tallied in `work`."""
         chosen = significant_argmin(q, base, self.significance)
         self.work.tally(q, chosen, base)
         return chosen

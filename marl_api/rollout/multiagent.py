@@ -37,21 +37,30 @@ class MultiagentRollout(RolloutController):
         self.passes = validation.positive_int("passes", passes)
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
+        return self.decide_with_q_factors(x, seed)[0]
+
+    def decide_with_q_factors(self, x: torch.Tensor, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(u~[B, m], Q[B, m, q])`: the decision and, for each agent, the Q-factors of its last
+        minimisation (agent l's controls given the agents before it at their rollout controls and
+        the agents after it at the base policy's; +inf outside U^l(x))."""
         u = self.base_policy(x).clone()
         mask = self.problem.control_mask(x)
+        table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
         for _ in range(self.passes):
             if self.order == "optimized":
-                self._optimized_round(x, u, mask, seed)
+                self._optimized_round(x, u, mask, seed, table)
             else:
-                self._round(x, u, mask, seed)
-        return u
+                self._round(x, u, mask, seed, table)
+        return u, table
 
-    def _round(self, x, u, mask, seed):
+    def _round(self, x, u, mask, seed, table):
         for agent in self.order:
             candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent]))
-            u[:, agent] = self.minimise(x, candidates, mask[:, agent], seed, u[:, agent])
+            q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent])
+            u[:, agent] = self.choose(q, u[:, agent])
+            table[:, agent] = q.mean
 
-    def _optimized_round(self, x, u, mask, seed):
+    def _optimized_round(self, x, u, mask, seed, table):
         q, m = self.problem.num_controls, self.problem.num_agents
         agents = torch.arange(m)
         done = torch.zeros(len(x), m, dtype=torch.bool)
@@ -64,4 +73,5 @@ class MultiagentRollout(RolloutController):
             agent, control = pick // q, pick % q
             rows = torch.arange(len(x))
             u[rows, agent] = control
+            table[rows, agent] = mean.view(len(x), m, q)[rows, agent]
             done[rows, agent] = True

@@ -1,7 +1,12 @@
 """Phase 4 of an iteration (Fig. 7): distil the rollout controls into the policy network.
 
-Cross-entropy of the masked logits (controls outside U^l(x) get probability 0) against the rollout
-control of every agent, summed over agents, in minibatches; the network warm-starts from mu^k's.
+`loss="cross_entropy"`: cross-entropy of the masked logits (controls outside U^l(x) get
+probability 0) against the rollout control of every agent, averaged over agents, in minibatches.
+`loss="q_regression"`: least squares of each agent's logits, centred over its valid controls,
+against its negated Monte Carlo Q-factors `-Q(x, u^l)` centred the same way, so that the argmax
+of the logits estimates the argmin of the Q-factors: regression averages the samples' noise out,
+where the argmin of noisy estimates favours the noisiest candidates. The network warm-starts from
+mu^k's.
 On the reformulated input agent l reads the prefix controls its target was computed after. The
 trained network is mu^{k+1}, and the signaling policy of autonomous rollout with base mu^k.
 """
@@ -12,20 +17,50 @@ import torch
 from marl_api.policies.networks import masked
 
 
+def centred(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """`values[B, m, q]` less their mean over each agent's valid controls; 0 outside them."""
+    values = values.masked_fill(~mask, 0.0)
+    mean = values.sum(-1, keepdim=True) / mask.sum(-1, keepdim=True).clamp(min=1)
+    return (values - mean).masked_fill(~mask, 0.0)
+
+
+def q_regression_loss(logits: torch.Tensor, q_table: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error of the centred logits against the centred `-q_table`, over the valid
+    controls."""
+    error = centred(logits, mask) - centred(-q_table.to(logits.dtype), mask)
+    return error.square().sum() / mask.sum().clamp(min=1)
+
+
+def soft_q_loss(logits: torch.Tensor, q_table: torch.Tensor, mask: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Cross-entropy of the masked logits against the Boltzmann distribution of the Q-factors,
+    `softmax(-Q / temperature)` over the valid controls."""
+    target = torch.softmax((-q_table / temperature).masked_fill(~mask, float("-inf")).to(logits.dtype), -1)
+    log_p = torch.log_softmax(masked(logits, mask), -1).masked_fill(~mask, 0.0)
+    return -(target * log_p).sum(-1).mean()
+
+
 def distil(network, optimizer, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor,
-           previous: torch.Tensor, epochs: int, batch_size: int, generator: torch.Generator, progress) -> float:
-    """Train `network` on (features, rollout controls); the last epoch's mean loss per agent."""
+           previous: torch.Tensor, epochs: int, batch_size: int, generator: torch.Generator, progress,
+           loss: str = "cross_entropy", q_table: torch.Tensor | None = None, temperature: float = 0.25) -> float:
+    """Train `network` on (features, rollout controls or their Q-factors `q_table[B, m, q]`); the
+    last epoch's mean loss."""
     loss_sum = torch.zeros(())
     for _ in progress(range(epochs), desc="distil"):
         loss_sum = torch.zeros(())
         order = torch.randperm(len(features), generator=generator)
         for rows in order.split(batch_size):
-            logits = masked(network(features[rows], previous[rows]), mask[rows])
-            loss = torch.nn.functional.cross_entropy(logits.flatten(0, 1), targets[rows].flatten())
+            logits = network(features[rows], previous[rows])
+            if loss == "q_regression":
+                value = q_regression_loss(logits, q_table[rows], mask[rows])
+            elif loss == "soft_q":
+                value = soft_q_loss(logits, q_table[rows], mask[rows], temperature)
+            else:
+                value = torch.nn.functional.cross_entropy(masked(logits, mask[rows]).flatten(0, 1),
+                                                          targets[rows].flatten())
             optimizer.zero_grad()
-            loss.backward()
+            value.backward()
             optimizer.step()
-            loss_sum += loss.detach() * len(rows)
+            loss_sum += value.detach() * len(rows)
     return float(loss_sum) / len(features)
 
 

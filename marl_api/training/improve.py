@@ -51,26 +51,28 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
 
 
 def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
-                        generator: torch.Generator, progress, work: Work, backend=None) -> torch.Tensor:
-    """`u~[B, m]`: the multiagent rollout controls of `base_policy` at `x`, the minimisations under
-    the significance rule of `rollout.significance` (`RolloutController`)."""
+                        generator: torch.Generator, progress, work: Work, backend=None):
+    """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of `base_policy` at `x`, the
+    minimisations under the significance rule of `rollout.significance` (`RolloutController`), and
+    each agent's Q-factors (`MultiagentRollout.decide_with_q_factors`)."""
     seeds = state_seeds(x, chunk, generator)
     settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
                 "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch,
                 "significance": rollout.significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
-    return torch.cat([u for u, _ in results])
+    return torch.cat([u for u, _, _ in results]), torch.cat([table for _, table, _ in results])
 
 
-def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, Work]:
-    """A backend task: `(u~[b, m], work)` for the states `x[b]`, each run of equal seeds in one call."""
+def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, Work]:
+    """A backend task: `(u~[b, m], Q[b, m, q], work)` for the states `x[b]`, each run of equal
+    seeds in one call."""
     x, seeds, _ = chunk
     controller = MultiagentRollout(shared["problem"], shared["base_policy"], **shared["settings"])
     lengths, values = seed_runs(seeds)
-    u = torch.cat([controller.decide(block, seed) for block, seed in zip(x.split(lengths), values)])
+    blocks = [controller.decide_with_q_factors(block, seed) for block, seed in zip(x.split(lengths), values)]
     controller.work.decisions += len(x)
-    return u, controller.work
+    return torch.cat([u for u, _ in blocks]), torch.cat([table for _, table in blocks]), controller.work
 
 
 def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
@@ -84,7 +86,8 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
                           chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
-    """`(targets[B, m], prefixes[B, m])`: agent l's rollout control after the prefix `prefixes[:, :l]`."""
+    """`(targets[B, m], prefixes[B, m], Q[B, m, q])`: agent l's rollout control after the prefix
+    `prefixes[:, :l]`, and the Q-factors it minimised."""
     seeds = state_seeds(x, chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
     settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
@@ -92,30 +95,31 @@ def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, termin
                 "exploration_seed": exploration_seed, "significance": rollout.significance}
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
-    return torch.cat([target for target, _, _ in results]), torch.cat([prefix for _, prefix, _ in results])
+    return tuple(torch.cat([result[i] for result in results]) for i in range(3))
 
 
-def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, Work]:
-    """A backend task: `(targets[b, m], prefixes[b, m], work)` at the states `x[b]`, the states
-    `index[b]` of the phase, each run of equal seeds in one block."""
+def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, Work]:
+    """A backend task: `(targets[b, m], prefixes[b, m], Q[b, m, q], work)` at the states `x[b]`,
+    the states `index[b]` of the phase, each run of equal seeds in one block."""
     x, seeds, index = chunk
     settings, work = shared["settings"], Work()
     keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"])), index)
     lengths, values = seed_runs(seeds)
     blocks = [reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
               for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values)]
-    return torch.cat([target for target, _ in blocks]), torch.cat([prefix for _, prefix in blocks]), work
+    return (*(torch.cat([block[i] for block in blocks]) for i in range(3)), work)
 
 
 def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor, seed: int, settings: dict,
-                       work: Work) -> tuple[torch.Tensor, torch.Tensor]:
-    """`(targets[b, m], prefixes[b, m])` at the states `x[b]` of one Q-factor seed. Agent l's
+                       work: Work) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`(targets[b, m], prefixes[b, m], Q[b, m, q])` at the states `x[b]` of one Q-factor seed. Agent l's
     exploration at state i reads `1 + q` uniforms at stage l of the stream `keys[i]`: the first
     decides whether to explore; the random valid control is the valid one of least uniform."""
     q, m = problem.num_controls, problem.num_agents
     mask = problem.control_mask(x)
     prefix = torch.zeros(len(x), m, dtype=torch.long)
     target = torch.zeros(len(x), m, dtype=torch.long)
+    table = torch.full((len(x), m, q), float("inf"), dtype=torch.float64)
     for agent in range(m):
         preferred = complete(base_policy, x, prefix, agent)[:, agent]
         candidates = []
@@ -127,9 +131,10 @@ def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor
                              truncation=settings["truncation"], terminal_cost=settings["terminal_cost"], seed=seed,
                              valid=mask[:, agent], max_batch=settings["max_batch"], work=work, reference=preferred)
         target[:, agent] = significant_argmin(estimate, preferred, settings["significance"])
+        table[:, agent] = estimate.mean
         work.tally(estimate, target[:, agent], preferred)
         draws = streams.uniforms(keys, agent, (1 + q,))
         explore = draws[:, 0] < settings["prefix_exploration"]
         random_control = draws[:, 1:].masked_fill(~mask[:, agent], 2.0).argmin(-1)
         prefix[:, agent] = torch.where(explore, random_control, target[:, agent])
-    return target, prefix
+    return target, prefix, table

@@ -91,19 +91,20 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     improve_work = Work()
     rollout = improvement_settings(cfg, k)
     if cfg.policy.reformulated:
-        controls, previous = reformulated_controls(problem, base, x, rollout, terminal_cost,
-                                                   cfg.policy.prefix_exploration, cfg.trainer.chunk, generator,
-                                                   bar, improve_work, backend)
+        controls, previous, q_table = reformulated_controls(problem, base, x, rollout, terminal_cost,
+                                                            cfg.policy.prefix_exploration, cfg.trainer.chunk,
+                                                            generator, bar, improve_work, backend)
     else:
-        controls = multiagent_controls(problem, base, x, rollout, terminal_cost, cfg.trainer.chunk,
-                                       generator, bar, improve_work, backend)
+        controls, q_table = multiagent_controls(problem, base, x, rollout, terminal_cost, cfg.trainer.chunk,
+                                                generator, bar, improve_work, backend)
         previous = controls
     work.add(improve_work)
     lap("improve")
 
     features, mask = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input), problem.control_mask(x)
     policy_loss = distil(state.policy, state.policy_optimizer, features[fit], mask[fit], controls[fit], previous[fit],
-                         cfg.policy.epochs, cfg.policy.batch_size, phase_generator(seed, k, "distil"), bar)
+                         cfg.policy.epochs, cfg.policy.batch_size, phase_generator(seed, k, "distil"), bar,
+                         cfg.policy.loss, q_table[fit], cfg.policy.temperature)
     check_finite("the policy loss", policy_loss, k, run_dir)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], controls[fit], previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
@@ -125,11 +126,15 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
 def improvement_settings(cfg, k: int):
     """The rollout settings of iteration k's improvement step: `rollout`'s, with the samples
-    `trainer.improve_samples[k]` (the last entry after the list) and the significance
-    `trainer.improve_significance`."""
-    schedule = cfg.trainer.improve_samples
-    return OmegaConf.merge(cfg.rollout, {"samples": schedule[min(k, len(schedule) - 1)],
-                                         "significance": cfg.trainer.improve_significance})
+    `trainer.improve_samples[k]` and the significance `trainer.improve_significance[k]` (each
+    list's last entry after its end)."""
+    return OmegaConf.merge(cfg.rollout, {"samples": scheduled(cfg.trainer.improve_samples, k),
+                                         "significance": scheduled(cfg.trainer.improve_significance, k)})
+
+
+def scheduled(schedule, k: int):
+    """Entry k of a per-iteration schedule, its last entry for the iterations after it."""
+    return schedule[min(k, len(schedule) - 1)]
 
 
 def held_out(n: int, fraction: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,0 +1,117 @@
+"""Suite `network`: a policy network as the base policy (Section IV-D), call by call, and one
+multiagent rollout batch (eq. 8) on it against the same batch on the problem's heuristic.
+
+The problem and networks are the trainer's (`configs/<config>.yaml`): with `checkpoint` null, the
+policy network is distilled from the heuristic for `distil_epochs` on states of the heuristic's
+trajectories (seconds), so that it plays as the heuristic does and the two rollout batches do the
+same work; with a checkpoint, its mu^{k+1} (and J~_k). The states are `states` states of the
+heuristic's trajectories. Per call, in ms: the heuristic mu^0(x), one `problem.step` with its
+controls, `policy_features`, the agents' MLPs alone (and their GFLOP/s: two flops a weight a row),
+`NetworkPolicy(x)`. Then multiagent rollout at the first `rollout_states` states, `samples` samples,
+truncation `truncation`, terminal cost J~, on either base, with the agent-steps of each.
+Targets: `NetworkPolicy` within `target_policy_ratio` times the step, the rollout batch on the
+network within `target_rollout_ratio` times the heuristic's, the MLPs at least
+`target_gflops` GFLOP/s.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import torch
+
+from marl_api.bench.measure import Figure, SuiteResult, Target, timed
+from marl_api.bench.train import compose_training
+from marl_api.cli.train import prepare
+from marl_api.policies.networks import BLOCK, NetworkPolicy, TerminalCost, policy_features
+from marl_api.rollout import MultiagentRollout, Work
+from marl_api.training import checkpoint, state
+from marl_api.training.distil import distil
+from marl_api.training.load import trained
+from marl_api.training.sample import sample_states
+
+
+def networks(settings, states: torch.Tensor, problem, cfg):
+    """`(policy network, value network)`: a checkpoint's, or fresh ones with the policy distilled
+    from the heuristic at `states`."""
+    if settings.checkpoint is not None:
+        _, _, saved = checkpoint.resolve(settings.checkpoint)
+        run = trained(saved)
+        return run.policy_net, run.value_net
+    fresh = state.fresh(problem, cfg)
+    features = policy_features(problem, states, fresh.policy.view, fresh.policy.heuristic_input)
+    labels = problem.base_policy()(states)
+    distil(fresh.policy, fresh.policy_optimizer, features, problem.control_mask(states), labels, labels,
+           settings.distil_epochs, cfg.policy.batch_size, torch.Generator().manual_seed(settings.seed),
+           lambda iterable, **_: iterable)
+    return fresh.policy, fresh.value
+
+
+def mlp_flops(network, rows: int) -> int:
+    """Multiply-adds of the agents' MLPs on `rows` states, times two."""
+    return 2 * rows * sum(weight.numel() for weight in network.nets.weights)
+
+
+def run(settings, quick: bool) -> SuiteResult:
+    cfg = compose_training(settings.config, [])
+    problem = prepare(cfg) if settings.checkpoint is None else None
+    if problem is None:
+        _, _, saved = checkpoint.resolve(settings.checkpoint)
+        problem = trained(saved).problem
+    generator = torch.Generator().manual_seed(settings.seed)
+    heuristic = problem.base_policy()
+    x = sample_states(problem, heuristic, settings.states, max(settings.states // 4, 1), 60, 0.1, generator)
+    policy_net, value_net = networks(settings, x, problem, cfg)
+    policy = NetworkPolicy(problem, policy_net)
+    u = heuristic(x)
+    w = problem.sample_disturbance((len(x),), generator)
+    features = policy_features(problem, x, policy_net.view, policy_net.heuristic_input)
+
+    def mlps():
+        with torch.inference_mode():
+            return [policy_net(block) for block in features.split(BLOCK)]
+
+    repeats = settings.repeats
+    calls = {"heuristic mu^0(x)": lambda: heuristic(x), "problem.step(x, mu^0(x), w)": lambda: problem.step(x, u, w),
+             "policy_features(x)": lambda: policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
+             "the agents' MLPs": mlps, "NetworkPolicy(x)": lambda: policy(x)}
+    figures, ms = [], {}
+    for name, call in calls.items():
+        seconds, _, _ = timed(call, repeats)
+        work = {"states": len(x)}
+        if name == "the agents' MLPs":
+            work["gflop"] = mlp_flops(policy_net, len(x)) / 1e9
+        figure = Figure(f"{name}, {len(x)} states: ms", "ms", [1000 * s for s in seconds], work=work)
+        figures.append(figure)
+        ms[name] = figure.median
+    gflops = mlp_flops(policy_net, len(x)) / 1e6 / ms["the agents' MLPs"]
+
+    terminal_cost = TerminalCost(problem, value_net)
+    decision_states = x[: settings.rollout_states]
+    rollout_ms, checks = {}, {}
+    for name, base in (("heuristic", heuristic), ("network", policy)):
+        controller = MultiagentRollout(problem, base, samples=settings.samples, truncation=settings.truncation,
+                                       terminal_cost=terminal_cost)
+
+        def decide(controller=controller):
+            controller.work = Work()
+            controller(decision_states, torch.Generator().manual_seed(settings.seed))
+            return controller.work
+
+        seconds, _, work = timed(decide, repeats)
+        figure = Figure(f"multiagent rollout on the {name} base, {len(decision_states)} states: ms", "ms",
+                        [1000 * s for s in seconds], work={"q_factors": work.q_factors, "agent_steps": work.agent_steps})
+        figures.append(figure)
+        rollout_ms[name] = figure.median
+        checks[f"rollout on the {name} base: Q-factors = states m q"] = (
+            work.q_factors == len(decision_states) * problem.num_agents * problem.num_controls)
+    notes = [f"{problem!r}; policy network {'of ' + settings.checkpoint if settings.checkpoint else 'distilled from the heuristic'}"
+             f" ({sum(p.numel() for p in policy_net.parameters())} weights, view {policy_net.view!r}); "
+             f"the agents' MLPs: {gflops:.1f} GFLOP/s; rollout: {settings.samples} samples, truncation "
+             f"{settings.truncation}, terminal cost J~"]
+    targets = [] if quick else [
+        Target("network: NetworkPolicy / problem.step", ms["NetworkPolicy(x)"] / ms["problem.step(x, mu^0(x), w)"],
+               settings.target_policy_ratio, at_most=True, unit="x"),
+        Target("network: rollout batch, network base / heuristic base", rollout_ms["network"] / rollout_ms["heuristic"],
+               settings.target_rollout_ratio, at_most=True, unit="x"),
+        Target("network: the agents' MLPs", gflops, settings.target_gflops, at_most=False, unit="GFLOP/s")]
+    return SuiteResult("network", asdict(settings), figures, targets, checks, notes)

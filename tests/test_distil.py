@@ -1,0 +1,61 @@
+"""The distillation losses (phase 4 of an iteration): from many noisy Monte Carlo Q-factor tables
+of one state, the argmin labels' most frequent winner is a noisy, worse control (the minimum of
+noisy estimates is biased low), while regression on the Q-factors and the cross-entropy against
+their Boltzmann distribution at a temperature above the noise learn the control of least mean."""
+import pytest
+import torch
+
+from marl_api.policies.networks import PolicyNetwork
+from marl_api.training.distil import accuracy, centred, distil
+
+STATES, Q = 4000, 5
+
+
+def noisy_tables(generator):
+    """One state seen `STATES` times: control 0 costs exactly 1.0, controls 1..4 cost 1.1 on
+    average with noise 0.3 (each sample independent)."""
+    mean = torch.tensor([1.0, 1.1, 1.1, 1.1, 1.1], dtype=torch.float64)
+    noise = torch.randn(STATES, 1, Q, generator=generator, dtype=torch.float64) * 0.3
+    noise[..., 0] = 0.0
+    return mean + noise
+
+
+def learned_control(loss: str, temperature: float = 1.0) -> int:
+    generator = torch.Generator().manual_seed(0)
+    q_table = noisy_tables(generator)
+    torch.manual_seed(0)
+    network = PolicyNetwork(3, 1, Q, [8])
+    features = torch.ones(STATES, 1, 3)
+    mask = torch.ones(STATES, 1, Q, dtype=torch.bool)
+    labels = q_table.argmin(-1)
+    optimizer = torch.optim.Adam(network.parameters(), lr=0.01)
+    distil(network, optimizer, features, mask, labels, labels, 10, 256, generator, lambda it, **_: it, loss, q_table,
+           temperature)
+    with torch.no_grad():
+        return int(network(features[:1]).argmax(-1))
+
+
+def test_the_argmin_labels_favour_the_noisy_controls():
+    labels = noisy_tables(torch.Generator().manual_seed(0)).argmin(-1).flatten()
+    counts = torch.bincount(labels, minlength=Q)
+    assert counts[0] < counts[1:].max()  # control 0 is the best but not the most frequent winner
+    assert learned_control("cross_entropy") != 0
+
+
+@pytest.mark.parametrize("loss", ["q_regression", "soft_q"])
+def test_regression_and_soft_targets_learn_the_control_of_least_mean(loss):
+    assert learned_control(loss) == 0
+
+
+def test_centring_ignores_the_invalid_controls():
+    values = torch.tensor([[[1.0, 2.0, float("inf"), 3.0]]])
+    mask = torch.tensor([[[True, True, False, True]]])
+    assert centred(values, mask).tolist() == [[[-1.0, 0.0, 0.0, 1.0]]]
+
+
+def test_accuracy_counts_the_masked_argmax_per_agent():
+    network = PolicyNetwork(2, 2, 3, [4])
+    features, mask = torch.randn(10, 2, 2), torch.ones(10, 2, 3, dtype=torch.bool)
+    with torch.no_grad():
+        chosen = network(features).argmax(-1)
+    assert accuracy(network, features, mask, chosen, chosen) == [1.0, 1.0]
