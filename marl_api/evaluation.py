@@ -22,6 +22,7 @@ from scipy import stats
 
 from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
+from marl_api.problems import validation
 from marl_api.rollout.base import RolloutController
 
 
@@ -111,6 +112,7 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
     reference = reference or ("base" if "base" in controllers else next(iter(controllers)))
     if reference not in controllers:
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
+    initial_states = checked_states(problem, initial_states)
     backend = backend or LocalBackend()
     shared = {"problem": problem, "controllers": controllers, "initial_states": initial_states,
               "max_steps": max_steps, "seed": seed}
@@ -125,23 +127,45 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
     return EvaluationReport(results, len(initial_states), seed, max_steps, reference)
 
 
+def checked_states(problem, x) -> torch.Tensor:
+    """`x` as `state_dtype[N, *state_shape]`, N >= 1: integer states of another integer dtype are
+    converted when every value fits; anything else is refused, naming what is wrong."""
+    shape = tuple(problem.state_shape)
+    if not isinstance(x, torch.Tensor) or x.dim() != 1 + len(shape) or tuple(x.shape[1:]) != shape:
+        got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+        raise ValueError(f"initial_states must have the shape [N, *{shape}], got {got}")
+    if len(x) == 0:
+        raise ValueError("initial_states is empty: give at least one state")
+    if x.dtype == problem.state_dtype:
+        return x
+    integer = not (x.is_floating_point() or x.is_complex() or x.dtype == torch.bool)
+    target_integer = not (problem.state_dtype.is_floating_point or problem.state_dtype == torch.bool)
+    converted = x.to(problem.state_dtype)
+    if integer and target_integer and torch.equal(converted.to(x.dtype), x):
+        return converted
+    raise ValueError(f"initial_states must hold {problem.state_dtype} states (the problem's state_dtype), got {x.dtype}")
+
+
 def episodes_chunk(shared: dict, chunk) -> dict:
     """A backend task: the episodes `start..stop-1` of one controller (`episode_block`)."""
     name, start, stop = chunk
     return episode_block(shared["problem"], shared["controllers"][name], shared["initial_states"][start:stop],
-                         torch.arange(start, stop), shared["max_steps"], shared["seed"])
+                         torch.arange(start, stop), shared["max_steps"], shared["seed"], name)
 
 
 def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
     """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
-    block = episode_block(problem, controller, initial_states, torch.arange(len(initial_states)), max_steps, seed)
+    block = episode_block(problem, controller, checked_states(problem, initial_states),
+                          torch.arange(len(initial_states)), max_steps, seed)
     return combine([block])
 
 
 def episode_block(problem, controller, initial_states: torch.Tensor, episodes: torch.Tensor, max_steps: int,
-                  seed: int) -> dict:
+                  seed: int, name: str = "the controller") -> dict:
     """Episodes `episodes[n]` (their indices in the evaluation) from `initial_states[n]`, in one
-    batch: their costs, which terminated, and the controller's work, decisions and seconds."""
+    batch: their costs, which terminated, and the controller's work, decisions and seconds. A
+    control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
+    errors naming the controller `name` or `step`."""
     n = len(initial_states)
     keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), episodes)
     generator = torch.Generator().manual_seed(seed)
@@ -161,8 +185,13 @@ def episode_block(problem, controller, initial_states: torch.Tensor, episodes: t
         u = controller(x, generator) if is_rollout else controller(x)
         seconds += time.perf_counter() - start
         decisions += len(x)
+        validation.allowed_controls(problem, x, u, f"controller {name!r}")
         w = problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
-        x, g = problem.step(x, u, w)
+        before = x
+        x, g = validation.step_result(problem, x, problem.step(x, u, w))
+        if not bool(torch.isfinite(g).all()):
+            state = before[~torch.isfinite(g)][0].tolist()
+            raise ValueError(f"step returned the cost {g[~torch.isfinite(g)][0].item()} at the state {state}")
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount ** t)
         final[index] = x
     return {"costs": costs, "terminated": problem.is_terminal(final),

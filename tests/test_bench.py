@@ -158,3 +158,14 @@ def test_pursuit_without_pettingzoo_is_a_skipped_suite_with_a_note(monkeypatch):
                                                 "omp_wait_policy": "p", "python": "3", "platform": "p"},
                                      "marl-bench suite=pursuit", "now", quick=False)
     assert "## pursuit" in markdown and result.skipped in markdown and "| figure |" not in markdown
+
+
+def test_the_network_suite_times_each_call_and_both_rollout_bases_at_equal_work(quick_run):
+    suite = quick_run[0]["suites"]["network"]
+    names = [figure["name"] for figure in suite["figures"]]
+    for call in ("heuristic mu^0(x)", "problem.step", "policy_features(x)", "the agents' MLPs", "NetworkPolicy(x)"):
+        assert any(name.startswith(call) for name in names), (call, names)
+    rollouts = [figure for figure in suite["figures"] if figure["name"].startswith("multiagent rollout")]
+    assert len(rollouts) == 2 and rollouts[0]["work"]["q_factors"] == rollouts[1]["work"]["q_factors"] > 0
+    mlps = next(figure for figure in suite["figures"] if figure["name"].startswith("the agents' MLPs"))
+    assert mlps["work"]["gflop"] > 0

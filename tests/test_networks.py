@@ -146,3 +146,22 @@ def test_the_spiders_view_equals_a_plain_python_computation(size, spiders, flies
     expected = torch.tensor([plain_view(problem, state) for state in x.tolist()])
     torch.testing.assert_close(view, expected)
     assert (x[:, spiders:] < 0).any(), "some states should hold caught flies"
+
+
+@pytest.mark.parametrize("forbid", [False, True])
+def test_network_policy_is_the_masked_argmax_of_the_logits(forbid):
+    def mask_without_control_2(self, x):
+        mask = SpidersAndFlies.control_mask(self, x).clone()
+        mask[..., 2] = False
+        return mask
+
+    cls = type("Masked", (SpidersAndFlies,), {"control_mask": mask_without_control_2}) if forbid else SpidersAndFlies
+    problem = cls(size=(10, 10), spiders=3, flies=6, fly_motion="random")
+    torch.manual_seed(3)
+    network = PolicyNetwork(problem.num_agent_features, 3, 5, [16])
+    x = problem.initial_states(3000, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        logits = network(policy_features(problem, x)).masked_fill(~problem.control_mask(x), float("-inf"))
+    chosen = NetworkPolicy(problem, network)(x)
+    assert torch.equal(chosen, logits.argmax(-1))
+    assert (chosen != 2).all() if forbid else (chosen == 2).any()

@@ -13,8 +13,6 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-SUITE_NAMES = ("simulate", "decision", "evaluate", "train", "network", "memory", "pursuit")
-
 
 @dataclass
 class SimulateSettings:
@@ -148,7 +146,7 @@ class BenchSettings:
 
 @dataclass
 class BenchConfig:
-    """`marl-bench`: run `suite` (`all` or one of `SUITE_NAMES`), small when `quick`, on
+    """`marl-bench`: run `suite` (`all` or one of `marl_api.bench.SUITES`), small when `quick`, on
     `threads` torch threads (default 1; 0: one a core); write the report to `output` and its JSON beside it."""
 
     bench: BenchSettings = field(default_factory=BenchSettings)

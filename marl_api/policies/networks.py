@@ -60,24 +60,22 @@ class TerminalCost:
     A float32 layer's output for one row can change in its last bits with the rows beside it, and
     J~ must not depend on how the states are batched or chunked (`marl_api.backends`): candidates
     whose trajectories end in the same state must get the same J~, or their tie (broken for the
-    base control) would depend on the batching, and the Q-factors the trainer regresses on
-    (`policy.loss=q_regression`) must be the same numbers on every backend. So the network runs
-    in float64, whose last-bit differences vanish when the result is rounded to float32, once on
-    each distinct state of the batch."""
+    base control) would depend on the batching, and the Q-factors the trainer distils
+    (`policy.loss`) must be the same numbers on every backend. So the network runs in float64 and
+    its result is rounded to float32: the few-ulp differences of float64 vanish in the rounding
+    (but for a result within 2^-29 of a float32 rounding boundary)."""
 
     def __init__(self, problem, network: ValueNetwork):
         self.problem, self.network = problem, network
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         terminal = self.problem.is_terminal(x)
-        flat = x.reshape(-1, *self.problem.state_shape)
-        distinct, inverse = torch.unique(flat.flatten(1), dim=0, return_inverse=True)
         with torch.no_grad():
-            h = self.problem.features(distinct.reshape(-1, *self.problem.state_shape)).double()
+            h = self.problem.features(x.reshape(-1, *self.problem.state_shape)).double()
             for layer in self.network.body:
                 h = nn.functional.linear(h, layer.weight.double(), layer.bias.double()) \
                     if isinstance(layer, nn.Linear) else layer(h)
-            value = h.squeeze(-1).float()[inverse]
+            value = h.squeeze(-1).float()
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
@@ -113,7 +111,7 @@ class AgentMLPs(nn.Module):
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
             h = torch.baddbmm(bias, h, weight)
             if i < len(self.weights) - 1:
-                h = torch.relu(h)
+                h = h.relu_()
         return h.transpose(0, 1)
 
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
@@ -175,6 +173,18 @@ class PolicyNetwork(nn.Module):
         return self.nets.one(inputs, 0 if self.sharing == "shared" else agent)
 
 
+def first_argmax(values: torch.Tensor) -> torch.Tensor:
+    """`long[*]`: the index along the first dimension of `values[q, *]` of the largest entry, the
+    first on a tie (as `argmax`), by q - 1 element-wise comparisons: on a short dimension they
+    are several times faster than a reduction."""
+    best, index = values[0], torch.zeros(values.shape[1:], dtype=torch.long)
+    for c in range(1, len(values)):
+        better = values[c] > best
+        best = torch.where(better, values[c], best)
+        index.masked_fill_(better, c)
+    return index
+
+
 class NetworkPolicy:
     """mu(x) = argmax of the masked logits of `network` (first index on a tie), batched.
 
@@ -199,14 +209,19 @@ class NetworkPolicy:
         with torch.inference_mode():
             features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
             mask = self.problem.control_mask(x)
+            if self.network.reformulated:
+                for a in range(0, len(x), BLOCK):
+                    self._complete_in_turn(features[a:a + BLOCK], mask[a:a + BLOCK], u[a:a + BLOCK], start)
+                return u
+            logits = torch.empty(self.problem.num_controls, len(x), self.problem.num_agents - start)
             for a in range(0, len(x), BLOCK):
-                self._complete(features[a:a + BLOCK], mask[a:a + BLOCK], u[a:a + BLOCK], start)
+                logits[:, a:a + BLOCK] = self.network(features[a:a + BLOCK])[:, start:].permute(2, 0, 1)
+            if not bool(mask.all()):
+                logits.masked_fill_(~mask[:, start:].permute(2, 0, 1), float("-inf"))
+            u[:, start:] = first_argmax(logits)
         return u
 
-    def _complete(self, features: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, start: int) -> None:
-        if not self.network.reformulated:
-            u[:, start:] = masked(self.network(features), mask)[:, start:].argmax(-1)
-            return
+    def _complete_in_turn(self, features: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, start: int) -> None:
         for agent in range(start, self.problem.num_agents):
             logits = self.network.agent_logits(features[:, agent], agent, u)
             u[:, agent] = masked(logits, mask[:, agent]).argmax(-1)

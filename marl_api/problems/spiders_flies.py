@@ -109,6 +109,7 @@ class SpidersAndFlies(Problem):
         # at (c + 1) 60 + w: the cell of a fly at c after the random move of disturbance w
         levels = torch.arange(DISTURBANCE_LEVELS) % len(fly_moves)
         self.fly_moves = self.fly_move_table.roll(1, 0)[:, levels].flatten()
+        self.random_move = levels  # at a level: the random move it makes, the disturbance value
         offset = coords.unsqueeze(0) - coords.unsqueeze(1)  # [from, to, d]
         distance = offset.abs().sum(-1)
         self.distance = torch.full((width, width), FAR, dtype=torch.long)
@@ -234,7 +235,9 @@ class SpidersAndFlies(Problem):
         if self.fly_motion == "stationary":
             return torch.zeros(uniform.shape, dtype=torch.long)
         w = (uniform * DISTURBANCE_LEVELS).long().clamp_(max=DISTURBANCE_LEVELS - 1)
-        return w.remainder_(self.fly_move_table.shape[1]) if self.fly_motion == "random" else w
+        if self.fly_motion == "random":  # a table read, several times faster than an integer remainder
+            return self.random_move.index_select(0, w.view(-1)).view(w.shape)
+        return w
 
     @property
     def is_deterministic(self) -> bool:
@@ -256,12 +259,12 @@ class SpidersAndFlies(Problem):
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
         """One stage (module docstring); controls must be `long[*batch, m]` in [0, q) (they index
         `spider_moves`)."""
-        validation.step_controls(self, x, u)
         m, f, batch = self.num_spiders, self.num_flies, x.shape[:-1]
+        index = u.reshape(-1, m).to(torch.int32, copy=True) if u.shape == (*batch, m) else u
+        validation.step_controls(self, x, u, index)
         x = x.reshape(-1, x.shape[-1])
         spiders, flies = x[:, :m], x[:, m:]
         live = flies.amax(-1) >= 0
-        index = u.reshape(-1, m).to(torch.int32, copy=True)
         moved = self.spider_moves.index_select(0, index.add_(spiders, alpha=self.num_controls).view(-1)).view(-1, m)
         if not bool(live.all()):
             moved = torch.where(live.unsqueeze(-1), moved, spiders)

@@ -136,11 +136,13 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
     for t in range(horizon):
         if t > 0:
             u = base_policy(x)
+            if t == 1:  # the contract, checked once a batch (the cost stays negligible)
+                validation.allowed_controls(problem, x, u, "the base policy")
         if deterministic:
             w = fixed.expand(len(x), *fixed.shape)
         else:
             w = problem.disturbance_from_uniform(streams.uniforms(keys, t, problem.disturbance_shape))
-        x, g = problem.step(x, u, w)
+        x, g = problem.step(x, u, w) if t > 0 else validation.step_result(problem, x, problem.step(x, u, w))
         steps += len(x)
         g = g.to(torch.float64) if alpha == 1.0 else g.to(torch.float64) * alpha ** t
         cost.index_add_(0, index, g)
@@ -153,5 +155,9 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
     if truncation is None:
         raise RuntimeError(f"{len(x)} trajectories of the base policy did not terminate within max_steps={max_steps}")
     if terminal_cost is not None:
-        cost.index_add_(0, index, terminal_cost(x).to(torch.float64) * alpha ** horizon)
+        value = terminal_cost(x).to(torch.float64)
+        if not bool(torch.isfinite(value).all()):
+            state = x[~torch.isfinite(value)][0].tolist()
+            raise ValueError(f"terminal_cost returned {value[~torch.isfinite(value)][0].item()} at the state {state}")
+        cost.index_add_(0, index, value * alpha ** horizon)
     return cost, steps

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from marl_api.problems import validation
+
 
 def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """`long[B, m]`: for each agent a control drawn uniformly from its valid ones (`mask[B, m, q]`)."""
@@ -27,6 +29,7 @@ def sample_states(problem, policy, states: int, trajectories: int, horizon: int,
             break
         visited.append(x)
         u = policy(x)
+        validation.allowed_controls(problem, x, u, "the base policy mu^k")
         explore = torch.rand(u.shape, generator=generator) < exploration
         u = torch.where(explore, random_controls(problem.control_mask(x), generator), u)
         x, _ = problem.step(x, u, problem.sample_disturbance((len(x),), generator))
