@@ -142,8 +142,8 @@ class SpidersFlies:
 def load(folder: Path):
     """`(metadata, programs, model, example)`; the model checked against the trainer's features."""
     metadata = json.loads((folder / "metadata.json").read_text())
-    if metadata["problem"]["name"] != "spiders_flies":
-        raise SystemExit(f"this example carries the spiders-and-flies model, not {metadata['problem']['name']!r}")
+    if metadata["problem"].get("name") != "spiders_flies":
+        raise SystemExit(f"this example carries the spiders-and-flies model, not {metadata['problem']!r}")
     programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}
     example = torch.load(folder / "example.pt", weights_only=True)
     model = SpidersFlies(metadata["problem"])

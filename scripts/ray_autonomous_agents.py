@@ -1,6 +1,6 @@
 """Autonomous rollout with one Ray actor an agent (the paper's Fig. 1, eq. 24).
 
-    marl-train trainer=smoke name=smoke && marl-export checkpoint=checkpoints/smoke out=exports/smoke
+    marl-train problem=spiders_flies_small trainer=smoke name=smoke && marl-export checkpoint=checkpoints/smoke out=exports/smoke
     python scripts/ray_autonomous_agents.py exports/smoke [--address auto] [--episodes 64]
 
 The driver plays the part of the cloud: at each stage it broadcasts the state of every episode and

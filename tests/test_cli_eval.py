@@ -56,9 +56,9 @@ def test_default_config_is_typed_and_complete():
     assert cfg.problem.fly_motion == "random" and cfg.problem.stage_cost == "time"
 
 
-def test_the_issue_names_every_problem_config():
-    assert PROBLEM_CONFIGS == sorted(["spiders_flies_line", "spiders_flies_grid", "spiders_flies_stationary", "pursuit",
-                                      "team_game_ex3", "team_game_ex5", "repair_small"])
+def test_every_shipped_family_has_a_problem_config():
+    families = {compose_eval(f"problem={name}").problem.name for name in PROBLEM_CONFIGS}
+    assert families == set(PROBLEMS)
 
 
 @pytest.mark.parametrize("name", PROBLEM_CONFIGS)

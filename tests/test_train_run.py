@@ -71,7 +71,7 @@ def test_smoke_run_tensorboard_tags(smoke_run):
 
 
 def test_cfg_job_prints_the_composed_config(tmp_path):
-    done = run_cli(["trainer=smoke", "--cfg", "job"], tmp_path)
+    done = run_cli(["problem=spiders_flies_small", "trainer=smoke", "--cfg", "job"], tmp_path)
     assert done.returncode == 0, done.stdout
     assert "trainer:" in done.stdout and "iterations: 2" in done.stdout and "policy:" in done.stdout
     assert not (tmp_path / "checkpoints").exists()

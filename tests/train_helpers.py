@@ -16,7 +16,7 @@ from marl_api.training import outputs
 
 CONFIGS = str(Path(train_cli.__file__).resolve().parents[1] / "configs")
 # A run of seconds: the smoke preset, smaller still, on one thread (bit-for-bit comparisons).
-TINY = ["trainer=smoke", "trainer.states=400", "trainer.trajectories=100", "trainer.chunk=200", "eval.episodes=60",
+TINY = ["problem=spiders_flies_small", "trainer=smoke", "trainer.states=400", "trainer.trajectories=100", "trainer.chunk=200", "eval.episodes=60",
         "trainer.threads=1", "progress=false"]
 
 

@@ -37,7 +37,7 @@ evaluate:               # paired evaluation, 10x10 grid, 2 spiders, 5 stationary
 
 train:                  # one iteration of the trainer's config
   config: train
-  overrides: ${pick:[],['trainer=smoke']}   # quick: the trainer's smoke preset (4x4 grid)
+  overrides: ${pick:[],['problem=spiders_flies_small','trainer=smoke']}   # quick: the smoke preset on a 4x4 grid
   repeats: 1
   target_seconds: 60.0
 

@@ -1,10 +1,7 @@
 # @package _global_
-# A complete two-iteration run on a 4x4 grid with 2 spiders and 2 flies, in seconds: for tests,
-# CI and trying the command out.
-problem:
-  size: [4, 4]
-  spiders: 2
-  flies: 2
+# A complete two-iteration run of small sizes, for any problem: in seconds with
+# problem=spiders_flies_small (4x4 grid, 2 spiders, 2 flies), for tests, CI and trying the command out.
+# It sets no problem key, so that it serves a problem of your own as well.
 rollout:
   samples: 2
   truncation: 4

@@ -20,8 +20,7 @@ from dataclasses import asdict
 import torch
 
 from marl_api.bench.measure import Figure, SuiteResult, Target, timed
-from marl_api.bench.train import compose_training
-from marl_api.cli.train import prepare
+from marl_api.cli.train import compose_training, prepare
 from marl_api.policies.networks import BLOCK, NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout import MultiagentRollout, Work
 from marl_api.training import checkpoint, state

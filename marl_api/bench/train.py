@@ -15,26 +15,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-
-import marl_api
 from marl_api.bench.measure import Figure, SuiteResult, Target
-from marl_api.cli.train import prepare
+from marl_api.cli.train import compose_training, prepare
 from marl_api.training import outputs, state
 from marl_api.training.assess import evaluation_states
 from marl_api.training.loop import run_iteration
-
-CONFIG_DIR = Path(marl_api.__file__).parent / "configs"
-
-
-def compose_training(name: str, overrides: list[str]):
-    """The trainer's config: composed in the running Hydra app (marl-bench), or on its own."""
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name=name, overrides=overrides)
-    with initialize_config_dir(config_dir=str(CONFIG_DIR.resolve()), version_base="1.3"):
-        return compose(config_name=name, overrides=overrides)
-
 
 def run(settings, quick: bool) -> SuiteResult:
     cfg = compose_training(settings.config, list(settings.overrides))

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import torch
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from marl_api.cli.optimal import optimal_policy
@@ -23,9 +24,12 @@ PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": R
 
 
 def build_problem(config: Mapping | DictConfig) -> Problem:
-    """The problem that `config` describes: `name` selects the family, the other fields are the
+    """The problem that `config` describes: `name` selects a shipped family, or `_target_` a
+    problem class of your own (`module.Class`, a `Problem` subclass); the other fields are the
     constructor's arguments."""
     args = OmegaConf.to_container(config) if isinstance(config, DictConfig) else dict(config)
+    if "_target_" in args:
+        return _user_problem(args)
     family = args.pop("name", None)
     if family not in PROBLEMS:
         raise ConfigError(f"problem.name must be one of {sorted(PROBLEMS)}, got {family!r}")
@@ -33,6 +37,38 @@ def build_problem(config: Mapping | DictConfig) -> Problem:
         return PROBLEMS[family](**args)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"problem ({family}): {err}") from err
+
+
+def _user_problem(args: dict) -> Problem:
+    target = args["_target_"]
+    try:
+        problem = instantiate(args, _convert_="all")
+    except Exception as err:  # Hydra wraps the import or constructor error; its message names the cause
+        raise ConfigError(f"problem._target_={target!r}: {err}") from err
+    if not isinstance(problem, Problem):
+        raise ConfigError(f"problem._target_={target!r} built a {type(problem).__name__}, not a "
+                          f"marl_api.problems.Problem subclass")
+    return problem
+
+
+def problem_record(problem: Problem) -> dict:
+    """The config that rebuilds `problem` with `build_problem`: a shipped family's `config()` (it
+    holds `name`), else `_target_` (the class's dotted path) with `config()`, the constructor's
+    arguments. A class that cannot be imported by that path (one defined in `__main__` or inside
+    a function) is refused: a checkpoint must rebuild its problem in another process."""
+    config = dict(problem.config())
+    if PROBLEMS.get(config.get("name")) is type(problem):
+        return config
+    cls = type(problem)
+    target = f"{cls.__module__}.{cls.__qualname__}"
+    try:
+        found = get_class(target)
+    except Exception:  # not importable by its path
+        found = None
+    if found is not cls:
+        raise ConfigError(f"the problem class {cls.__qualname__} cannot be imported as {target!r}: define it in a "
+                          f"module of its own, so that checkpoints and marl-eval can rebuild it")
+    return {"_target_": target, **config}
 
 
 def rollout_settings(problem: Problem, rollout) -> dict:

@@ -133,7 +133,7 @@ class EvalConfig:
     problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`); `threads`: torch
     threads (0: torch's default; one is faster here and leaves the other cores to other jobs)."""
 
-    problem: ProblemConfig = MISSING
+    problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     eval: EvalSettings = field(default_factory=EvalSettings)
     controllers: List[str] = field(default_factory=lambda: ["base", "multiagent", "standard"])

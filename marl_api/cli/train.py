@@ -2,7 +2,7 @@
 the command line (the paper's Fig. 7; `marl_api.training.loop`).
 
     marl-train                                  # the default run: 10x10 grid, 3 spiders, 6 flies
-    marl-train trainer=smoke                    # two iterations on a 4x4 grid, in seconds
+    marl-train problem=spiders_flies_small trainer=smoke   # two iterations on a 4x4 grid, in seconds
     marl-train policy=reformulated problem=team_game_ex5 ...
     marl-train -m trainer.seed=0,1,2            # a sweep, one run folder a job
     marl-train resume=checkpoints/<run>         # continue a run (folder or checkpoint file)
@@ -20,6 +20,8 @@ import logging
 from pathlib import Path
 
 import hydra
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
@@ -33,6 +35,7 @@ from marl_api.backends import BackendError
 from marl_api.training.loop import TrainingDiverged, train
 
 log = logging.getLogger(__name__)
+CONFIG_DIR = (Path(__file__).parent.parent / "configs").resolve()
 schema.register()
 train_schema.register()
 backend_schema.register()
@@ -51,6 +54,15 @@ def run_dir(resume, name, now) -> str:
 
 
 OmegaConf.register_new_resolver("marl_run_dir", run_dir, replace=True)
+
+
+def compose_training(name: str = "train", overrides: list[str] | None = None) -> DictConfig:
+    """The trainer's config `configs/<name>.yaml` with `overrides`, composed in this process: in
+    the running Hydra app (marl-bench), or on its own."""
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=name, overrides=list(overrides or []))
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides or []))
 
 
 def validate(cfg: DictConfig) -> None:
@@ -74,8 +86,11 @@ def prepare(cfg: DictConfig):
 def typed_config(container: dict) -> DictConfig:
     """A saved config (a plain dict) back on its schemas, so that it is checked as when composed."""
     cfg = OmegaConf.structured(train_schema.TrainConfig)
-    problem_schema = schema.PROBLEM_SCHEMAS.get(container["problem"].get("name"), schema.ProblemConfig)
-    cfg.problem = OmegaConf.merge(OmegaConf.structured(problem_schema), container["problem"])
+    if "_target_" in container["problem"]:  # a user's problem: its node has no schema
+        cfg.problem = OmegaConf.create(container["problem"])
+    else:
+        problem_schema = schema.PROBLEM_SCHEMAS.get(container["problem"].get("name"), schema.ProblemConfig)
+        cfg.problem = OmegaConf.merge(OmegaConf.structured(problem_schema), container["problem"])
     return OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
 
 

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from marl_api.cli.backend_schema import BackendConfig
-from marl_api.cli.schema import EvalSettings, ProblemConfig, RolloutConfig
+from marl_api.cli.schema import EvalSettings, RolloutConfig
 from marl_api.cli.validate import ConfigError
 
 
@@ -102,7 +102,7 @@ class TrainConfig:
     continue with its own config; `backend`: where the phases run (local or Ray); `progress`:
     tqdm bars (only on a terminal)."""
 
-    problem: ProblemConfig = MISSING
+    problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     eval: EvalSettings = field(default_factory=EvalSettings)
     policy: PolicyConfig = field(default_factory=PolicyConfig)

@@ -37,8 +37,18 @@ def check_keys(cfg: DictConfig, prefix: str = "") -> None:
 
 
 def check_problem(problem: DictConfig, key: str = "problem") -> None:
-    """`name` is a known family and matches the schema the config was checked against."""
-    name = problem.name
+    """A user's problem names its class in `_target_` (a dotted path; the other keys are its
+    constructor's arguments); otherwise `name` is a known family and matches the schema the
+    config was checked against."""
+    if "_target_" in problem:
+        if "name" in problem:
+            raise ConfigError(f"{key} has both _target_={problem._target_!r} and name={problem.name!r}: a shipped "
+                              f"family is chosen by name (problem=<config>), a problem of your own by _target_")
+        if not isinstance(problem._target_, str) or "." not in problem._target_:
+            raise ConfigError(f"{key}._target_ must be the dotted path of a Problem subclass (module.Class), got "
+                              f"{problem._target_!r}")
+        return
+    name = problem.get("name")
     if name not in PROBLEM_SCHEMAS:
         raise ConfigError(f"{key}.name must be one of {sorted(PROBLEM_SCHEMAS)}, got {name!r}")
     schema = OmegaConf.get_type(problem)

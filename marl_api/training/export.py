@@ -119,7 +119,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
     policy_inputs = (problem.num_agent_features if policy_net.view == "agent" else features)
     layout = " ".join((view.__doc__ or "").split())
     metadata = {
-        "format": FORMAT, "iteration": saved["iteration"], "problem": problem.config(),
+        "format": FORMAT, "iteration": saved["iteration"], "problem": saved["config"]["problem"],
         "num_agents": problem.num_agents, "num_controls": problem.num_controls, "discount": problem.discount,
         "state": {"shape": list(problem.state_shape), "dtype": str(problem.state_dtype),
                   "layout": " ".join((inspect.getmodule(problem).__doc__ or "").split())},

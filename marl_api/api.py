@@ -1,0 +1,60 @@
+"""The trainer from Python: `marl_api.train(problem, run_dir, overrides)`.
+
+The same loop, config, checks and run folder as `marl-train` (`marl_api.cli.train`), on a problem
+object instead of a `problem` config group: the trainer's config is `configs/train.yaml` with
+`overrides` (the command line's syntax, e.g. `["trainer=smoke", "trainer.iterations=3"]`), its
+`problem` node the problem's record (`marl_api.cli.build.problem_record`: a shipped family's
+`config()`, or `_target_` and `config()` for a class of your own), so that the checkpoints rebuild
+the problem and `marl-eval checkpoint=`, `marl-export` and a resume work on them as on any run. A
+run folder that already holds checkpoints is resumed with the run's own config: its group choices
+stay, the single-key `overrides` apply as `marl-train resume=` applies them (e.g.
+`trainer.iterations=6` goes on), and a run of another problem is refused, naming both.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from marl_api.cli import schema
+from marl_api.cli.build import build_problem, problem_record
+from marl_api.cli.train import GROUPS, compose_training, resumed_config, typed_config, validate
+from marl_api.cli.validate import ConfigError, check_rollout_for
+from marl_api.training import checkpoint, loop, state
+
+
+def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
+    """Approximate multiagent policy iteration on `problem` in `run_dir`; the metrics of every
+    iteration done (one dict an iteration, as `metrics.jsonl` holds them)."""
+    overrides = list(overrides)
+    chosen = [o for o in overrides if o.split("=")[0].lstrip("+~") in ("problem", "resume", "name")
+              or o.lstrip("+~").startswith("problem.")]
+    if chosen:
+        raise ConfigError(f"{chosen}: the problem is the object given to train(), and the run folder is run_dir; "
+                          f"leave problem, resume and name out of the overrides")
+    record = problem_record(problem)
+    cfg = compose_training("train", overrides)
+    cfg.problem = problem_node(record)
+    validate(cfg)
+    check_rollout_for(problem, cfg.rollout)
+    run_dir = Path(run_dir)
+    saved = checkpoint.resolve(run_dir, say=say)[2] if run_dir.is_dir() and checkpoint.checkpoints(run_dir) else None
+    if saved is None:
+        trainer_state = state.fresh(problem, cfg)
+    else:
+        theirs = problem_record(build_problem(saved["config"]["problem"]))
+        if theirs != record:
+            raise ConfigError(f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir")
+        keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
+        cfg = resumed_config(typed_config(saved["config"]), cfg, keys)
+        trainer_state = state.from_checkpoint(problem, cfg, saved)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint.write_atomic(run_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
+    return loop.train(cfg, problem, run_dir, trainer_state, say)
+
+
+def problem_node(record: dict):
+    """The config node of a problem record: on its family's schema, or untyped with `_target_`."""
+    if "_target_" in record:
+        return OmegaConf.create(record)
+    return OmegaConf.merge(OmegaConf.structured(schema.PROBLEM_SCHEMAS[record["name"]]), record)
