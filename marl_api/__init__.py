@@ -2,13 +2,13 @@
 from marl_api.problems.check import check_problem
 
 __version__ = "0.1.0"
-__all__ = ["check_problem", "train"]
+__all__ = ["check_problem", "export", "train"]
 
 
 def __getattr__(name: str):
-    """`marl_api.train` (`marl_api.api.train`), imported on first use: the trainer brings Hydra
-    and TensorBoard, which checking a problem does not need."""
-    if name == "train":
-        from marl_api.api import train
-        return train
+    """`marl_api.train` and `marl_api.export` (`marl_api.api`), imported on first use: the trainer
+    brings Hydra and TensorBoard, which checking a problem does not need."""
+    if name in ("train", "export"):
+        from marl_api import api
+        return getattr(api, name)
     raise AttributeError(f"module 'marl_api' has no attribute {name!r}")

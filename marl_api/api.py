@@ -1,4 +1,5 @@
-"""The trainer from Python: `marl_api.train(problem, run_dir, overrides)`.
+"""The trainer from Python: `marl_api.train(problem, run_dir, overrides)` and
+`marl_api.export(checkpoint, out)`.
 
 The same loop, config, checks and run folder as `marl-train` (`marl_api.cli.train`), on a problem
 object instead of a `problem` config group: the trainer's config is `configs/train.yaml` with
@@ -12,6 +13,8 @@ stay, the single-key `overrides` apply as `marl-train resume=` applies them (e.g
 """
 from __future__ import annotations
 
+import importlib.util
+import logging
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -21,6 +24,10 @@ from marl_api.cli.build import build_problem, problem_record
 from marl_api.cli.train import GROUPS, compose_training, resumed_config, typed_config, validate
 from marl_api.cli.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, state
+from marl_api.training.export import export_run
+from marl_api.training.load import trained
+
+log = logging.getLogger(__name__)
 
 
 def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
@@ -58,3 +65,20 @@ def problem_node(record: dict):
     if "_target_" in record:
         return OmegaConf.create(record)
     return OmegaConf.merge(OmegaConf.structured(schema.PROBLEM_SCHEMAS[record["name"]]), record)
+
+
+def export(target, out, format: str = "torch") -> dict:
+    """`marl-export` from Python: the run or checkpoint `target` as `torch.export` programs and
+    `metadata.json` in the folder `out` (`format="onnx"`: also ONNX files); the metadata, with the
+    checkpoint file it came from under `checkpoint`."""
+    if format not in ("torch", "onnx"):
+        raise ConfigError(f"format must be 'torch' or 'onnx', got {format!r}")
+    if format == "onnx" and not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript")):
+        raise ConfigError("format=onnx needs the onnx and onnxscript packages (pip install onnx onnxscript); "
+                          "format=torch needs nothing more")
+    _, path, saved = checkpoint.resolve(target, say=log.warning)
+    if saved is None:
+        raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
+    run = trained(saved)
+    metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, Path(out), onnx=format == "onnx")
+    return {**metadata, "checkpoint": str(path)}
