@@ -4,7 +4,7 @@
 The same loop, config, checks and run folder as `marl-train` (`marl_api.cli.train`), on a problem
 object instead of a `problem` config group: the trainer's config is `configs/train.yaml` with
 `overrides` (the command line's syntax, e.g. `["trainer=smoke", "trainer.iterations=3"]`), its
-`problem` node the problem's record (`marl_api.cli.build.problem_record`: a shipped family's
+`problem` node the problem's record (`marl_api.problems.registry.problem_record`: a shipped family's
 `config()`, or `_target_` and `config()` for a class of your own), so that the checkpoints rebuild
 the problem and `marl-eval checkpoint=`, `marl-export` and a resume work on them as on any run. A
 run folder that already holds checkpoints is resumed with the run's own config: its group choices
@@ -20,7 +20,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from marl_api.cli import schema
-from marl_api.cli.build import build_problem, problem_record
+from marl_api.problems.registry import build_problem, problem_record
 from marl_api.cli.train import GROUPS, compose_training, resumed_config, typed_config, validate
 from marl_api.cli.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, state

@@ -255,3 +255,8 @@ def test_a_bad_value_exits_with_its_key(tmp_path):
     assert done.returncode != 0
     assert "eval.episodes must be an integer >= 1, got 0" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_the_config_store_has_a_schema_for_every_registered_family():
+    from marl_api.problems.registry import PROBLEMS as REGISTRY
+    assert set(schema.PROBLEM_SCHEMAS) == set(REGISTRY) and PROBLEMS is REGISTRY

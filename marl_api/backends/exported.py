@@ -17,7 +17,7 @@ from typing import Callable, NamedTuple
 
 import torch
 
-from marl_api.cli.build import build_problem
+from marl_api.problems.registry import build_problem
 from marl_api.policies.networks import policy_features
 
 

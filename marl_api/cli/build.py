@@ -1,75 +1,22 @@
-"""Problems and controllers from configs: what `marl-eval` evaluates, reusable by the trainer.
+"""Controllers from configs: what `marl-eval` evaluates, reusable by the trainer.
 
-`build_problem` takes a problem config (a node of the `problem` group, or a plain dict such as
-`problem.config()`, so that a checkpoint's problem rebuilds) and calls the constructor of the
-family named by `name` with the other fields. `build_controllers` builds controllers by name with
-the settings of the `rollout` group. Both refuse what cannot work with a `ConfigError` that names
-the key, before any evaluation work.
+`build_controllers` builds controllers by name with the settings of the `rollout` group, refusing
+what cannot work with a `ConfigError` that names the key, before any evaluation work. Problems
+come from `marl_api.problems.registry` (`build_problem`, re-exported here for the command line).
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import torch
-from hydra.utils import get_class, instantiate
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import ListConfig, OmegaConf
 
 from marl_api.cli.optimal import optimal_policy
 from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
 from marl_api.policies import RandomControls
-from marl_api.problems import Problem, Pursuit, Repair, SpidersAndFlies, TeamGame
+from marl_api.problems import Problem
+from marl_api.problems.registry import PROBLEMS, build_problem, problem_record  # noqa: F401 (the CLI's names)
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
-
-PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": Repair, "pursuit": Pursuit}
-
-
-def build_problem(config: Mapping | DictConfig) -> Problem:
-    """The problem that `config` describes: `name` selects a shipped family, or `_target_` a
-    problem class of your own (`module.Class`, a `Problem` subclass); the other fields are the
-    constructor's arguments."""
-    args = OmegaConf.to_container(config) if isinstance(config, DictConfig) else dict(config)
-    if "_target_" in args:
-        return _user_problem(args)
-    family = args.pop("name", None)
-    if family not in PROBLEMS:
-        raise ConfigError(f"problem.name must be one of {sorted(PROBLEMS)}, got {family!r}")
-    try:
-        return PROBLEMS[family](**args)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"problem ({family}): {err}") from err
-
-
-def _user_problem(args: dict) -> Problem:
-    target = args["_target_"]
-    try:
-        problem = instantiate(args, _convert_="all")
-    except Exception as err:  # Hydra wraps the import or constructor error; its message names the cause
-        raise ConfigError(f"problem._target_={target!r}: {err}") from err
-    if not isinstance(problem, Problem):
-        raise ConfigError(f"problem._target_={target!r} built a {type(problem).__name__}, not a "
-                          f"marl_api.problems.Problem subclass")
-    return problem
-
-
-def problem_record(problem: Problem) -> dict:
-    """The config that rebuilds `problem` with `build_problem`: a shipped family's `config()` (it
-    holds `name`), else `_target_` (the class's dotted path) with `config()`, the constructor's
-    arguments. A class that cannot be imported by that path (one defined in `__main__` or inside
-    a function) is refused: a checkpoint must rebuild its problem in another process."""
-    config = dict(problem.config())
-    if PROBLEMS.get(config.get("name")) is type(problem):
-        return config
-    cls = type(problem)
-    target = f"{cls.__module__}.{cls.__qualname__}"
-    try:
-        found = get_class(target)
-    except Exception:  # not importable by its path
-        found = None
-    if found is not cls:
-        raise ConfigError(f"the problem class {cls.__qualname__} cannot be imported as {target!r}: define it in a "
-                          f"module of its own, so that checkpoints and marl-eval can rebuild it")
-    return {"_target_": target, **config}
-
 
 def rollout_settings(problem: Problem, rollout) -> dict:
     """The `RolloutController` keyword arguments of the `rollout` settings, checked against `problem`."""

@@ -12,10 +12,7 @@ import numbers
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from marl_api.cli.schema import PROBLEM_SCHEMAS
-
-
-class ConfigError(ValueError):
-    """A config value that cannot work; the message names its key."""
+from marl_api.problems.validation import ConfigError  # noqa: F401 (one class, raised by every layer)
 
 
 def _at_least(key: str, value, low: int) -> None:

@@ -6,6 +6,10 @@ import numbers
 import torch
 
 
+class ConfigError(ValueError):
+    """A config value that cannot work; the message names its key."""
+
+
 def positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 from omegaconf import OmegaConf
 
-from marl_api.cli.build import build_problem
+from marl_api.problems.registry import build_problem
 from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
 from marl_api.rollout import AutonomousRollout, MultiagentRollout
