@@ -1,7 +1,10 @@
 """Phase 4 of an iteration (Fig. 7): distil the rollout controls into the policy network.
 
-`loss="cross_entropy"`: cross-entropy of the masked logits (controls outside U^l(x) get
-probability 0) against the rollout control of every agent, averaged over agents, in minibatches.
+`loss="soft_q"` (the default): cross-entropy of the masked logits against `softmax(-Q / T)`, the
+Boltzmann distribution of each agent's Monte Carlo Q-factors at temperature T, which carries the
+margins between controls. `loss="cross_entropy"`: cross-entropy of the masked logits (controls
+outside U^l(x) get probability 0) against the rollout control of every agent, averaged over
+agents. Both in minibatches.
 `loss="q_regression"`: least squares of each agent's logits, centred over its valid controls,
 against its negated Monte Carlo Q-factors `-Q(x, u^l)` centred the same way, so that the argmax
 of the logits estimates the argmin of the Q-factors: regression averages the samples' noise out,

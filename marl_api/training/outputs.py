@@ -105,9 +105,9 @@ def iteration_table(entry: dict) -> str:
         rows.append(f"{name:<17}{r['mean_cost']:>10.3f}{f'[{lo:.3f}, {hi:.3f}]':>19}{diff:>27}{r['terminated']:>11.3f}")
     for reference in ("autonomous_base", "multiagent"):
         d = entry["eval"]["autonomous"][f"paired_diff_vs_{reference}"]
-        share = d["mean"] / entry["eval"][reference]["mean_cost"]
-        rows.append(f"autonomous - {reference}: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] "
-                    f"({share:+.1%})")
+        cost = entry["eval"][reference]["mean_cost"]
+        share = f" ({d['mean'] / cost:+.1%})" if cost != 0 else ""  # a reference of cost 0 (an optimum) has no share
+        rows.append(f"autonomous - {reference}: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]{share}")
     t = entry["train"]
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
     rows.append(f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "

@@ -1,0 +1,32 @@
+"""`marl-train` on every shipped problem with the smoke preset (which holds no problem keys): two
+iterations, a resume to a third, an export, and the run's controllers evaluated from its
+checkpoint, each problem in seconds."""
+from pathlib import Path
+
+import pytest
+import torch
+
+import marl_api
+from marl_api.evaluation import evaluate
+from marl_api.training.load import checkpoint_controllers
+from train_helpers import CONFIGS, compose_train, metrics, train_in_process
+
+PROBLEM_CONFIGS = sorted(path.stem for path in (Path(CONFIGS) / "problem").glob("*.yaml"))
+SMALL = ["trainer=smoke", "trainer.states=300", "trainer.trajectories=60", "trainer.chunk=150", "eval.episodes=20",
+         "eval.max_steps=30", "trainer.gif=false", "progress=false", "trainer.threads=1"]
+
+
+@pytest.mark.parametrize("name", PROBLEM_CONFIGS)
+def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(name, tmp_path):
+    run = tmp_path / "run"
+    train_in_process(run, [f"problem={name}", *SMALL])
+    assert [entry["iteration"] for entry in metrics(run)] == [0, 1]
+    train_in_process(run, [f"resume={run}", "trainer.iterations=3"])
+    assert [entry["iteration"] for entry in metrics(run)] == [0, 1, 2]
+    exported = marl_api.export(run, tmp_path / "export")
+    assert exported["iteration"] == 2 and (tmp_path / "export" / "policy.pt2").is_file()
+    rollout = compose_train([f"problem={name}", *SMALL]).rollout
+    problem, controllers = checkpoint_controllers(str(run), ["base", "policy", "autonomous"], rollout)
+    states = problem.initial_states(10, torch.Generator().manual_seed(0))
+    report = evaluate(problem, controllers, states, max_steps=30, seed=0)
+    assert set(report) == {"base", "policy", "autonomous"}
