@@ -5,7 +5,8 @@ defaults:
   - _self_
 
 checkpoint: ???   # a run folder (its newest good checkpoint) or a checkpoint file
-out: ???          # the folder to write
+out: ???          # the folder to write; refused when it is not empty, unless replace=true
+replace: false    # true: replace a non-empty out folder whole (no file of an older export stays)
 format: torch     # torch: .pt2 programs; onnx: also .onnx files (needs onnx and onnxscript)
 
 hydra:

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
+import shutil
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -67,18 +69,41 @@ def problem_node(record: dict):
     return OmegaConf.merge(OmegaConf.structured(schema.PROBLEM_SCHEMAS[record["name"]]), record)
 
 
-def export(target, out, format: str = "torch") -> dict:
+def export(target, out, format: str = "torch", replace: bool = False) -> dict:
     """`marl-export` from Python: the run or checkpoint `target` as `torch.export` programs and
     `metadata.json` in the folder `out` (`format="onnx"`: also ONNX files); the metadata, with the
-    checkpoint file it came from under `checkpoint`."""
+    checkpoint file it came from under `checkpoint`. A non-empty `out` is refused unless
+    `replace`, and then replaced whole: the export is written beside it and swapped in, so no file
+    of an older export stays and a failed export leaves the old one."""
     if format not in ("torch", "onnx"):
         raise ConfigError(f"format must be 'torch' or 'onnx', got {format!r}")
     if format == "onnx" and not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript")):
         raise ConfigError("format=onnx needs the onnx and onnxscript packages (pip install onnx onnxscript); "
                           "format=torch needs nothing more")
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not replace:
+        raise ConfigError(f"out={out} is not an empty folder: choose another, or replace=true to replace it whole")
     _, path, saved = checkpoint.resolve(target, say=log.warning)
     if saved is None:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
     run = trained(saved)
-    metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, Path(out), onnx=format == "onnx")
+    fresh = out.with_name(out.name + ".exporting")
+    shutil.rmtree(fresh, ignore_errors=True)
+    try:
+        metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, fresh,
+                              onnx=format == "onnx")
+    except BaseException:
+        shutil.rmtree(fresh, ignore_errors=True)
+        raise
+    if out.exists():
+        old = out.with_name(out.name + ".replaced")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(fresh, out)
+        if old.is_dir():
+            shutil.rmtree(old)
+        else:
+            old.unlink()
+    else:
+        os.replace(fresh, out)
     return {**metadata, "checkpoint": str(path)}

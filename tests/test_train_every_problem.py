@@ -30,3 +30,17 @@ def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(nam
     states = problem.initial_states(10, torch.Generator().manual_seed(0))
     report = evaluate(problem, controllers, states, max_steps=30, seed=0)
     assert set(report) == {"base", "policy", "autonomous"}
+
+
+def test_export_refuses_a_non_empty_folder_and_replaces_it_whole_when_told(tmp_path):
+    from marl_api.cli.validate import ConfigError
+    run, out = tmp_path / "run", tmp_path / "export"
+    train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
+    out.mkdir()
+    (out / "base_policy.pt2").write_text("an older export's file")
+    with pytest.raises(ConfigError, match=r"out=.*export is not an empty folder.*replace=true"):
+        marl_api.export(run, out)
+    assert (out / "base_policy.pt2").read_text() == "an older export's file"
+    marl_api.export(run, out, replace=True)
+    assert not (out / "base_policy.pt2").exists() and (out / "metadata.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["export", "run"]

@@ -21,18 +21,20 @@ log = logging.getLogger(__name__)
 @dataclass
 class ExportConfig:
     """`checkpoint`: a run folder (its newest good checkpoint) or a checkpoint file; `out`: the
-    folder to write; `format`: `torch` (`.pt2` programs) or `onnx` (also `.onnx` files)."""
+    folder to write, refused when not empty unless `replace` (then replaced whole); `format`:
+    `torch` (`.pt2` programs) or `onnx` (also `.onnx` files)."""
 
     checkpoint: str = MISSING
     out: str = MISSING
     format: str = "torch"
+    replace: bool = False
 
 
 ConfigStore.instance().store(group="schema", name="marl_export", node=ExportConfig)
 
 
 def run(cfg: DictConfig) -> dict:
-    metadata = export(cfg.checkpoint, cfg.out, cfg.format)
+    metadata = export(cfg.checkpoint, cfg.out, cfg.format, cfg.replace)
     print(f"exported iteration {metadata['iteration']} of {metadata['checkpoint']} to {cfg.out}: "
           f"{', '.join(metadata['programs'])}")
     return metadata

@@ -17,7 +17,7 @@ from omegaconf import MISSING
 
 from marl_api.cli.backend_schema import BackendConfig
 from marl_api.cli.schema import EvalSettings, RolloutConfig
-from marl_api.cli.validate import ConfigError
+from marl_api.cli.validate import ConfigError, check_seed
 
 
 @dataclass
@@ -173,6 +173,9 @@ def check_training(cfg) -> None:
     for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last"):
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.threads", t.threads, 0)
+    check_seed("trainer.seed", t.seed)
+    if cfg.get("name") is not None and (not cfg.name.strip() or "/" in cfg.name or cfg.name in (".", "..")):
+        raise ConfigError(f"name must be a folder name (not empty, no '/'), got {cfg.name!r}")
     _unit("trainer.exploration", t.exploration)
     if len(t.improve_samples) == 0:
         raise ConfigError("trainer.improve_samples is empty: give the samples of iteration 0 (and later ones)")

@@ -86,10 +86,18 @@ def check_rollout_for(problem, rollout, key: str = "rollout") -> None:
                           f"({problem.num_agents} agents), got {list(order)!r}")
 
 
+def check_seed(key: str, value) -> None:
+    """A seed is an integer in [0, 2^32): the random streams take 32 bits, and a larger seed would
+    silently give the run of its low bits."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < 1 << 32:
+        raise ConfigError(f"{key} must be an integer in [0, 2^32), got {value!r}")
+
+
 def check_eval(settings, controllers, key: str = "eval") -> None:
     """Ranges of the evaluation settings; `reference` is one of `controllers`."""
     _at_least(f"{key}.episodes", settings.episodes, 1)
     _at_least(f"{key}.max_steps", settings.max_steps, 1)
+    check_seed(f"{key}.seed", settings.seed)
     if settings.reference is not None and settings.reference not in controllers:
         raise ConfigError(f"{key}.reference={settings.reference!r} is not one of the controllers {list(controllers)}")
 
