@@ -29,6 +29,7 @@ eval:
 
 name: null       # the run folder is checkpoints/<name>; null: checkpoints/<date>_<time>
 resume: null     # a run folder or checkpoint to continue, with the run's own config
+discard_newer: false  # true: resume from a checkpoint file that newer checkpoints follow, overwriting them
 progress: true   # tqdm bars per phase (shown only on a terminal)
 
 hydra:

@@ -46,20 +46,38 @@ def test_sigkill_mid_iteration_then_resume_equals_uninterrupted(uninterrupted, t
         [m["eval"]["policy"]["mean_cost"] for m in metrics(uninterrupted)])
 
 
-def test_corrupt_checkpoint_is_named_and_resume_falls_back(uninterrupted, tmp_path):
-    run_dir = tmp_path / "run"
+def copy_run(uninterrupted, run_dir):
     run_dir.mkdir()
     for name in ("iter_0000.pt", "iter_0001.pt", "iter_0002.pt", "config.yaml"):
         (run_dir / name).write_bytes((uninterrupted / name).read_bytes())
+
+
+def test_corrupt_checkpoint_is_named_and_resume_of_the_folder_falls_back(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
     newest = run_dir / "iter_0002.pt"
     newest.write_bytes(newest.read_bytes()[:1000])  # truncated, as by a crash mid-write on a bad disk
     with pytest.raises(checkpoint.CheckpointError, match="iter_0002.pt is unreadable"):
         checkpoint.load(newest)
-    done = run_cli([f"resume={newest}"], tmp_path)
+    done = run_cli([f"resume={newest}"], tmp_path)  # a file asked for by name is never swapped for another
+    assert done.returncode != 0 and "iter_0002.pt is unreadable" in done.stdout, done.stdout
+    done = run_cli([f"resume={run_dir}"], tmp_path)
     assert done.returncode == 0, done.stdout
     assert "iter_0002.pt is unreadable" in done.stdout and "falling back" in done.stdout
     assert "resume: from " in done.stdout and "iter_0001.pt (iteration 1 done)" in done.stdout
     assert_same_state(checkpoint.load(newest), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
+def test_resuming_from_an_older_checkpoint_keeps_the_newer_ones_unless_told(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    newest = (run_dir / "iter_0002.pt").read_bytes()
+    done = run_cli([f"resume={run_dir / 'iter_0001.pt'}"], tmp_path)
+    assert done.returncode != 0 and "newer checkpoints (iter_0002.pt)" in done.stdout, done.stdout
+    assert (run_dir / "iter_0002.pt").read_bytes() == newest
+    done = run_cli([f"resume={run_dir / 'iter_0001.pt'}", "discard_newer=true"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted / "iter_0002.pt"))
 
 
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):

@@ -100,7 +100,7 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
     cfg = saved.copy()
     for override in OverridesParser.create().parse_overrides(overrides):
         key = override.key_or_group
-        if key == "resume":
+        if key in ("resume", "discard_newer"):  # how to resume, not part of the run's config
             continue
         if key in GROUPS:
             raise ConfigError(f"resume: {key}={override.value()} chooses a config group; a resumed run keeps its "
@@ -130,6 +130,11 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
         log.info("resume: %s has no checkpoint yet; starting it from iteration 0", folder)
         run_cfg = typed_config(OmegaConf.to_container(OmegaConf.load(folder / "config.yaml")))
     else:
+        later = checkpoint.newer(path) if Path(cfg.resume).is_file() else []  # a folder's newer ones are unreadable
+        if later and not cfg.discard_newer:
+            raise ConfigError(f"resume={cfg.resume}: the run has newer checkpoints ({', '.join(p.name for p in later)}) "
+                              f"that going on from {path.name} would overwrite; resume the folder, or add "
+                              f"discard_newer=true to start again from {path.name}")
         log.info("resume: from %s (iteration %d done)", path, saved["iteration"])
         run_cfg = typed_config(saved["config"])
     run_cfg = resumed_config(run_cfg, cfg, overrides)

@@ -99,7 +99,8 @@ class TrainerConfig:
 class TrainConfig:
     """`marl-train`: approximate multiagent PI on `problem`, in the run folder
     `checkpoints/<name>` (default: the date and time); `resume`: a run folder or checkpoint to
-    continue with its own config; `backend`: where the phases run (local or Ray); `progress`:
+    continue with its own config (`discard_newer`: allow resuming from a checkpoint file that
+newer checkpoints of its run follow, which the run then overwrites); `backend`: where the phases run (local or Ray); `progress`:
     tqdm bars (only on a terminal)."""
 
     problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
@@ -111,6 +112,7 @@ class TrainConfig:
     backend: BackendConfig = field(default_factory=BackendConfig)
     name: Optional[str] = None
     resume: Optional[str] = None
+    discard_newer: bool = False
     progress: bool = True
 
 

@@ -90,20 +90,19 @@ def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
 def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, dict | None]:
     """`(run_dir, checkpoint, state)` for a run folder or a checkpoint file.
 
-    A folder gives its newest good checkpoint (None, None when it has none yet); a file gives
-    itself, or when it is unreadable the newest good checkpoint of its folder, saying so."""
+    A folder gives its newest good checkpoint (None, None when it has none yet), saying which
+    newer ones were unreadable; a file gives itself, and an unreadable file is a `CheckpointError`
+    naming it: a checkpoint asked for by name is never swapped for another."""
     target = Path(target)
     if target.is_dir():
         found = newest_good(target, say)
         return (target, *found) if found else (target, None, None)
     if not target.is_file():
         raise FileNotFoundError(f"no run folder or checkpoint at {target}")
-    try:
-        return target.parent, target, load(target)
-    except CheckpointError as error:
-        say(f"{error}; falling back to the newest good checkpoint of {target.parent}")
-    found = newest_good(target.parent, say)
-    if found is None:
-        raise CheckpointError(f"no readable checkpoint in {target.parent}")
-    return (target.parent, *found)
+    return target.parent, target, load(target)
 
+
+def newer(path: Path) -> list[Path]:
+    """The checkpoints of `path`'s run folder after `path`."""
+    match = NAME.match(path.name)
+    return [p for p in checkpoints(path.parent) if match and int(NAME.match(p.name).group(1)) > int(match.group(1))]
