@@ -1,12 +1,15 @@
 """`marl-train` on every shipped problem with the smoke preset (which holds no problem keys): two
 iterations, a resume to a third, an export, and the run's controllers evaluated from its
-checkpoint, each problem in seconds."""
+checkpoint, each problem in seconds; and what export and `marl-eval checkpoint=` refuse."""
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 
 import marl_api
+from marl_api.cli.validate import ConfigError
 from marl_api.evaluation import evaluate
 from marl_api.training.load import checkpoint_controllers
 from train_helpers import CONFIGS, compose_train, metrics, train_in_process
@@ -33,7 +36,6 @@ def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(nam
 
 
 def test_export_refuses_a_non_empty_folder_and_replaces_it_whole_when_told(tmp_path):
-    from marl_api.cli.validate import ConfigError
     run, out = tmp_path / "run", tmp_path / "export"
     train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
     out.mkdir()
@@ -44,3 +46,12 @@ def test_export_refuses_a_non_empty_folder_and_replaces_it_whole_when_told(tmp_p
     marl_api.export(run, out, replace=True)
     assert not (out / "base_policy.pt2").exists() and (out / "metadata.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["export", "run"]
+
+
+def test_marl_eval_names_an_unreadable_or_missing_checkpoint(tmp_path):
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    for target, message in ((tmp_path / "junk.pt", "junk.pt is unreadable"), (tmp_path / "nowhere", "no run folder")):
+        done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", f"checkpoint={target}", "controllers=[base]"],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert done.returncode != 0 and "marl-eval: error: " in done.stderr + done.stdout
+        assert message in done.stderr + done.stdout and "Traceback" not in done.stderr

@@ -34,6 +34,7 @@ from marl_api.cli.validate import (ConfigError, check_controllers, check_env, ch
                                    check_rollout)
 from marl_api.evaluation import evaluate
 from marl_api.problems import Pursuit
+from marl_api.training.checkpoint import CheckpointError
 
 log = logging.getLogger(__name__)
 schema.register()
@@ -121,11 +122,12 @@ def run(cfg: DictConfig, out_dir: Path):
 
 @hydra.main(config_path="../configs", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """The console script: `run` in the Hydra run folder; a `ConfigError` exits with its message."""
+    """The console script: `run` in the Hydra run folder; a bad config or an unreadable or missing
+    checkpoint exits with its message."""
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
     try:
         run(cfg, Path(HydraConfig.get().runtime.output_dir))
-    except ConfigError as err:
+    except (ConfigError, CheckpointError, FileNotFoundError) as err:
         raise SystemExit(f"marl-eval: error: {err}") from None
 
 
