@@ -12,7 +12,10 @@ computes, without waiting for the others:
    (mu^^1(x), .., u^l, .., mu^m(x)), then T stages of the base policy, then the terminal cost J~
    (`value.pt2`), averaged over samples; all candidates of a state see the same disturbances
    (common random numbers);
-3. the control with the smallest Q-factor (ties: the base policy's).
+3. the control with the smallest Q-factor, under the run's rule (`metadata.json`'s `rollout`):
+   it keeps its fallback control (its own signaling control with `fallback: signal`, else the
+   base's) unless another beats it by more than `significance` standard errors of their paired
+   difference.
 
 Step 2 needs a simulator, and the networks need each robot's own view of the state (the
 problem's agent features; and, with `heuristic_input`, its heuristic's controls). Neither is in the export, which holds only what was
@@ -190,7 +193,8 @@ def signaling_controls(metadata: dict, programs: dict, features: torch.Tensor, v
 
 def q_factors(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, candidates: torch.Tensor,
               samples: int, truncation: int, generator: torch.Generator) -> torch.Tensor:
-    """`float[B, C]`: Monte Carlo Q-factors of the base policy for joint controls `candidates[B, C, m]`."""
+    """`float[samples, B, C]`: the sampled costs of the base policy after the joint controls
+    `candidates[B, C, m]` (their mean over samples is the Monte Carlo Q-factor)."""
     B, C, m = candidates.shape
     alpha = metadata["discount"]
     # [samples, B, C] trajectories; the uniforms of a stage are shared by the C candidates of a state
@@ -206,7 +210,7 @@ def q_factors(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tens
     if metadata["terminal_cost"]:
         value = programs["value"](model.features(states)).double()
         cost += alpha ** (truncation + 1) * torch.where(model.terminal(states), 0.0, value)
-    return cost.reshape(samples, B, C).mean(0)
+    return cost.reshape(samples, B, C)
 
 
 def autonomous_decisions(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, samples: int,
@@ -221,10 +225,20 @@ def autonomous_decisions(metadata: dict, programs: dict, model: SpidersFlies, x:
     candidates = context.repeat_interleave(q, dim=1)  # [B, l * q, m]: agent l's q controls in turn
     rows = torch.arange(m * q)
     candidates[:, rows, rows // q] = rows % q
-    mean = q_factors(metadata, programs, model, x, candidates, samples, truncation, generator).reshape(len(x), m, q)
-    mean = mean.masked_fill(~valid, float("inf"))
-    base_is_best = mean.gather(-1, base[..., None]).squeeze(-1) == mean.amin(-1)
-    return torch.where(base_is_best, base, mean.argmin(-1))
+    costs = q_factors(metadata, programs, model, x, candidates, samples, truncation, generator)
+    costs = costs.reshape(samples, len(x), m, q)
+    mean = costs.mean(0).masked_fill(~valid, float("inf"))
+    # The run's rule: an agent keeps its fallback control (its signaling control, or the base's)
+    # unless another beats it by more than `significance` standard errors of their paired difference.
+    kept = signal if metadata["rollout"]["fallback"] == "signal" else base
+    kept_mean = mean.gather(-1, kept[..., None]).squeeze(-1)
+    best = torch.where(kept_mean == mean.amin(-1), kept, mean.argmin(-1))
+    gain = kept_mean - mean.gather(-1, best[..., None]).squeeze(-1)
+    paired = costs.gather(-1, kept[None, ..., None].expand(samples, -1, -1, 1)) - costs.gather(
+        -1, best[None, ..., None].expand(samples, -1, -1, 1))
+    stderr = paired.squeeze(-1).std(0) / samples ** 0.5 if samples > 1 else torch.zeros_like(gain)
+    clear = (gain > metadata["rollout"]["significance"] * stderr) | torch.isinf(kept_mean)
+    return torch.where(clear, best, kept)
 
 
 def play(metadata: dict, model: SpidersFlies, x: torch.Tensor, decide, seed: int, max_steps: int) -> torch.Tensor:
