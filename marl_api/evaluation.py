@@ -101,10 +101,11 @@ def interval95(values: torch.Tensor) -> tuple[float, float]:
 
 
 def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps: int = 200, seed: int = 0,
-             reference: str | None = None, backend=None) -> EvaluationReport:
+             reference: str | None = None, backend=None, progress=None) -> EvaluationReport:
     """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
     same episodes; report costs, intervals and paired differences to `reference` (default: "base"
-    when present, else the first controller)."""
+    when present, else the first controller). `progress(iterable, desc)`: a bar over the chunks
+    (a controller each, in-process)."""
     if not controllers:
         raise ValueError("controllers is empty: give at least one")
     if max_steps < 1:
@@ -117,7 +118,7 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
     shared = {"problem": problem, "controllers": controllers, "initial_states": initial_states,
               "max_steps": max_steps, "seed": seed}
     chunks = [(name, a, b) for name in controllers for a, b in chunk_bounds(len(initial_states), backend.chunk_size)]
-    blocks = backend.map(episodes_chunk, shared, chunks)
+    blocks = backend.map(episodes_chunk, shared, chunks, progress, desc="eval")
     results = {name: combine([block for (chunk_name, _, _), block in zip(chunks, blocks) if chunk_name == name])
                for name in controllers}
     base_costs = results[reference].costs

@@ -169,7 +169,7 @@ def test_optimal_terminates_under_a_cost_free_stay():
     """With the `moves` cost, staying put is free: the optimal policy must still catch the flies."""
     cfg = compose_eval("problem=spiders_flies_stationary", "problem.size=[3,3]", "problem.spiders=2",
                        "problem.flies=2", "controllers=[base,optimal]", "eval.episodes=10", "eval.max_steps=30")
-    problem, controllers, states = eval_cli.prepare(cfg)
+    problem, controllers, states, _ = eval_cli.prepare(cfg)
     report = evaluate(problem, controllers, states, max_steps=30)
     assert report["optimal"].terminated == 1.0
     assert report["optimal"].mean <= report["base"].mean
@@ -187,7 +187,8 @@ def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     def checkpoint_controllers(checkpoint, names, rollout_cfg):
         calls.append((checkpoint, names, rollout_cfg.samples))
         problem = TeamGame([[1, 0], [0, 2]])
-        return problem, {"base": problem.base_policy(), "policy": ConstantPolicy([1, 0])}
+        return problem, {"base": problem.base_policy(), "policy": ConstantPolicy([1, 0])}, {"checkpoint": checkpoint,
+                                                                                           "skipped": []}
 
     monkeypatch.setitem(sys.modules, "marl_api.training.load",
                         types.SimpleNamespace(checkpoint_controllers=checkpoint_controllers))

@@ -1,6 +1,7 @@
 """`marl-train` on every shipped problem with the smoke preset (which holds no problem keys): two
 iterations, a resume to a third, an export, and the run's controllers evaluated from its
 checkpoint, each problem in seconds; and what export and `marl-eval checkpoint=` refuse."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -29,7 +30,7 @@ def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(nam
     exported = marl_api.export(run, tmp_path / "export")
     assert exported["iteration"] == 2 and (tmp_path / "export" / "policy.pt2").is_file()
     rollout = compose_train([f"problem={name}", *SMALL]).rollout
-    problem, controllers = checkpoint_controllers(str(run), ["base", "policy", "autonomous"], rollout)
+    problem, controllers, _ = checkpoint_controllers(str(run), ["base", "policy", "autonomous"], rollout)
     states = problem.initial_states(10, torch.Generator().manual_seed(0))
     report = evaluate(problem, controllers, states, max_steps=30, seed=0)
     assert set(report) == {"base", "policy", "autonomous"}
@@ -55,3 +56,17 @@ def test_marl_eval_names_an_unreadable_or_missing_checkpoint(tmp_path):
                               cwd=tmp_path, capture_output=True, text=True, timeout=120)
         assert done.returncode != 0 and "marl-eval: error: " in done.stderr + done.stdout
         assert message in done.stderr + done.stdout and "Traceback" not in done.stderr
+
+
+def test_marl_eval_says_and_records_a_fallback_to_an_older_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    train_in_process(run, ["problem=spiders_flies_small", *SMALL])
+    newest = run / "iter_0001.pt"
+    newest.write_bytes(newest.read_bytes()[:500])
+    done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", f"checkpoint={run}", "controllers=[base,policy]",
+                           "eval.episodes=10"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "iter_0001.pt is unreadable" in done.stdout + done.stderr and "falling back" in done.stdout + done.stderr
+    [report] = list(tmp_path.glob("outputs/*/*/eval.json"))
+    source = json.loads(report.read_text())["source"]
+    assert source["checkpoint"].endswith("iter_0000.pt") and "iter_0001.pt is unreadable" in source["skipped"][0]

@@ -93,7 +93,7 @@ def test_marl_eval_gets_the_runs_controllers(exported):
     rollout = OmegaConf.structured(RolloutConfig(samples=2, truncation=4))
     names = ["base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent",
              "autonomous", "autonomous_base"]
-    problem, controllers = checkpoint_controllers(str(root / "run"), names, rollout)
+    problem, controllers, _ = checkpoint_controllers(str(root / "run"), names, rollout)
     assert list(controllers) == names
     x = problem.initial_states(9, torch.Generator().manual_seed(3))
     assert torch.equal(controllers["trained_base"](x), run.base(x))  # mu^1 of the iteration-1 checkpoint

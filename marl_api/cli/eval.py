@@ -53,7 +53,7 @@ def validate(cfg: DictConfig) -> None:
 
 
 def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
-    """The problem and the named controllers of a trained run, from the trainer's loader."""
+    """`(problem, controllers, source)` of a trained run, from the trainer's loader."""
     try:
         load = importlib.import_module("marl_api.training.load")
     except ModuleNotFoundError as err:
@@ -76,21 +76,23 @@ def pettingzoo_evaluator(problem):
 
 
 def prepare(cfg: DictConfig) -> tuple:
-    """`(problem, controllers, initial_states)` for `cfg`, every check done first."""
+    """`(problem, controllers, initial_states, source)` for `cfg`, every check done first; `source`
+    (None without a checkpoint): the checkpoint file used and the newer ones skipped."""
     validate(cfg)
     names = list(cfg.controllers)
     generator = torch.Generator().manual_seed(cfg.eval.seed)
     if cfg.checkpoint is not None:
         log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
-        problem, controllers = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+        problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
         if cfg.env == "pettingzoo":
             pettingzoo_evaluator(problem)
-        return problem, controllers, problem.initial_states(cfg.eval.episodes, generator)
+        return problem, controllers, problem.initial_states(cfg.eval.episodes, generator), source
     problem = build_problem(cfg.problem)
     if cfg.env == "pettingzoo":
         pettingzoo_evaluator(problem)
     initial_states = problem.initial_states(cfg.eval.episodes, generator)
-    return problem, build_controllers(problem, names, cfg.rollout, initial_states, seed=cfg.eval.seed), initial_states
+    controllers = build_controllers(problem, names, cfg.rollout, initial_states, seed=cfg.eval.seed)
+    return problem, controllers, initial_states, None
 
 
 def run(cfg: DictConfig, out_dir: Path):
@@ -100,7 +102,7 @@ def run(cfg: DictConfig, out_dir: Path):
         raise ConfigError(f"threads must be an integer >= 0, got {cfg.threads!r}")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    problem, controllers, initial_states = prepare(cfg)
+    problem, controllers, initial_states, source = prepare(cfg)
     log.info("evaluating %s on %r (env=%s), %d episodes, seed %d", list(controllers), problem, cfg.env,
              cfg.eval.episodes, cfg.eval.seed)
     if cfg.env == "pettingzoo":
@@ -115,7 +117,10 @@ def run(cfg: DictConfig, out_dir: Path):
                           reference=cfg.eval.reference)
     print(report.table(), flush=True)
     path = out_dir / "eval.json"
-    path.write_text(json.dumps(report.to_json(problem.config()), indent=2) + "\n")
+    data = report.to_json(problem.config())
+    if source is not None:  # which file the controllers came from, and the newer ones skipped as unreadable
+        data["source"] = source
+    path.write_text(json.dumps(data, indent=2) + "\n")
     log.info("wrote %s", path)
     return report
 

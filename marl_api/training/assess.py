@@ -44,10 +44,10 @@ def evaluation_states(problem, settings) -> torch.Tensor:
     return problem.initial_states(settings.episodes, torch.Generator().manual_seed(settings.seed))
 
 
-def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None):
+def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
     """`(report, metrics)`: the paired evaluation report and its JSON-ready summary."""
     report = evaluate(problem, controllers, initial_states, max_steps=settings.max_steps, seed=settings.seed,
-                      reference="base", backend=backend)
+                      reference="base", backend=backend, progress=progress)
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
         diff = report[name].costs - report[reference].costs

@@ -68,10 +68,18 @@ def trained(saved: dict) -> Trained:
 
 
 def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
-    """`(problem, {name: controller})` of the run at `target`, in the order of `names`."""
+    """`(problem, {name: controller}, source)` of the run at `target`, the controllers in the order
+    of `names`; `source`: the checkpoint file they came from and the newer ones skipped as
+    unreadable (each also logged as a warning)."""
     check_controllers(names, NAMES)
     check_rollout(rollout_cfg)
-    _, path, saved = checkpoint.resolve(target, say=log.warning)
+    skipped = []
+
+    def say(text: str) -> None:
+        log.warning(text)
+        skipped.append(text)
+
+    _, path, saved = checkpoint.resolve(target, say=say)
     if saved is None:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
     run = trained(saved)
@@ -95,4 +103,4 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
         "autonomous_base": lambda: AutonomousRollout(problem, base, terminal_cost=value, **settings),
     }
     log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])
-    return problem, {name: build[name]() for name in names}
+    return problem, {name: build[name]() for name in names}, {"checkpoint": str(path), "skipped": skipped}

@@ -72,13 +72,13 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     state.base = None if k == 0 else copy.deepcopy(state.policy)
     base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
     x = sample_states(problem, base, cfg.trainer.states, cfg.trainer.trajectories, cfg.trainer.horizon,
-                      cfg.trainer.exploration, phase_generator(seed, k, "sample"))
+                      cfg.trainer.exploration, phase_generator(seed, k, "sample"), bar)
     fit, held = held_out(len(x), cfg.trainer.holdout)
     lap("sample")
 
     generator = phase_generator(seed, k, "value")
     targets = cost_to_go(problem, base, x, cfg.value.samples, cfg.value.truncation, generator,
-                         cfg.rollout.max_batch, work, backend)
+                         cfg.rollout.max_batch, work, backend, cfg.trainer.chunk, bar)
     value_features = problem.features(x)
     value_loss = fit_value(state.value, state.value_optimizer, value_features[fit], targets[fit], cfg.value.epochs,
                            cfg.value.batch_size, generator, bar)
@@ -112,7 +112,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
     controllers = iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout,
                                         terminal_cost, heuristic if k > 0 else None)
-    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend)
+    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
     lap("eval")
     entry = {"iteration": k, "states": len(x), "held_out": int(held.sum()),
              "train": {"value_loss": value_loss, "value_held_out": value_held_out,

@@ -19,11 +19,12 @@ def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Ten
 
 
 def sample_states(problem, policy, states: int, trajectories: int, horizon: int, exploration: float,
-                  generator: torch.Generator) -> torch.Tensor:
-    """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration."""
+                  generator: torch.Generator, progress=None) -> torch.Tensor:
+    """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration
+    (`progress`: a bar over the stages, `marl_api.training.outputs.progress_bars`)."""
     x = problem.initial_states(trajectories, generator)
     visited = []
-    for _ in range(horizon):
+    for _ in (range(horizon) if progress is None else progress(range(horizon), desc="sample")):
         x = x[~problem.is_terminal(x)]
         if len(x) == 0:
             break

@@ -15,14 +15,15 @@ from marl_api.rollout.qfactors import Work, q_factors
 
 
 def cost_to_go(problem, policy, x: torch.Tensor, samples: int, truncation: int, generator: torch.Generator,
-               max_batch: int, work: Work, backend=None) -> torch.Tensor:
-    """`float32[B]`: Monte Carlo estimates of J_mu at `x`."""
+               max_batch: int, work: Work, backend=None, chunk: int | None = None, progress=None) -> torch.Tensor:
+    """`float32[B]`: Monte Carlo estimates of J_mu at `x`, in chunks of `backend.chunk_size` (default
+    `chunk`, one progress step each; the estimates do not depend on the chunking)."""
     backend = backend or LocalBackend()
     seed = int(torch.randint(1 << 31, (1,), generator=generator))
     shared = {"problem": problem, "policy": policy, "samples": samples, "truncation": truncation, "seed": seed,
               "max_batch": max_batch}
-    chunks = [x[a:b] for a, b in chunk_bounds(len(x), backend.chunk_size)]
-    results = backend.map(cost_to_go_chunk, shared, chunks)
+    chunks = [x[a:b] for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
+    results = backend.map(cost_to_go_chunk, shared, chunks, progress, desc="value")
     for _, chunk_work in results:
         work.add(chunk_work)
     return torch.cat([estimate for estimate, _ in results])
