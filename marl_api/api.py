@@ -21,9 +21,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from marl_api.cli import schema
 from marl_api.problems.registry import build_problem, problem_record
-from marl_api.cli.train import GROUPS, compose_training, resumed_config, typed_config, validate
+from marl_api.cli.train import GROUPS, compose_training, problem_node, resumed_config, typed_config, validate
 from marl_api.cli.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, state
 from marl_api.training.export import export_run
@@ -60,13 +59,6 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
     run_dir.mkdir(parents=True, exist_ok=True)
     checkpoint.write_atomic(run_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
     return loop.train(cfg, problem, run_dir, trainer_state, say)
-
-
-def problem_node(record: dict):
-    """The config node of a problem record: on its family's schema, or untyped with `_target_`."""
-    if "_target_" in record:
-        return OmegaConf.create(record)
-    return OmegaConf.merge(OmegaConf.structured(schema.PROBLEM_SCHEMAS[record["name"]]), record)
 
 
 def export(target, out, format: str = "torch", replace: bool = False) -> dict:

@@ -29,13 +29,9 @@ from marl_api.training.load import trained
 from marl_api.training.sample import sample_states
 
 
-def networks(settings, states: torch.Tensor, problem, cfg):
-    """`(policy network, value network)`: a checkpoint's, or fresh ones with the policy distilled
-    from the heuristic at `states`."""
-    if settings.checkpoint is not None:
-        _, _, saved = checkpoint.resolve(settings.checkpoint)
-        run = trained(saved)
-        return run.policy_net, run.value_net
+def distilled(settings, states: torch.Tensor, problem, cfg):
+    """`(policy network, value network)`: fresh ones, the policy distilled from the heuristic at
+    `states`."""
     fresh = state.fresh(problem, cfg)
     features = policy_features(problem, states, fresh.policy.view, fresh.policy.heuristic_input)
     labels = problem.base_policy()(states)
@@ -52,14 +48,15 @@ def mlp_flops(network, rows: int) -> int:
 
 def run(settings, quick: bool) -> SuiteResult:
     cfg = compose_training(settings.config, [])
-    problem = prepare(cfg) if settings.checkpoint is None else None
-    if problem is None:
-        _, _, saved = checkpoint.resolve(settings.checkpoint)
-        problem = trained(saved).problem
+    run_ = trained(checkpoint.resolve(settings.checkpoint)[2]) if settings.checkpoint is not None else None
+    problem = prepare(cfg) if run_ is None else run_.problem
     generator = torch.Generator().manual_seed(settings.seed)
     heuristic = problem.base_policy()
     x = sample_states(problem, heuristic, settings.states, max(settings.states // 4, 1), 60, 0.1, generator)
-    policy_net, value_net = networks(settings, x, problem, cfg)
+    if run_ is None:
+        policy_net, value_net = distilled(settings, x, problem, cfg)
+    else:
+        policy_net, value_net = run_.policy_net, run_.value_net
     policy = NetworkPolicy(problem, policy_net)
     u = heuristic(x)
     w = problem.sample_disturbance((len(x),), generator)

@@ -83,14 +83,19 @@ def prepare(cfg: DictConfig):
     return problem
 
 
+def problem_node(record: dict) -> DictConfig:
+    """The config node of a problem record (a checkpoint's, or `problem_record`'s): on its
+    family's schema, or untyped for a user's problem with `_target_`."""
+    if "_target_" in record:
+        return OmegaConf.create(record)
+    problem_schema = schema.PROBLEM_SCHEMAS.get(record.get("name"), schema.ProblemConfig)
+    return OmegaConf.merge(OmegaConf.structured(problem_schema), record)
+
+
 def typed_config(container: dict) -> DictConfig:
     """A saved config (a plain dict) back on its schemas, so that it is checked as when composed."""
     cfg = OmegaConf.structured(train_schema.TrainConfig)
-    if "_target_" in container["problem"]:  # a user's problem: its node has no schema
-        cfg.problem = OmegaConf.create(container["problem"])
-    else:
-        problem_schema = schema.PROBLEM_SCHEMAS.get(container["problem"].get("name"), schema.ProblemConfig)
-        cfg.problem = OmegaConf.merge(OmegaConf.structured(problem_schema), container["problem"])
+    cfg.problem = problem_node(container["problem"])
     return OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
 
 

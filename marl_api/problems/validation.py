@@ -87,12 +87,12 @@ def allowed_controls(problem, x, u, source: str) -> None:
                              f"U^{agent}(x) at the state {x[state].tolist()}")
 
 
-def nonempty_controls(x, valid, agent: int, terminal) -> None:
-    """Refuse a minimisation over an empty control set: `valid[B, q]`, agent `agent`'s allowed
-    controls at the states `x[B]`, has no True in a row of a non-terminal state."""
-    empty = ~valid.any(-1) & ~terminal
+def nonempty_controls(x, mask, terminal) -> None:
+    """Refuse minimisations over an empty control set: `mask[B, m, q]`, the agents' allowed
+    controls at the states `x[B]`, has no True for some agent of a non-terminal state."""
+    empty = ~mask.any(-1) & ~terminal.unsqueeze(-1)
     if bool(empty.any()):
-        state = int(empty.nonzero()[0])
+        state, agent = empty.nonzero()[0].tolist()
         raise ValueError(f"control_mask: agent {agent} has no allowed control at the non-terminal state "
                          f"{x[state].tolist()} (U^{agent}(x) is empty)")
 

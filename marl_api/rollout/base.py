@@ -71,9 +71,7 @@ class RolloutController:
         """`u[B, m]` at the states `x[B]`; an agent with no allowed control at a non-terminal state
         is an error naming it and the state."""
         seed = int(torch.randint(1 << 31, (1,), generator=generator))
-        mask, terminal = self.problem.control_mask(x), self.problem.is_terminal(x)
-        for agent in range(self.problem.num_agents):
-            validation.nonempty_controls(x, mask[:, agent], agent, terminal)
+        validation.nonempty_controls(x, self.problem.control_mask(x), self.problem.is_terminal(x))
         u = self.decide(x, seed)
         self.work.decisions += len(x)
         return u
