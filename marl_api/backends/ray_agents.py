@@ -28,23 +28,19 @@ from marl_api.backends import BackendError
 from marl_api.backends.exported import export_files, load_export
 from marl_api.backends.ray import started_within
 from marl_api.rollout import AutonomousRollout
-
-
-def rollout_settings(metadata: dict, samples: int | None, truncation: int | None) -> dict:
-    """The Q-factor settings: the run's samples and truncation unless given."""
-    return {"samples": samples or metadata["rollout"]["samples"],
-            "truncation": truncation if truncation is not None else metadata["rollout"]["truncation"],
-            "significance": metadata["rollout"]["significance"], "fallback": metadata["rollout"]["fallback"]}
+from marl_api.rollout.factory import rollout_controller
 
 
 def autonomous_rollout(export: Path | dict[str, bytes], samples: int | None = None,
                        truncation: int | None = None) -> AutonomousRollout:
     """The in-process autonomous rollout controller of an export, its folder or its files' bytes
-    (eq. 24)."""
+    (eq. 24), with the run's rollout settings (`metadata.json`) unless `samples` or `truncation`
+    are given."""
     exported = load_export(export)
-    return AutonomousRollout(exported.problem, exported.base_policy, signaling_policy=exported.signaling_policy,
-                             terminal_cost=exported.terminal_cost,
-                             **rollout_settings(exported.metadata, samples, truncation))
+    given = {"samples": samples, "truncation": truncation}
+    settings = {**exported.metadata["rollout"], **{key: value for key, value in given.items() if value is not None}}
+    return rollout_controller("autonomous", exported.problem, exported.base_policy, settings,
+                              signaling_policy=exported.signaling_policy, terminal_cost=exported.terminal_cost)
 
 
 @ray.remote

@@ -9,25 +9,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from omegaconf import ListConfig, OmegaConf
 
 from marl_api.cli.optimal import optimal_policy
 from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
 from marl_api.policies import RandomControls
 from marl_api.problems import Problem
 from marl_api.problems.registry import PROBLEMS, build_problem, problem_record  # noqa: F401 (the CLI's names)
-from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
-
-def rollout_settings(problem: Problem, rollout) -> dict:
-    """The `RolloutController` keyword arguments of the `rollout` settings, checked against `problem`."""
-    check_rollout(rollout)
-    check_rollout_for(problem, rollout)
-    return {"samples": rollout.samples, "truncation": rollout.truncation, "max_batch": rollout.max_batch,
-            "significance": rollout.significance}
-
-
-def _order(order):
-    return OmegaConf.to_container(order) if isinstance(order, ListConfig) else order
+from marl_api.rollout.factory import rollout_controller
 
 
 def _random(problem, rollout, initial_states, seed):
@@ -39,28 +27,14 @@ def _base(problem, rollout, initial_states, seed):
     return problem.base_policy()
 
 
-def _standard(problem, rollout, initial_states, seed):
-    """Standard rollout, eq. 5."""
-    return StandardRollout(problem, problem.base_policy(), max_candidates=rollout.max_candidates,
-                           **rollout_settings(problem, rollout))
-
-
-def _multiagent(problem, rollout, initial_states, seed):
-    """Multiagent rollout, eq. 8, in the order and with the passes of `rollout`."""
-    return MultiagentRollout(problem, problem.base_policy(), order=_order(rollout.order), passes=rollout.passes,
-                             **rollout_settings(problem, rollout))
-
-
-def _multiagent_ordered(problem, rollout, initial_states, seed):
-    """Multiagent rollout with the agent order optimised at every stage (Section II-E)."""
-    return MultiagentRollout(problem, problem.base_policy(), order="optimized", passes=rollout.passes,
-                             **rollout_settings(problem, rollout))
-
-
-def _autonomous(problem, rollout, initial_states, seed):
-    """Autonomous rollout with the base policy as signaling policy (eq. 10; Examples 3, 4)."""
-    base = problem.base_policy()
-    return AutonomousRollout(problem, base, signaling_policy=base, **rollout_settings(problem, rollout))
+def _rollout(kind: str, **overrides):
+    """The `kind` rollout of the problem's base policy (`marl_api.rollout.factory`), after the
+    checks of the `rollout` settings against the problem."""
+    def build(problem, rollout, initial_states, seed):
+        check_rollout(rollout)
+        check_rollout_for(problem, rollout)
+        return rollout_controller(kind, problem, problem.base_policy(), rollout, **overrides)
+    return build
 
 
 def _optimal(problem, rollout, initial_states, seed):
@@ -68,8 +42,12 @@ def _optimal(problem, rollout, initial_states, seed):
     return optimal_policy(problem, initial_states)
 
 
-CONTROLLERS = {"random": _random, "base": _base, "standard": _standard, "multiagent": _multiagent,
-               "multiagent_ordered": _multiagent_ordered, "autonomous": _autonomous, "optimal": _optimal}
+CONTROLLERS = {"random": _random, "base": _base,
+               "standard": _rollout("standard"),                           # eq. 5
+               "multiagent": _rollout("multiagent"),                       # eq. 8, rollout.order and passes
+               "multiagent_ordered": _rollout("multiagent", order="optimized"),  # Section II-E
+               "autonomous": _rollout("autonomous"),                       # eq. 10: the base as signaling policy
+               "optimal": _optimal}
 CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 

@@ -10,6 +10,12 @@ class ConfigError(ValueError):
     """A config value that cannot work; the message names its key."""
 
 
+def config_at_least(key: str, value, low: int) -> None:
+    """A config integer `>= low`, else a `ConfigError` naming `key`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise ConfigError(f"{key} must be an integer >= {low}, got {value!r}")
+
+
 def positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

@@ -13,27 +13,18 @@ from __future__ import annotations
 import torch
 
 from marl_api.evaluation import evaluate, interval95
-from marl_api.rollout import AutonomousRollout, MultiagentRollout
+from marl_api.rollout.factory import rollout_controller
 
 # (controller, reference): paired differences reported besides those against `base`.
 COMPARISONS = [("autonomous", "autonomous_base"), ("autonomous", "multiagent")]
 
 
-def rollout_settings(rollout, terminal_cost) -> dict:
-    return {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
-            "max_batch": rollout.max_batch, "significance": rollout.significance}
-
-
 def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, heuristic=None) -> dict:
     """The controllers evaluated at iteration k, in table order."""
-    settings = rollout_settings(rollout, terminal_cost)
-    controllers = {"base": base_policy,
-                   "multiagent": MultiagentRollout(problem, base_policy, order=rollout.order, passes=rollout.passes,
-                                                   **settings),
-                   "policy": policy,
-                   "autonomous": AutonomousRollout(problem, base_policy, signaling_policy=policy,
-                                                   fallback=rollout.fallback, **settings),
-                   "autonomous_base": AutonomousRollout(problem, base_policy, **settings)}
+    def build(kind, **extra):
+        return rollout_controller(kind, problem, base_policy, rollout, terminal_cost=terminal_cost, **extra)
+    controllers = {"base": base_policy, "multiagent": build("multiagent"), "policy": policy,
+                   "autonomous": build("autonomous", signaling_policy=policy), "autonomous_base": build("autonomous")}
     if heuristic is not None:
         controllers["heuristic"] = heuristic
     return controllers

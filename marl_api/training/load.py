@@ -20,10 +20,11 @@ from typing import NamedTuple
 
 from omegaconf import OmegaConf
 
-from marl_api.problems.registry import build_problem
-from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
-from marl_api.rollout import AutonomousRollout, MultiagentRollout
+from marl_api.problems.registry import build_problem
+from marl_api.problems.validation import ConfigError
+from marl_api.rollout.factory import rollout_controller
+from marl_api.rollout.settings import check_controllers, check_rollout, check_rollout_for
 from marl_api.training import checkpoint
 from marl_api.training.state import policy_network, value_network
 
@@ -85,22 +86,18 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
     run = trained(saved)
     problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
     check_rollout_for(problem, rollout_cfg)
-    order = rollout_cfg.order if rollout_cfg.order is None or isinstance(rollout_cfg.order, str) else list(rollout_cfg.order)
-    settings = {"samples": rollout_cfg.samples, "truncation": rollout_cfg.truncation,
-                "max_batch": rollout_cfg.max_batch, "significance": rollout_cfg.significance}
-    multiagent = {"order": order, "passes": rollout_cfg.passes}
     build = {
         "base": lambda: run.heuristic,
-        "multiagent": lambda: MultiagentRollout(problem, run.heuristic, **multiagent, **settings,
-                                                terminal_cost=value if base is run.heuristic else None),
+        "multiagent": lambda: rollout_controller("multiagent", problem, run.heuristic, rollout_cfg,
+                                                 terminal_cost=value if base is run.heuristic else None),
         "trained_base": lambda: base,
-        "trained_base_multiagent": lambda: MultiagentRollout(problem, base, **multiagent, **settings,
-                                                             terminal_cost=value),
+        "trained_base_multiagent": lambda: rollout_controller("multiagent", problem, base, rollout_cfg,
+                                                              terminal_cost=value),
         "policy": lambda: policy,
-        "policy_multiagent": lambda: MultiagentRollout(problem, policy, **multiagent, **settings),
-        "autonomous": lambda: AutonomousRollout(problem, base, signaling_policy=policy, terminal_cost=value,
-                                                fallback=rollout_cfg.fallback, **settings),
-        "autonomous_base": lambda: AutonomousRollout(problem, base, terminal_cost=value, **settings),
+        "policy_multiagent": lambda: rollout_controller("multiagent", problem, policy, rollout_cfg),
+        "autonomous": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value,
+                                                 signaling_policy=policy),
+        "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value),
     }
     log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])
     return problem, {name: build[name]() for name in names}, {"checkpoint": str(path), "skipped": skipped}
