@@ -12,6 +12,9 @@ defaults:
 controllers: [base, multiagent, standard]
 # A trained run (folder or checkpoint file) whose controllers to evaluate; null: none.
 checkpoint: null
+# A marl-export folder whose deployed policies to evaluate (controllers heuristic, base, signaling,
+# autonomous, autonomous_base), with the rollout settings of this command; null: none.
+export: null
 # Where the episodes run: model (the batched problem) or pettingzoo (PettingZoo's pursuit_v5
 # itself, for problem=pursuit; needs pip install 'marl_api[pettingzoo]').
 env: model
@@ -30,7 +33,8 @@ hydra:
         marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
 
       Controllers: random, base, standard, multiagent, multiagent_ordered, autonomous, optimal
-      (exact DP, small problems only); with checkpoint=<trained run>, also that run's controllers.
+      (exact DP, small problems only); with checkpoint=<trained run>, also that run's controllers;
+      with export=<marl-export folder>: heuristic, base, signaling, autonomous, autonomous_base.
       In PettingZoo itself (problem=pursuit):
 
         marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500

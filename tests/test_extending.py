@@ -24,5 +24,6 @@ def test_the_guide_runs_from_problem_to_deployed_agents(tmp_path, monkeypatch, c
     assert "the contract holds" in outputs[0]
     assert "multiagent" in outputs[1] and "autonomous" in outputs[1]
     assert [line.split()[0] for line in outputs[2].strip().splitlines()[-3:]] == ["0", "1", "2"]
+    assert (tmp_path / "checkpoints" / "pickers" / "episode.gif").read_bytes()[:3] == b"GIF"  # Pickers.scene
     assert "deployed" in outputs[3]
     assert (tmp_path / "exports" / "pickers" / "metadata.json").is_file()

@@ -1,6 +1,7 @@
 """`marl-train` on every shipped problem with the smoke preset (which holds no problem keys): two
 iterations, a resume to a third, an export, and the run's controllers evaluated from its
-checkpoint, each problem in seconds; and what export and `marl-eval checkpoint=` refuse."""
+checkpoint, each problem in seconds; what export and `marl-eval checkpoint=` refuse; and `marl-eval
+export=` on what a run deployed."""
 import json
 import subprocess
 import sys
@@ -8,8 +9,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 
 import marl_api
+from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
+from marl_api.cli import eval as eval_cli
 from marl_api.cli.validate import ConfigError
 from marl_api.evaluation import evaluate
 from marl_api.training.load import checkpoint_controllers
@@ -70,3 +74,40 @@ def test_marl_eval_says_and_records_a_fallback_to_an_older_checkpoint(tmp_path):
     [report] = list(tmp_path.glob("outputs/*/*/eval.json"))
     source = json.loads(report.read_text())["source"]
     assert source["checkpoint"].endswith("iter_0000.pt") and "iter_0001.pt is unreadable" in source["skipped"][0]
+
+
+def compose_eval(overrides: list[str]):
+    eval_cli.schema.register()
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        return compose(config_name="eval", overrides=overrides)
+
+
+def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
+    run, out = tmp_path / "run", tmp_path / "export"
+    train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
+    marl_api.export(run, out)
+    names = list(EXPORT_CONTROLLERS)
+    cfg = compose_eval([f"export={out}", f"controllers=[{','.join(names)}]", "eval.episodes=20", "eval.max_steps=30",
+                        "rollout.samples=2", "rollout.truncation=4", "rollout.fallback=signal"])
+    report = eval_cli.run(cfg, tmp_path)
+    assert list(report) == names
+    assert json.loads((tmp_path / "eval.json").read_text())["source"] == {"export": str(out.resolve())}
+    # what the export deploys is what the run trained: mu^1 as signaling policy, mu^0 as base
+    problem, exported = export_controllers(out, ["base", "signaling", "autonomous"], cfg.rollout)
+    _, trained, _ = checkpoint_controllers(str(run), ["trained_base", "policy", "autonomous"], cfg.rollout)
+    states = problem.initial_states(64, torch.Generator().manual_seed(5))
+    assert torch.equal(exported["signaling"](states), trained["policy"](states))
+    assert torch.equal(exported["base"](states), trained["trained_base"](states))
+    decide = {name: c["autonomous"](states, torch.Generator().manual_seed(2)) for name, c in (("export", exported),
+                                                                                               ("checkpoint", trained))}
+    assert torch.equal(decide["export"], decide["checkpoint"])
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["export=nowhere", "controllers=[base]"], "export=nowhere is not a readable marl-export folder"),
+    (["export=nowhere", "checkpoint=elsewhere"], "give one source of controllers"),
+    (["export=nowhere", "controllers=[base,multiagent]"], "unknown controller 'multiagent'"),
+])
+def test_marl_eval_refuses_a_bad_export_naming_it(overrides, message, tmp_path):
+    with pytest.raises(ConfigError, match=message):
+        eval_cli.prepare(compose_eval(overrides))

@@ -97,6 +97,9 @@ def test_marl_eval_train_export_and_eval_checkpoint_take_the_user_problem(user_c
     done = run("eval", [f"checkpoint={folder}", "controllers=[base,policy,policy_multiagent]", "eval.episodes=30",
                         "rollout.samples=4", "rollout.truncation=6"])
     assert "policy_multiagent" in done.stdout
+    done = run("eval", [f"export={tmp_path / 'export'}", "controllers=[heuristic,signaling,autonomous]",
+                        "eval.episodes=30", "rollout.samples=4", "rollout.truncation=6"])
+    assert "signaling" in done.stdout and "autonomous" in done.stdout
 
 
 def test_train_from_python_writes_a_run_and_refuses_another_problem(Pickers, tmp_path):

@@ -19,6 +19,7 @@ import torch
 
 from marl_api.problems.registry import build_problem
 from marl_api.policies.networks import policy_features
+from marl_api.rollout.factory import rollout_controller
 
 
 class Exported(NamedTuple):
@@ -89,3 +90,25 @@ def load_export(export: Path | dict[str, bytes]) -> Exported:
     signaling = SignalingPolicy(problem, agents, inputs, metadata["controls"]["reformulated"])
     terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
     return Exported(problem, base, signaling, terminal_cost, metadata)
+
+
+# The controllers of an export that `marl-eval export=<folder>` evaluates (`export_controllers`).
+EXPORT_CONTROLLERS = ("heuristic", "base", "signaling", "autonomous", "autonomous_base")
+
+
+def export_controllers(export: Path | dict[str, bytes], names, rollout) -> tuple:
+    """`(problem, {name: controller})` of an export, in the order of `names`: the problem's
+    heuristic mu^0 (`heuristic`), the exported base policy mu^k (`base`), the signaling networks
+    alone (`signaling`: mu^{k+1}, every agent its own network), autonomous rollout with them as
+    signaling policy (`autonomous`, eq. 24: what each deployed agent computes) and with the base
+    as its own signaling policy (`autonomous_base`, eq. 10); the rollouts with the settings of
+    `rollout` (`marl_api.rollout.factory`) and the exported J~ as terminal cost."""
+    exported = load_export(export)
+    problem, base = exported.problem, exported.base_policy
+    build = {"heuristic": problem.base_policy, "base": lambda: base, "signaling": lambda: exported.signaling_policy,
+             "autonomous": lambda: rollout_controller("autonomous", problem, base, rollout,
+                                                      signaling_policy=exported.signaling_policy,
+                                                      terminal_cost=exported.terminal_cost),
+             "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout,
+                                                           terminal_cost=exported.terminal_cost)}
+    return problem, {name: build[name]() for name in names}

@@ -7,7 +7,8 @@ composes `configs/eval.yaml` (groups `problem`, `rollout`, `eval`), checks every
 the problem and the controllers, evaluates them on the same `eval.episodes` initial states and
 disturbance streams, prints the table and writes `eval.json` in the Hydra run folder. With
 `checkpoint=<run or file>` the problem and the controllers come from a trained run
-(`marl_api.training.load.checkpoint_controllers`). A bad value stops the command before any work
+(`marl_api.training.load.checkpoint_controllers`), with `export=<marl-export folder>` from what a
+run deployed (`marl_api.backends.exported.export_controllers`). A bad value stops the command before any work
 with a message that names its key.
 
     marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
@@ -30,8 +31,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from marl_api.cli import schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
+from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
 from marl_api.cli.validate import (ConfigError, check_controllers, check_env, check_eval, check_keys, check_problem,
-                                   check_rollout)
+                                   check_rollout, check_rollout_for)
 from marl_api.evaluation import evaluate
 from marl_api.problems import Pursuit
 from marl_api.training.checkpoint import CheckpointError
@@ -44,11 +46,14 @@ def validate(cfg: DictConfig) -> None:
     """Every check that needs no problem: keys, ranges, controller names (known names are checked
     here only without a checkpoint: a trained run has names of its own)."""
     check_keys(cfg)
-    check_controllers(cfg.controllers, None if cfg.checkpoint is not None else CONTROLLER_NAMES)
+    if cfg.checkpoint is not None and cfg.export is not None:
+        raise ConfigError(f"checkpoint={cfg.checkpoint} and export={cfg.export}: give one source of controllers")
+    known = CONTROLLER_NAMES if cfg.checkpoint is None else None
+    check_controllers(cfg.controllers, EXPORT_CONTROLLERS if cfg.export is not None else known)
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, cfg.controllers)
     check_env(cfg.env, cfg.controllers)
-    if cfg.checkpoint is None:
+    if cfg.checkpoint is None and cfg.export is None:
         check_problem(cfg.problem)
 
 
@@ -60,6 +65,17 @@ def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
         raise ConfigError(f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), "
                           f"which is not installed: {err}") from err
     return load.checkpoint_controllers(checkpoint, names, rollout)
+
+
+def exported_controllers(folder: str, names: list[str], rollout) -> tuple:
+    """`(problem, controllers, source)` of a `marl-export` folder; one clear error if it is not one."""
+    check_rollout(rollout)
+    try:
+        problem, controllers = export_controllers(Path(folder), names, rollout)
+    except (OSError, ValueError, KeyError, RuntimeError) as err:
+        raise ConfigError(f"export={folder} is not a readable marl-export folder: {err}") from None
+    check_rollout_for(problem, rollout)
+    return problem, controllers, {"export": str(Path(folder).resolve())}
 
 
 def pettingzoo_evaluator(problem):
@@ -77,13 +93,18 @@ def pettingzoo_evaluator(problem):
 
 def prepare(cfg: DictConfig) -> tuple:
     """`(problem, controllers, initial_states, source)` for `cfg`, every check done first; `source`
-    (None without a checkpoint): the checkpoint file used and the newer ones skipped."""
+    (None without a checkpoint or an export): the checkpoint file used and the newer ones skipped,
+    or the export folder."""
     validate(cfg)
     names = list(cfg.controllers)
     generator = torch.Generator().manual_seed(cfg.eval.seed)
-    if cfg.checkpoint is not None:
-        log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
-        problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+    if cfg.checkpoint is not None or cfg.export is not None:
+        if cfg.checkpoint is not None:
+            log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
+            problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+        else:
+            log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
+            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout)
         if cfg.env == "pettingzoo":
             pettingzoo_evaluator(problem)
         return problem, controllers, problem.initial_states(cfg.eval.episodes, generator), source
@@ -118,7 +139,7 @@ def run(cfg: DictConfig, out_dir: Path):
     print(report.table(), flush=True)
     path = out_dir / "eval.json"
     data = report.to_json(problem.config())
-    if source is not None:  # which file the controllers came from, and the newer ones skipped as unreadable
+    if source is not None:  # the checkpoint file (and the newer ones skipped as unreadable) or the export
         data["source"] = source
     path.write_text(json.dumps(data, indent=2) + "\n")
     log.info("wrote %s", path)

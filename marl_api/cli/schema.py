@@ -129,7 +129,8 @@ class EvalSettings:
 @dataclass
 class EvalConfig:
     """`marl-eval`: evaluate `controllers` on `problem`, or a trained run's controllers when
-    `checkpoint` is set (the problem then comes from the checkpoint); `env`: `model` (the batched
+    `checkpoint` is set (the problem then comes from the checkpoint), or an export's when `export`
+    is set (a `marl-export` folder: its problem and deployed policies); `env`: `model` (the batched
     problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`); `threads`: torch
     threads (0: torch's default; one is faster here and leaves the other cores to other jobs)."""
 
@@ -138,6 +139,7 @@ class EvalConfig:
     eval: EvalSettings = field(default_factory=EvalSettings)
     controllers: List[str] = field(default_factory=lambda: ["base", "multiagent", "standard"])
     checkpoint: Optional[str] = None
+    export: Optional[str] = None
     env: str = "model"
     threads: int = 1
 

@@ -85,6 +85,11 @@ class Problem(abc.ABC):
         shape = tuple(batch_shape) + tuple(self.disturbance_shape)
         return self.disturbance_from_uniform(torch.rand(shape, generator=generator))
 
+    def scene(self, x: torch.Tensor):
+        """The `marl_api.problems.scene.Scene` of the single state `x[*state_shape]`, what the
+        trainer's episode GIF draws; None (the default) for a problem with no grid picture."""
+        return None
+
     @functools.cached_property
     def is_deterministic(self) -> bool:
         """True when the disturbance support has one element: then one sample is exact. Computed

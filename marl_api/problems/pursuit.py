@@ -51,6 +51,7 @@ import torch
 from marl_api.policies.pursuit import GreedyPursuitPolicy, SurroundPursuitPolicy, grid_paths
 from marl_api.problems import validation
 from marl_api.problems.base import Problem
+from marl_api.problems.scene import Scene
 from marl_api.tables import lookup
 
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (0, 0)]  # PettingZoo's DiscreteAgent.motion_range
@@ -190,6 +191,11 @@ class Pursuit(Problem):
         """`(pursuers long[*, n, 2], evaders long[*, E, 2])` coordinates `[x, y]`; a caught evader's are -1."""
         c = self.coords[x[..., :-1].long()]
         return c[..., : self.n_pursuers, :], c[..., self.n_pursuers:, :]
+
+    def scene(self, x: torch.Tensor) -> Scene:
+        """Pursuers, the surviving evaders and the obstacles; grid row x, column y."""
+        pursuers, evaders = self.positions(x)
+        return Scene.of((self.x_size, self.y_size), pursuers, evaders[evaders[:, 0] >= 0], self.obstacles)
 
     # -- the Problem contract --------------------------------------------------------------
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

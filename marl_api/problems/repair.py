@@ -28,6 +28,7 @@ import torch
 from marl_api.policies.nearest_damage import NearestDamagePolicy
 from marl_api.problems import validation
 from marl_api.problems.base import Problem
+from marl_api.problems.scene import Scene
 
 GRID_MOVES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]
 MAX_SITES = 1024      # the base policy's shortest-path tables hold N^2 entries
@@ -158,6 +159,16 @@ class Repair(Problem):
     def make_state(self, robots, damage) -> torch.Tensor:
         """One state from the robots' sites and the sites' damage levels."""
         return torch.cat([self._robots("robots", robots), self._damage("damage", damage)])
+
+    def scene(self, x: torch.Tensor) -> Scene | None:
+        """On a grid layout: the robots and the damaged sites; an edge-list graph has no picture."""
+        if self.layout is None:
+            return None
+        cols = self.layout[1]
+        robots, damage = x[: self.num_robots].long(), x[self.num_robots:]
+        damaged = damage.nonzero().squeeze(1)
+        return Scene.of(self.layout, torch.stack([robots // cols, robots % cols], 1),
+                        torch.stack([damaged // cols, damaged % cols], 1))
 
     # -- the Problem contract --------------------------------------------------------------
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

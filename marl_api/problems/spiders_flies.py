@@ -28,6 +28,7 @@ import torch
 from marl_api.policies.nearest_fly import NearestFlyPolicy
 from marl_api.problems import validation
 from marl_api.problems.base import Problem
+from marl_api.problems.scene import Scene
 
 GRID_MOVES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]
 LINE_MOVES = {False: [(-1,), (1,)], True: [(0,), (-1,), (1,)]}
@@ -206,6 +207,14 @@ class SpidersAndFlies(Problem):
         """`(spiders long[*, m, d], flies long[*, f, d])` coordinates; a caught fly's are -1."""
         c = self.coords[x.long()]
         return c[..., : self.num_spiders, :], c[..., self.num_spiders:, :]
+
+    def scene(self, x: torch.Tensor) -> Scene:
+        """Spiders and the surviving flies; a line is drawn as one row."""
+        spiders, flies = self.positions(x)
+        flies = flies[flies[:, -1] >= 0]
+        if self.dim == 1:
+            spiders, flies = (torch.cat([torch.zeros_like(p), p], dim=-1) for p in (spiders, flies))
+        return Scene.of(self.size if self.dim == 2 else (1, self.size[0]), spiders, flies)
 
     # -- the Problem contract --------------------------------------------------------------
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -1,4 +1,5 @@
-"""An animated GIF of one evaluation episode of the final controllers on the grid (or the line).
+"""An animated GIF of one evaluation episode of the final controllers, for a problem that draws
+its states (`Problem.scene`: the shipped grids and lines, a user's problem that defines it).
 
 The episode is evaluation episode 0: its initial state and disturbance stream are those of
 `marl_api.evaluation.run_episodes` with the run's evaluation seed, and a rollout controller gets
@@ -6,6 +7,7 @@ the same generator, so the frames replay what the evaluation scored.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -35,17 +37,17 @@ def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) ->
 
 
 def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: int = 3) -> None:
-    """One panel a controller; spiders as coloured discs, surviving flies as black crosses."""
-    rows, cols = problem.size if problem.dim == 2 else (1, problem.size[0])
-    m = problem.num_spiders
-    figure, axes = plt.subplots(1, len(episodes), figsize=(3.2 * len(episodes), 3.4), squeeze=False)
-    frames = max(len(states) for states in episodes.values())
+    """One panel a controller, each frame the state's `problem.scene(x)`: agents as coloured
+    discs, targets as black crosses, obstacles grey. Written to a temporary file, then renamed."""
+    scenes = {name: [problem.scene(x) for x in states] for name, states in episodes.items()}
+    rows, cols = next(iter(scenes.values()))[0].shape
+    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.4 * max(rows / cols, 0.3)),
+                                squeeze=False)
+    frames = max(len(states) for states in scenes.values())
 
     def draw(t: int):
-        for axis, (name, states) in zip(axes[0], episodes.items()):
-            spiders, flies = problem.positions(states[min(t, len(states) - 1)])
-            if problem.dim == 1:  # a line is drawn as one row
-                spiders, flies = (torch.cat([torch.zeros_like(p), p], dim=-1) for p in (spiders, flies))
+        for axis, (name, states) in zip(axes[0], scenes.items()):
+            scene = states[min(t, len(states) - 1)]
             axis.clear()
             axis.set_xlim(-0.5, cols - 0.5)
             axis.set_ylim(rows - 0.5, -0.5)
@@ -54,11 +56,17 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
             axis.tick_params(labelbottom=False, labelleft=False, length=0)
             axis.grid(True, linewidth=0.5)
             axis.set_aspect("equal")
-            flies = flies[flies[:, -1] >= 0]
-            axis.scatter(flies[:, 1], flies[:, 0], marker="x", color="black", s=50)
-            axis.scatter(spiders[:, 1], spiders[:, 0], c=range(m), cmap="tab10", vmin=0, vmax=9, s=120)
+            axis.scatter(scene.obstacles[:, 1], scene.obstacles[:, 0], marker="s", color="0.7", s=60)
+            axis.scatter(scene.targets[:, 1], scene.targets[:, 0], marker="x", color="black", s=50)
+            axis.scatter(scene.agents[:, 1], scene.agents[:, 0], c=range(len(scene.agents)), cmap="tab10", vmin=0,
+                         vmax=9, s=120)
             axis.set_title(f"{name}: stage {min(t, len(states) - 1)}", fontsize=9)
 
     animation = FuncAnimation(figure, draw, frames=frames + 2)
-    animation.save(str(path), writer=PillowWriter(fps=fps))
-    plt.close(figure)
+    partial = path.with_name(f"{path.stem}.tmp{path.suffix}")  # Pillow picks the format by the suffix
+    try:
+        animation.save(str(partial), writer=PillowWriter(fps=fps))
+        os.replace(partial, path)
+    finally:
+        plt.close(figure)
+        partial.unlink(missing_ok=True)
