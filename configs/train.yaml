@@ -40,3 +40,4 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  output_subdir: null  # the run's own config.yaml records it; a later command never rewrites a run's files

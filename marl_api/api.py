@@ -26,7 +26,9 @@ from marl_api.cli.train import GROUPS, compose_training, problem_node, resumed_c
 from marl_api.cli.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, state
 from marl_api.training.export import export_run
+from marl_api.training.checkpoint import CheckpointError
 from marl_api.training.load import trained
+from marl_api.training.run_lock import run_lock
 
 log = logging.getLogger(__name__)
 
@@ -46,19 +48,26 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
     validate(cfg)
     check_rollout_for(problem, cfg.rollout)
     run_dir = Path(run_dir)
-    saved = checkpoint.resolve(run_dir, say=say)[2] if run_dir.is_dir() and checkpoint.checkpoints(run_dir) else None
-    if saved is None:
-        trainer_state = state.fresh(problem, cfg)
-    else:
-        theirs = problem_record(build_problem(saved["config"]["problem"]))
-        if theirs != record:
-            raise ConfigError(f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir")
-        keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
-        cfg = resumed_config(typed_config(saved["config"]), cfg, keys)
-        trainer_state = state.from_checkpoint(problem, cfg, saved)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_atomic(run_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
-    return loop.train(cfg, problem, run_dir, trainer_state, say)
+    existed = run_dir.exists()
+    with run_lock(run_dir):
+        try:
+            saved = checkpoint.resolve(run_dir, say=say)[2] if checkpoint.checkpoints(run_dir) else None
+            if saved is None:
+                trainer_state = state.fresh(problem, cfg)
+            else:
+                theirs = problem_record(build_problem(saved["config"]["problem"]))
+                if theirs != record:
+                    raise ConfigError(f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another "
+                                      f"run_dir")
+                keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
+                cfg = resumed_config(typed_config(saved["config"]), cfg, keys)
+                trainer_state = state.from_checkpoint(problem, cfg, saved)
+        except (ConfigError, CheckpointError):
+            if not existed:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            raise
+        checkpoint.write_atomic(run_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
+        return loop.train(cfg, problem, run_dir, trainer_state, say)
 
 
 def export(target, out, format: str = "torch", replace: bool = False) -> dict:

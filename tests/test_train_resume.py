@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from marl_api.cli import train as train_cli
@@ -68,6 +69,42 @@ def test_corrupt_checkpoint_is_named_and_resume_of_the_folder_falls_back(uninter
     assert_same_state(checkpoint.load(newest), checkpoint.load(uninterrupted / "iter_0002.pt"))
 
 
+def flip_weight_bytes(path, saved: dict) -> None:
+    """Flip 64 bytes inside the stored data of the policy's first weight, as a bad disk or a
+    careless edit would: the file still loads with torch."""
+    weight = next(iter(saved["networks"]["policy"].values()))
+    data = bytearray(path.read_bytes())
+    at = data.find(weight.numpy().tobytes()[:256])
+    assert at > 0
+    data[at + 64:at + 128] = bytes(b ^ 0xFF for b in data[at + 64:at + 128])
+    path.write_bytes(bytes(data))
+
+
+def test_flipped_bytes_in_a_weight_are_refused_and_never_named_the_last_good_checkpoint(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    newest = run_dir / "iter_0002.pt"
+    flip_weight_bytes(newest, checkpoint.load(newest))
+    with pytest.raises(checkpoint.CheckpointError, match="iter_0002.pt is corrupt: its contents do not match"):
+        checkpoint.load(newest)
+    done = run_cli([f"resume={run_dir}"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "iter_0002.pt is corrupt" in done.stdout and "iter_0001.pt (iteration 1 done)" in done.stdout
+    assert_same_state(checkpoint.load(newest), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
+def test_nothing_draws_from_the_global_generator(uninterrupted, tmp_path):
+    """A resume in a process whose global torch generator is anywhere equals the uninterrupted run."""
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    (run_dir / "iter_0002.pt").unlink()
+    torch.manual_seed(987654321)
+    cfg = compose_train([*RUN, f"resume={run_dir}"])
+    cfg, problem, folder, state = train_cli.start(cfg, run_dir, [f"resume={run_dir}"])
+    train_cli.train(cfg, problem, folder, state, say=lambda text: None)
+    assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
 def test_resuming_from_an_older_checkpoint_keeps_the_newer_ones_unless_told(uninterrupted, tmp_path):
     run_dir = tmp_path / "run"
     copy_run(uninterrupted, run_dir)
@@ -90,3 +127,49 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
         train_cli.train(cfg, problem, folder, state, say=lambda text: None)
     assert [p.name for p in checkpoint.checkpoints(run_dir)] == ["iter_0000.pt"]
     assert checkpoint.load(run_dir / "iter_0000.pt")["iteration"] == 0
+
+
+GIF_RUN = [*TINY, "trainer.iterations=3", "trainer.keep_last=2", "trainer.gif=true", "eval.max_steps=12"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_gif(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("uninterrupted_gif")
+    done = run_cli([*GIF_RUN, "name=run"], cwd)
+    assert done.returncode == 0, done.stdout
+    return cwd / "checkpoints" / "run"
+
+
+def outputs_of(run_dir):
+    """What a run folder shows besides its checkpoints: metrics without timing, the learning
+    curve, the GIF, the checkpoints kept, and no partial file."""
+    return {"metrics": without_timing(metrics(run_dir)), "curve": (run_dir / "learning_curve.png").read_bytes(),
+            "gif": (run_dir / "episode.gif").read_bytes(),
+            "files": sorted(p.name for p in run_dir.iterdir() if p.name not in ("train.log", ".lock"))}
+
+
+def killed_after_the_last_checkpoint(uninterrupted_gif, run_dir):
+    """The folder a kill leaves between the last checkpoint's rename and the outputs after it:
+    the first two iterations' metrics and curve, no GIF, the checkpoint beyond keep_last not yet
+    removed, and the empty temporary files of the interrupted writes."""
+    partial = run_dir.parent / "partial"
+    done = run_cli([*GIF_RUN, "trainer.iterations=2", "trainer.gif=false", f"hydra.run.dir={partial}"], run_dir.parent)
+    assert done.returncode == 0, done.stdout
+    partial.rename(run_dir)
+    (run_dir / "iter_0002.pt").write_bytes((uninterrupted_gif / "iter_0002.pt").read_bytes())
+    (run_dir / "latest").write_text("iter_0002.pt\n")
+    (run_dir / "metrics.jsonl.tmp").write_bytes(b"")
+    (run_dir / "episode.tmp.gif").write_bytes(b"GIF89a")  # killed during the GIF
+
+
+def test_a_kill_after_the_last_checkpoint_is_repaired_by_the_resume(uninterrupted_gif, tmp_path):
+    run_dir = tmp_path / "run"
+    killed_after_the_last_checkpoint(uninterrupted_gif, run_dir)
+    assert len(checkpoint.checkpoints(run_dir)) == 3 and len(metrics(run_dir)) == 2
+    done = run_cli([f"resume={run_dir}"], tmp_path)
+    assert done.returncode == 0 and "all 3 iterations are done" in done.stdout, done.stdout
+    assert outputs_of(run_dir) == outputs_of(uninterrupted_gif)
+    for path in checkpoint.checkpoints(uninterrupted_gif):
+        assert_same_state(checkpoint.load(run_dir / path.name), checkpoint.load(path))
+    events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
+    assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1, 2]

@@ -56,8 +56,9 @@ def without_timing(entries: list[dict]) -> list[dict]:
 
 
 def assert_same_state(a: dict, b: dict) -> None:
-    """Two checkpoints hold equal networks, optimisers and metrics (timing excluded), bit for bit."""
-    assert a["iteration"] == b["iteration"]
+    """Two checkpoints hold equal networks, optimisers, random state and metrics (timing
+    excluded), bit for bit."""
+    assert a["iteration"] == b["iteration"] and a["generators"] == b["generators"]
     for group in ("networks", "optimizers"):
         flat_a, flat_b = _leaves(a[group]), _leaves(b[group])
         assert flat_a.keys() == flat_b.keys()

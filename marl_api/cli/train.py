@@ -17,6 +17,7 @@ given with it apply on top, except those that change the problem or the networks
 from __future__ import annotations
 
 import logging
+import shutil
 from pathlib import Path
 
 import hydra
@@ -33,6 +34,7 @@ from marl_api.training import checkpoint, state
 from marl_api.training.checkpoint import CheckpointError
 from marl_api.backends import BackendError
 from marl_api.training.loop import TrainingDiverged, train
+from marl_api.training.run_lock import RunLocked, run_lock
 
 log = logging.getLogger(__name__)
 CONFIG_DIR = (Path(__file__).parent.parent / "configs").resolve()
@@ -149,16 +151,30 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
     return run_cfg, problem, folder, trainer_state
 
 
+def is_new_run(folder: Path) -> bool:
+    """True while `folder` holds no run yet (Hydra has made it for this command's log)."""
+    return not (folder / "config.yaml").exists() and not checkpoint.checkpoints(folder)
+
+
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """The console script; a config, checkpoint or divergence error exits with its message."""
+    """The console script, holding the run folder's lock (`run_lock`) throughout; a config,
+    checkpoint, lock or divergence error exits with its message, and a launch refused before any
+    work removes the folder it would have made."""
     hydra_cfg = HydraConfig.get()
+    out_dir = Path(hydra_cfg.runtime.output_dir)
     try:
-        cfg, problem, folder, trainer_state = start(cfg, Path(hydra_cfg.runtime.output_dir),
-                                                    list(hydra_cfg.overrides.task))
-        log.info("training on %r in %s", problem, folder)
-        train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
-    except (ConfigError, CheckpointError, TrainingDiverged, BackendError) as err:
+        with run_lock(out_dir):
+            new = is_new_run(out_dir)
+            try:
+                cfg, problem, folder, trainer_state = start(cfg, out_dir, list(hydra_cfg.overrides.task))
+            except (ConfigError, CheckpointError):
+                if new:
+                    shutil.rmtree(out_dir, ignore_errors=True)
+                raise
+            log.info("training on %r in %s", problem, folder)
+            train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
+    except (ConfigError, CheckpointError, TrainingDiverged, BackendError, RunLocked) as err:
         raise SystemExit(f"marl-train: error: {err}") from None
 
 

@@ -6,9 +6,12 @@ as if the process had never stopped (format `FORMAT`):
 - `iteration`: the last completed iteration k; `config`: the composed config (a plain dict);
 - `networks`: state dicts of `policy` (mu^{k+1}), `value` (J~_k) and `base` (mu^k; None while
   mu^k is the problem's heuristic), `optimizers`: those of `policy` and `value`;
-- `generators`: the run's `seed` and the global torch generator state; every phase draws from a
-  generator derived from (seed, iteration, phase) (`seeding`), so this is all the random state;
-- `metrics`: one entry an iteration so far; `versions`: marl_api and torch.
+- `generators`: the run's `seed`: every phase draws from a generator derived from (seed,
+  iteration, phase) (`seeding`) and nothing from torch's global generator, so this is all the
+  random state;
+- `metrics`: one entry an iteration so far; `versions`: marl_api and torch;
+- `checksum`: the SHA-256 of everything else (`digest`): a file whose bytes changed after it was
+  written, in a weight as much as in the config, is refused by `load`, never used.
 
 A checkpoint is written to `<name>.tmp` and renamed with `os.replace`, then `latest` (a text file
 naming it) is replaced the same way, and only then are checkpoints beyond `keep_last` removed, so
@@ -17,6 +20,8 @@ the last good checkpoint never goes before the new one is complete. Everything l
 """
 from __future__ import annotations
 
+import hashlib
+import logging
 import os
 import re
 from pathlib import Path
@@ -25,7 +30,10 @@ import torch
 
 import marl_api
 
-FORMAT = "marl_api.train/2"
+log = logging.getLogger(__name__)
+
+FORMAT = "marl_api.train/3"
+UNCHECKED = "marl_api.train/2"  # the format before checksums: still read, said to have none
 KEYS = ("format", "iteration", "config", "networks", "optimizers", "generators", "metrics", "versions")
 NAME = re.compile(r"^iter_(\d{4,})\.pt$")
 
@@ -42,6 +50,35 @@ def versions() -> dict:
     return {"marl_api": marl_api.__version__, "torch": str(torch.__version__)}
 
 
+def _feed(hasher, node) -> None:
+    """Every value of a checkpoint's tree into `hasher`, in an order that does not depend on how
+    the file was read: dicts by key, tensors by dtype, shape and bytes."""
+    if isinstance(node, dict):
+        hasher.update(b"{")
+        for key in sorted(node, key=repr):
+            _feed(hasher, key)
+            _feed(hasher, node[key])
+        hasher.update(b"}")
+    elif isinstance(node, (list, tuple)):
+        hasher.update(b"[")
+        for value in node:
+            _feed(hasher, value)
+        hasher.update(b"]")
+    elif isinstance(node, torch.Tensor):
+        flat = node.detach().cpu().contiguous().reshape(-1)
+        hasher.update(f"T{flat.dtype}{tuple(node.shape)}".encode())
+        hasher.update(flat.view(torch.uint8).numpy().tobytes())
+    else:
+        hasher.update(f"{type(node).__name__}:{node!r};".encode())
+
+
+def digest(state: dict) -> str:
+    """The SHA-256 of a checkpoint's contents, its `checksum` entry left out."""
+    hasher = hashlib.sha256()
+    _feed(hasher, {key: value for key, value in state.items() if key != "checksum"})
+    return hasher.hexdigest()
+
+
 def write_atomic(path: Path, write) -> None:
     """`write(tmp_path)`, then rename over `path`."""
     tmp = path.with_name(path.name + ".tmp")
@@ -52,11 +89,17 @@ def write_atomic(path: Path, write) -> None:
 def save(run_dir: Path, state: dict, keep_last: int) -> Path:
     """Write `state` as the checkpoint of its iteration, point `latest` at it, rotate."""
     path = run_dir / checkpoint_name(state["iteration"])
+    state = {**state, "checksum": digest(state)}
     write_atomic(path, lambda tmp: torch.save(state, tmp))
     write_atomic(run_dir / "latest", lambda tmp: tmp.write_text(path.name + "\n"))
+    prune(run_dir, keep_last)
+    return path
+
+
+def prune(run_dir: Path, keep_last: int) -> None:
+    """Remove the checkpoints before the newest `keep_last`."""
     for old in checkpoints(run_dir)[:-keep_last]:
         old.unlink()
-    return path
 
 
 def load(path: Path) -> dict:
@@ -66,8 +109,13 @@ def load(path: Path) -> dict:
     except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... on a bad file
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CheckpointError(f"checkpoint {path} is unreadable (truncated or corrupt): {reason}") from error
-    if not isinstance(state, dict) or any(k not in state for k in KEYS) or state["format"] != FORMAT:
+    if not isinstance(state, dict) or any(k not in state for k in KEYS) or state["format"] not in (FORMAT, UNCHECKED):
         raise CheckpointError(f"checkpoint {path} is not a {FORMAT} checkpoint")
+    if state["format"] == UNCHECKED:
+        log.warning("checkpoint %s has no checksum (format %s): its contents cannot be verified", path, UNCHECKED)
+    elif state.get("checksum") != digest(state):
+        raise CheckpointError(f"checkpoint {path} is corrupt: its contents do not match the checksum written with "
+                              f"it")
     return state
 
 

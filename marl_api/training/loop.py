@@ -20,6 +20,7 @@ its checkpoint, so the last good checkpoint stays.
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import time
 from pathlib import Path
@@ -30,7 +31,6 @@ from torch.utils.tensorboard import SummaryWriter
 
 from marl_api.backends import BackendError, make_backend
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
-from marl_api.problems import SpidersAndFlies
 from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import assess, evaluation_states, iteration_controllers
@@ -45,6 +45,8 @@ from marl_api.training.value import cost_to_go, fit_value, held_out_error
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the run stops and its last good checkpoint stays."""
 
+log = logging.getLogger(__name__)
+
 
 def kept_checkpoint(run_dir: Path) -> str:
     good = checkpoint.checkpoints(run_dir)
@@ -58,8 +60,7 @@ def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
 
 def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar,
                   backend=None):
-    """One iteration; returns its metrics entry and its evaluated controllers (`backend` None:
-    in-process)."""
+    """One iteration; returns its metrics entry (`backend` None: in-process)."""
     seed, heuristic = cfg.trainer.seed, problem.base_policy()
     seconds, work = {}, Work()
     clock = time.perf_counter()
@@ -68,6 +69,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
         nonlocal clock
         seconds[phase] = time.perf_counter() - clock
         clock = time.perf_counter()
+        log.info("iteration %d: %s phase done in %.1f s", k, phase, seconds[phase])
 
     state.base = None if k == 0 else copy.deepcopy(state.policy)
     base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
@@ -110,9 +112,8 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
     lap("distil")
 
-    controllers = iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout,
-                                        terminal_cost, heuristic if k > 0 else None)
-    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
+    _, evaluation = assess(problem, state_controllers(problem, cfg, state, heuristic), eval_states, cfg.eval, backend,
+                           bar)
     lap("eval")
     entry = {"iteration": k, "states": len(x), "held_out": int(held.sum()),
              "train": {"value_loss": value_loss, "value_held_out": value_held_out,
@@ -121,7 +122,7 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
                        "policy_held_out_accuracy": held_accuracy},
              "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
              "eval": evaluation, "time": seconds}
-    return entry, controllers
+    return entry
 
 
 def improvement_settings(cfg, k: int):
@@ -153,25 +154,48 @@ def improvement_summary(work: Work) -> dict:
             "significant": work.significant / n}
 
 
+def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
+    """The controllers of the last completed iteration k, from the trainer's state alone (mu^k,
+    mu^{k+1}, J~_k): those it evaluated, and those the episode GIF replays."""
+    base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
+    terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
+    return iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout, terminal_cost,
+                                 heuristic if state.base is not None else None)
+
+
+def repair(run_dir: Path, state: TrainerState, cfg, writer) -> None:
+    """Bring a resumed run's folder in line with its checkpoint, whatever moment the last process
+    was killed at: `metrics.jsonl`, the learning curve and the last iteration's TensorBoard events
+    are rewritten from the checkpoint's metrics, checkpoints beyond `keep_last` and temporary
+    files of interrupted writes are removed (the GIF is rewritten at the end of `train`)."""
+    outputs.log_iteration(writer, state.metrics[-1])  # the writer purged its events from that step on
+    outputs.write_metrics(run_dir, state.metrics)
+    outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
+    checkpoint.prune(run_dir, cfg.trainer.keep_last)
+    for partial in [*run_dir.glob("*.tmp"), *run_dir.glob("*.tmp.*")]:
+        partial.unlink()
+
+
 def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[dict]:
     """Run iterations `state.iteration + 1 .. trainer.iterations - 1` in `run_dir`; the metrics."""
     run_dir = Path(run_dir)
     if cfg.trainer.threads > 0:
         torch.set_num_threads(cfg.trainer.threads)
     first = state.iteration + 1
-    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=first if first > 0 else None)
+    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=state.iteration if first > 0 else None)
     if first == 0:
         writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
+    else:
+        repair(run_dir, state, cfg, writer)
     bar = outputs.progress_bars(cfg.progress)
     eval_states = evaluation_states(problem, cfg.eval)
-    controllers = None
     if first >= cfg.trainer.iterations:
         say(f"all {cfg.trainer.iterations} iterations are done; raise trainer.iterations to go on")
     backend = make_backend(cfg.backend)
     try:
         for k in range(first, cfg.trainer.iterations):
             try:
-                entry, controllers = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar, backend)
+                entry = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar, backend)
             except BackendError as err:
                 raise BackendError(f"{err}; iteration {k} stopped ({kept_checkpoint(run_dir)})") from err
             state.iteration = k
@@ -184,7 +208,8 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[d
     finally:
         backend.close()
         writer.close()
-    if controllers is not None and cfg.trainer.gif and isinstance(problem, SpidersAndFlies):
+    if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is not None:
+        controllers = state_controllers(problem, cfg, state, problem.base_policy())
         episodes = {name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed,
                                             cfg.eval.max_steps)
                     for name in ("base", "multiagent", "policy", "autonomous")}

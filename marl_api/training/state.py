@@ -55,7 +55,7 @@ def to_checkpoint(state: TrainerState, cfg) -> dict:
             "networks": {"policy": state.policy.state_dict(), "value": state.value.state_dict(),
                          "base": None if state.base is None else state.base.state_dict()},
             "optimizers": {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()},
-            "generators": {"seed": cfg.trainer.seed, "torch": torch.get_rng_state()},
+            "generators": {"seed": cfg.trainer.seed},
             "metrics": state.metrics, "versions": checkpoint.versions()}
 
 
@@ -72,6 +72,5 @@ def from_checkpoint(problem, cfg, saved: dict) -> TrainerState:
     if saved["networks"]["base"] is not None:
         state.base = policy_network(problem, cfg.policy)
         state.base.load_state_dict(saved["networks"]["base"])
-    torch.set_rng_state(saved["generators"]["torch"])
     state.iteration, state.metrics = saved["iteration"], list(saved["metrics"])
     return state

@@ -1,0 +1,75 @@
+"""One process a run folder, and a refused launch leaves nothing behind and touches no run."""
+import time
+
+import pytest
+
+import marl_api
+from marl_api.cli.validate import ConfigError
+from marl_api.problems import SpidersAndFlies
+from marl_api.training import checkpoint
+from marl_api.training.run_lock import RunLocked, run_lock
+from train_helpers import TINY, cli, run_cli
+
+RUN = [*TINY, "trainer.iterations=2", "trainer.gif=false"]
+
+
+def files_of(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_second_process_on_a_run_folder_is_refused_at_once_naming_the_holder(tmp_path):
+    first = cli([*RUN, "trainer.iterations=1000", "name=same"], tmp_path)  # runs until killed
+    run_dir = tmp_path / "checkpoints" / "same"
+    deadline = time.monotonic() + 60
+    while not (run_dir / "config.yaml").exists():  # the first holds the folder
+        assert first.poll() is None and time.monotonic() < deadline, first.stdout.read()
+        time.sleep(0.02)
+    second = run_cli([*RUN, "name=same"], tmp_path)
+    assert first.poll() is None  # refused while the first was still running
+    assert second.returncode != 0 and f"{run_dir} is in use by another marl-train (process {first.pid})" in \
+        second.stdout, second.stdout
+    first.kill()
+    first.wait()
+
+
+def test_a_lock_dies_with_its_process_and_refuses_only_while_held(tmp_path):
+    with run_lock(tmp_path / "run"):
+        with pytest.raises(RunLocked, match="run is in use"):
+            marl_api.train(SpidersAndFlies(size=(4, 4), spiders=2, flies=2), tmp_path / "run",
+                           ["trainer=smoke", "progress=false"])
+    process = cli([*RUN, "name=killed"], tmp_path)
+    run_dir = tmp_path / "checkpoints" / "killed"
+    deadline = time.monotonic() + 60
+    while not (run_dir / "config.yaml").exists():
+        assert process.poll() is None and time.monotonic() < deadline, process.stdout.read()
+        time.sleep(0.02)
+    process.kill()
+    process.wait()
+    with run_lock(run_dir):  # not stale: SIGKILL released it
+        pass
+
+
+@pytest.mark.parametrize("bad", ["rollout.samples=0", "trainer.seed=-1", "eval.episodes=0"])
+def test_a_refused_launch_leaves_no_folder(bad, tmp_path):
+    done = run_cli([*RUN, "name=refused", bad], tmp_path)
+    assert done.returncode != 0 and "marl-train: error: " in done.stdout
+    assert not (tmp_path / "checkpoints" / "refused").exists()
+    with pytest.raises(ConfigError):
+        marl_api.train(SpidersAndFlies(size=(4, 4), spiders=2, flies=2), tmp_path / "api", ["trainer=smoke", bad])
+    assert not (tmp_path / "api").exists()
+
+
+def test_a_refused_command_aimed_at_a_run_touches_none_of_its_files(tmp_path):
+    done = run_cli([*RUN, "name=run"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    run_dir = tmp_path / "checkpoints" / "run"
+    before = files_of(run_dir)
+    for args in ([*RUN, "name=run"], [f"resume={run_dir}", "rollout.samples=0"],
+                 [f"resume={run_dir / 'iter_0000.pt'}"]):
+        refused = run_cli(args, tmp_path)
+        assert refused.returncode != 0 and "marl-train: error: " in refused.stdout, refused.stdout
+    after = files_of(run_dir)
+    # the log tells of the refusals; the lock file names the last process that held the folder
+    changed = [path for path in after if path.name not in ("train.log", ".lock") and after[path] != before.get(path)]
+    assert changed == [] and after.keys() == before.keys()
+    assert [p.name for p in checkpoint.checkpoints(run_dir)] == ["iter_0000.pt", "iter_0001.pt"]
