@@ -35,6 +35,7 @@ policy and the distilled policy on the same disturbances, and the mean costs pri
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -142,9 +143,27 @@ class SpidersFlies:
         return torch.cat([self.cells(moved), fly_cells], -1).to(x.dtype), cost
 
 
-def load(folder: Path):
-    """`(metadata, programs, model, example)`; the model checked against the trainer's features."""
+def verified(folder: Path) -> dict:
+    """The export's metadata, once every file and the metadata itself match the SHA-256 checksums
+    written with them (`metadata.json`'s `checksums`): an edited export is refused, not used."""
     metadata = json.loads((folder / "metadata.json").read_text())
+    sums = metadata.get("checksums")
+    if sums is None:
+        raise SystemExit(f"{folder}: the export has no checksums (format {metadata.get('format')}); export it again")
+    rest = {key: value for key, value in metadata.items() if key != "checksums"}
+    if hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest() != \
+            sums["metadata.json"]:
+        raise SystemExit(f"{folder}: metadata.json was changed after export; export the run again")
+    for name, digest in sums.items():
+        if name != "metadata.json" and hashlib.sha256((folder / name).read_bytes()).hexdigest() != digest:
+            raise SystemExit(f"{folder}: {name} was changed after export; export the run again")
+    return metadata
+
+
+def load(folder: Path):
+    """`(metadata, programs, model, example)`; the files checked against their checksums, the
+    model against the trainer's features."""
+    metadata = verified(folder)
     if metadata["problem"].get("name") != "spiders_flies":
         raise SystemExit(f"this example carries the spiders-and-flies model, not {metadata['problem']!r}")
     programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}

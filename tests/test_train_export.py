@@ -3,7 +3,9 @@ import marl_api, give the networks' outputs; the deployment example's model matc
 `marl-eval checkpoint=` gets the run's controllers."""
 from __future__ import annotations
 
+import importlib.util
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +14,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from marl_api.backends.exported import ExportError, load_export
 from marl_api.cli.schema import RolloutConfig
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import masked, policy_features
@@ -162,3 +165,47 @@ def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     policy = torch.export.load(tmp_path / "export" / "policy.pt2").module()
     assert torch.equal(policy(features, valid), run.policy(x))
     assert run.policy(x).tolist() == [[1, 1]] * 5
+
+
+def edit_discount(folder):
+    metadata = json.loads((folder / "metadata.json").read_text())
+    metadata["discount"] = 0.5
+    (folder / "metadata.json").write_text(json.dumps(metadata, indent=2) + "\n")
+
+
+def edit_controls(folder):
+    metadata = json.loads((folder / "metadata.json").read_text())
+    metadata["num_controls"] += 1
+    (folder / "metadata.json").write_text(json.dumps(metadata, indent=2) + "\n")
+
+
+def flip_program(folder):
+    data = bytearray((folder / "policy.pt2").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (folder / "policy.pt2").write_bytes(bytes(data))
+
+
+def drop_program(folder):
+    (folder / "value.pt2").unlink()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (edit_discount, "metadata.json was changed after export"),
+    (edit_controls, "metadata.json was changed after export"),
+    (flip_program, "policy.pt2 was changed after export"),
+    (drop_program, "value.pt2"),
+])
+def test_an_edited_export_is_refused_naming_what_changed(exported, edit, message, tmp_path):
+    spec = importlib.util.spec_from_file_location("deploy_autonomous", SCRIPTS / "deploy_autonomous.py")
+    deploy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(deploy)
+    root, _ = exported
+    folder = tmp_path / "export"
+    shutil.copytree(root / "export", folder)
+    load_export(folder)  # intact: loads
+    edit(folder)
+    with pytest.raises(ExportError, match=message):
+        load_export(folder)
+    if edit is not drop_program:  # the plain-torch deploy script checks the same checksums
+        with pytest.raises(SystemExit, match=message):
+            deploy.verified(folder)

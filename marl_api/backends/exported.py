@@ -10,8 +10,10 @@ without the folder, such as a Ray actor on another node, loads the export from t
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import logging
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -20,6 +22,8 @@ import torch
 from marl_api.problems.registry import build_problem
 from marl_api.policies.networks import policy_features
 from marl_api.rollout.factory import rollout_controller
+
+log = logging.getLogger(__name__)
 
 
 class Exported(NamedTuple):
@@ -67,19 +71,58 @@ class ProgramValue:
         return torch.where(self.problem.is_terminal(x), 0.0, self.program(self.problem.features(x)))
 
 
+class ExportError(ValueError):
+    """An export folder that cannot be used: missing, edited after export, or of another format."""
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def metadata_digest(metadata: dict) -> str:
+    """The SHA-256 of `metadata.json`'s contents, its `checksums` entry left out (keys sorted)."""
+    rest = {key: value for key, value in metadata.items() if key != "checksums"}
+    return sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode())
+
+
+def verify(files: dict[str, bytes], metadata: dict, where: str) -> None:
+    """Every file of an export and its metadata against the checksums written with them;
+    `ExportError` naming the first that changed. An export from before checksums is said to
+    have none."""
+    sums = metadata.get("checksums")
+    if sums is None:
+        log.warning("export %s has no checksums (format %s): its files cannot be verified", where,
+                    metadata.get("format"))
+        return
+    if sums.get("metadata.json") != metadata_digest(metadata):
+        raise ExportError(f"export {where}: metadata.json was changed after export (its checksum does not match); "
+                          f"export the run again")
+    for name, data in files.items():
+        if name != "metadata.json" and sums.get(name) != sha256(data):
+            raise ExportError(f"export {where}: {name} was changed after export (its checksum does not match); "
+                              f"export the run again")
+
+
 def export_files(folder: Path) -> dict[str, bytes]:
     """`{file name: bytes}`: the files of the export folder `folder` that `load_export` reads
-    (`metadata.json` and the programs)."""
+    (`metadata.json` and the programs); `ExportError` naming a missing or unreadable one."""
     folder = Path(folder)
-    metadata = json.loads((folder / "metadata.json").read_text())
-    names = ["metadata.json", *(spec["file"] for spec in metadata["programs"].values())]
-    return {name: (folder / name).read_bytes() for name in names}
+    try:
+        metadata = json.loads((folder / "metadata.json").read_text())
+        names = ["metadata.json", *(spec["file"] for spec in metadata["programs"].values())]
+        return {name: (folder / name).read_bytes() for name in names}
+    except OSError as err:
+        raise ExportError(f"export {folder} is not a readable marl-export folder: {err.filename}: "
+                          f"{err.strerror}") from None
+    except (ValueError, KeyError, TypeError) as err:
+        raise ExportError(f"export {folder}: metadata.json is not a marl-export's: {err!r}") from None
 
 
 def load_export(export: Path | dict[str, bytes]) -> Exported:
     """The problem and the policies of an export: its folder, or its files' bytes (`export_files`)."""
     files = export if isinstance(export, dict) else export_files(export)
     metadata = json.loads(files["metadata.json"])
+    verify(files, metadata, "(files)" if isinstance(export, dict) else str(export))
     problem = build_problem(metadata["problem"])
     programs = {name: torch.export.load(io.BytesIO(files[spec["file"]])).module()
                 for name, spec in metadata["programs"].items()}

@@ -17,7 +17,9 @@ The folder holds, each with a dynamic batch size:
   features, policy features and control masks, so that a deployment can check that it computes
   the features as the trainer did;
 - `metadata.json`: problem config, state, feature and control encodings, the programs'
-  signatures, iteration, rollout settings, metrics.
+  signatures, iteration, rollout settings, metrics, and `checksums`: the SHA-256 of every file
+  and of the metadata itself (`marl_api.backends.exported.verify`), so that an edited export is
+  refused rather than used.
 
 The programs take features, not states: the problem's simulator and heuristic are the deployment's
 to bring (`scripts/deploy_autonomous.py` carries spiders and flies'). `format=onnx` also writes
@@ -34,11 +36,12 @@ import torch
 from torch import nn
 from torch.export import Dim
 
+from marl_api.backends.exported import metadata_digest, sha256
 from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
 
-FORMAT = "marl_api.export/2"
+FORMAT = "marl_api.export/3"
 
 
 class SignalingAgent(nn.Module):
@@ -137,5 +140,8 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
         "terminal_cost": cfg["trainer"]["terminal_cost"],
         "programs": signatures, "metrics": saved["metrics"], "versions": saved["versions"],
     }
+    metadata["checksums"] = {**{spec["file"]: sha256((out / spec["file"]).read_bytes()) for spec in signatures.values()},
+                             "example.pt": sha256((out / "example.pt").read_bytes()),
+                             "metadata.json": metadata_digest(metadata)}
     (out / "metadata.json").write_text(json.dumps(metadata, indent=2) + "\n")
     return metadata
