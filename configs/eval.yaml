@@ -22,6 +22,10 @@ env: model
 threads: 1
 
 hydra:
+  job_logging:
+    handlers:
+      file:
+        delay: true  # the log is made by the first line logged
   job:
     name: marl-eval
   help:

@@ -41,3 +41,7 @@ hydra:
   job:
     chdir: false
   output_subdir: null  # the run's own config.yaml records it; a later command never rewrites a run's files
+  job_logging:
+    handlers:
+      file:
+        delay: true  # train.log is made by the first line logged, so a refused command makes none

@@ -30,8 +30,8 @@ def run(settings, quick: bool) -> SuiteResult:
         eval_states = evaluation_states(problem, cfg.eval)
         with tempfile.TemporaryDirectory() as run_dir:
             start = time.perf_counter()
-            entry, _ = run_iteration(0, problem, cfg, trainer_state, eval_states, Path(run_dir),
-                                     outputs.progress_bars(False))
+            entry = run_iteration(0, problem, cfg, trainer_state, eval_states, Path(run_dir),
+                                  outputs.progress_bars(False))
             totals.append(time.perf_counter() - start)
         for phase, seconds in entry["time"].items():
             phases.setdefault(phase, []).append(seconds)

@@ -33,8 +33,8 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from marl_api.bench import SUITES, report  # noqa: E402
 from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
-from marl_api.cli import bench_schema  # noqa: E402
-from marl_api.cli.validate import ConfigError  # noqa: E402
+from marl_api.cli import bench_schema, refused  # noqa: E402
+from marl_api.cli.validate import ConfigError, check_keys  # noqa: E402
 
 bench_schema.register()
 
@@ -55,10 +55,9 @@ def set_threads(threads: int) -> int:
     return torch.get_num_threads()
 
 
-def run_suites(cfg: DictConfig, say=print) -> list:
-    """Run the suites `cfg` selects; their results, with memory, load and duration added."""
-    names = suite_names(cfg)
-    set_threads(cfg.threads)
+def run_suites(cfg: DictConfig, names: list[str], say=print) -> list:
+    """Run the suites `names` with the settings of `cfg`; their results, with memory, load and
+    duration added."""
     results = []
     for name in names:
         settings = OmegaConf.to_object(cfg.bench[name])
@@ -77,12 +76,27 @@ def command_line(overrides) -> str:
     return " ".join(["marl-bench", *overrides])
 
 
+def check_output(output: str) -> Path:
+    """The report's path, refused before any benchmark runs unless its folder exists and is
+    writable."""
+    path = Path(output)
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.suffix != ".md":
+        raise ConfigError(f"output must name a Markdown file (.md; the JSON goes beside it), got {output!r}")
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise ConfigError(f"output={output}: {folder} is not a folder this process can write in")
+    return path
+
+
 def run(cfg: DictConfig, command: str, say=print) -> list:
-    """Run, print the table and write the report; the results."""
-    results = run_suites(cfg, say)
+    """Check the keys and the output path, run, print the table and write the report; the results."""
+    check_keys(cfg)
+    path = check_output(cfg.output)
+    names = suite_names(cfg)
+    set_threads(cfg.threads)
+    results = run_suites(cfg, names, say)
     say(report.table(results))
     date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    path = Path(cfg.output)
     json_path = report.write(path, results, machine(), command, date, cfg.quick)
     say(f"marl-bench: wrote {path} and {json_path}")
     return results
@@ -94,6 +108,7 @@ def main(cfg: DictConfig) -> None:
     try:
         results = run(cfg, command_line(HydraConfig.get().overrides.task), say=lambda text: print(text, flush=True))
     except ConfigError as err:
+        refused.discard(Path(HydraConfig.get().runtime.output_dir))
         raise SystemExit(f"marl-bench: error: {err}") from None
     failed = [f"{r.name}: {check}" for r in results for check, ok in r.checks.items() if not ok]
     if failed:

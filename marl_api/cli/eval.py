@@ -29,7 +29,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import schema
+from marl_api.cli import refused, schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
 from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
 from marl_api.cli.validate import (ConfigError, check_controllers, check_env, check_eval, check_keys, check_problem,
@@ -151,9 +151,11 @@ def main(cfg: DictConfig) -> None:
     """The console script: `run` in the Hydra run folder; a bad config or an unreadable or missing
     checkpoint exits with its message."""
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        run(cfg, out_dir)
     except (ConfigError, CheckpointError, FileNotFoundError) as err:
+        refused.discard(out_dir)
         raise SystemExit(f"marl-eval: error: {err}") from None
 
 

@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import hydra
 from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import MISSING, DictConfig
 
 from marl_api.api import export
+from marl_api.cli import refused
 from marl_api.cli.validate import ConfigError
 from marl_api.training.checkpoint import CheckpointError
 
@@ -45,6 +48,7 @@ def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except (ConfigError, CheckpointError, FileNotFoundError) as err:
+        refused.discard(Path(HydraConfig.get().runtime.output_dir))  # the out folder Hydra made, if still empty
         raise SystemExit(f"marl-export: error: {err}") from None
 
 

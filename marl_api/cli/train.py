@@ -17,7 +17,6 @@ given with it apply on top, except those that change the problem or the networks
 from __future__ import annotations
 
 import logging
-import shutil
 from pathlib import Path
 
 import hydra
@@ -27,14 +26,14 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import backend_schema, schema, train_schema
+from marl_api.cli import backend_schema, refused, schema, train_schema
 from marl_api.cli.build import build_problem
 from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
 from marl_api.training import checkpoint, state
 from marl_api.training.checkpoint import CheckpointError
 from marl_api.backends import BackendError
 from marl_api.training.loop import TrainingDiverged, train
-from marl_api.training.run_lock import RunLocked, run_lock
+from marl_api.training.run_lock import LOCK, RunLocked, run_lock
 
 log = logging.getLogger(__name__)
 CONFIG_DIR = (Path(__file__).parent.parent / "configs").resolve()
@@ -45,6 +44,9 @@ backend_schema.register()
 FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.view",
                    "policy.heuristic_input", "value.hidden")
 GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
+# Keys a resumed run keeps so that every iteration is evaluated on the same episodes and the run
+# stays the run of its seed.
+SAME_RUN_ON_RESUME = ("eval.episodes", "eval.seed", "eval.max_steps", "trainer.seed")
 
 
 def run_dir(resume, name, now) -> str:
@@ -103,7 +105,8 @@ def typed_config(container: dict) -> DictConfig:
 
 def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]) -> DictConfig:
     """The run's config `saved`, with the command line's overrides (other than `resume`) applied
-    from the composed config; a group choice or a key in `FIXED_ON_RESUME` is refused."""
+    from the composed config; a group choice, a key in `FIXED_ON_RESUME` or a change of a key in
+    `SAME_RUN_ON_RESUME` is refused."""
     cfg = saved.copy()
     for override in OverridesParser.create().parse_overrides(overrides):
         key = override.key_or_group
@@ -115,7 +118,12 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
         if any(key == fixed or key.startswith(fixed + ".") for fixed in FIXED_ON_RESUME):
             raise ConfigError(f"resume: {key} cannot change on resume (it changes the problem or the networks' "
                               f"shapes); start a new run instead")
-        OmegaConf.update(cfg, key, OmegaConf.select(composed, key), force_add=False)
+        before, after = OmegaConf.select(saved, key), OmegaConf.select(composed, key)
+        if key in SAME_RUN_ON_RESUME and after != before:
+            raise ConfigError(f"resume: {key}={after} changes the run's {key}={before}: its learning curve would mix "
+                              f"evaluation episodes or seeds; evaluate a checkpoint elsewhere with marl-eval "
+                              f"checkpoint=, or start a new run")
+        OmegaConf.update(cfg, key, after, force_add=False)
     cfg.resume = None
     return cfg
 
@@ -163,14 +171,17 @@ def main(cfg: DictConfig) -> None:
     work removes the folder it would have made."""
     hydra_cfg = HydraConfig.get()
     out_dir = Path(hydra_cfg.runtime.output_dir)
+    made = [out_dir / name for name in (LOCK, "train.log") if not (out_dir / name).exists()]
     try:
         with run_lock(out_dir):
             new = is_new_run(out_dir)
             try:
                 cfg, problem, folder, trainer_state = start(cfg, out_dir, list(hydra_cfg.overrides.task))
             except (ConfigError, CheckpointError):
+                for path in made:  # this command's lock and log, in a folder that is not its own
+                    path.unlink(missing_ok=True)
                 if new:
-                    shutil.rmtree(out_dir, ignore_errors=True)
+                    refused.discard(out_dir)
                 raise
             log.info("training on %r in %s", problem, folder)
             train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))

@@ -63,11 +63,12 @@ class EnvReport(dict):
 
     def table(self) -> str:
         vs = f"vs {self.reference}"
-        head = (f"{'controller':<12} {'reward':>8} {'95% interval':>18} {vs:>26} {'caught':>7} {'95% interval':>16} "
+        width = max(12, *(len(name) for name in self))
+        head = (f"{'controller':<{width}} {'reward':>8} {'95% interval':>18} {vs:>26} {'caught':>7} {'95% interval':>16} "
                 f"{vs:>24} {'steps':>7} {'95% interval':>18} {vs:>28} {'all caught':>10} {'ms/decision':>11}")
         rows = [head, "-" * len(head)]
         for name, r in self.items():
-            cells = [f"{name:<12}"]
+            cells = [f"{name:<{width}}"]
             for metric, width, digits in (("reward", 8, 2), ("caught", 7, 2), ("steps", 7, 1)):
                 values = getattr(r, metric)
                 lo, hi = interval95(values)
