@@ -4,28 +4,13 @@
 defaults:
   - /schema/marl_train@_here_
   - problem: spiders_flies_grid
-  - rollout: default
-  - eval: default
+  - rollout: train
+  - eval: train
   - policy: default
   - value: default
   - backend: local
   - _self_
   - trainer: default
-
-# The rollouts of the evaluation (the improvement step's samples: trainer.improve_samples): 8 Monte
-# Carlo samples, 10 stages of the base policy after the first, then the terminal cost J~_k
-# (Sections II-F, IV-F); an agent departs from its base control (in autonomous rollout with the
-# learned signaling policy: from its signaling control) only when its gain exceeds two standard
-# errors. The improvement step's labels take the plain argmin (trainer.improve_significance).
-rollout:
-  samples: 8
-  truncation: 10
-  significance: 2.0
-  fallback: signal
-
-# Every iteration's controllers are evaluated on the same 1000 episodes (seed 0).
-eval:
-  episodes: 1000
 
 name: null       # the run folder is checkpoints/<name>; null: checkpoints/<date>_<time>
 resume: null     # a run folder or checkpoint to continue, with the run's own config

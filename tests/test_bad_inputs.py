@@ -4,12 +4,12 @@ import re
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from marl_api.cli.backend_schema import BackendConfig, check_backend
+from marl_api.cli.backend_schema import check_backend
 from marl_api.cli.validate import ConfigError
 from marl_api.problems import Repair, SpidersAndFlies, TeamGame
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout, q_factors
+from train_helpers import compose_train
 
 
 def flies(**kw):
@@ -42,7 +42,8 @@ def repair_engine(**kw):
 
 
 def backend(**kw):
-    return check_backend(OmegaConf.structured(BackendConfig(**kw)))
+    """`check_backend` on the `backend` group's `ray` option with `kw` set."""
+    return check_backend(compose_train(["backend=ray", *(f"backend.{key}={value}" for key, value in kw.items())]).backend)
 
 
 CASES = {
@@ -123,12 +124,12 @@ CASES = {
     "engine without truncation on a discounted problem": (lambda: repair_engine(), ValueError,
                                                           "(discount=0.9 < 1) never terminates"),
     # the backend config
-    "Ray address without a port": (lambda: backend(name="ray", address="head-node"), ConfigError,
+    "Ray address without a port": (lambda: backend(address="head-node"), ConfigError,
                                    "backend.address must be local, auto, host:port or ray://host:port, "
                                    "got 'head-node'"),
-    "Ray address with a bad port": (lambda: backend(name="ray", address="ray://head:70000"), ConfigError,
+    "Ray address with a bad port": (lambda: backend(address="ray://head:70000"), ConfigError,
                                     "got 'ray://head:70000'"),
-    "no time for the Ray workers to start": (lambda: backend(name="ray", start_seconds=0), ConfigError,
+    "no time for the Ray workers to start": (lambda: backend(start_seconds=0), ConfigError,
                                              "backend.start_seconds must be a number > 0, got 0"),
 }
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 import marl_api
 from marl_api.bench import SUITES
@@ -144,12 +145,15 @@ def test_pursuit_counts_agent_steps_exactly(quick_run):
     assert 0 < model["agent_steps"] <= settings["batch"] * settings["model_steps"] * n
     assert model["agent_steps"] % n == 0
     ratio = figures["model / PettingZoo, per wall second"]
-    assert ratio["repeats"] == settings["repeats"] and ratio["median"] > 0
+    model_rates, env_rates = (figures[name]["values"] for name in ("model: agent-steps/s",
+                                                                    "PettingZoo step: agent-steps/s"))
+    assert ratio["repeats"] == settings["repeats"]  # each repeat's ratio is of that repeat's two rates
+    assert ratio["values"] == pytest.approx([a / b for a, b in zip(model_rates, env_rates)])
 
 
 def test_pursuit_without_pettingzoo_is_a_skipped_suite_with_a_note(monkeypatch):
     monkeypatch.setattr(pursuit_suite, "_pettingzoo_missing", lambda: pursuit_suite.MISSING)
-    result = pursuit_suite.run(bench_schema.PursuitSettings(), quick=False)
+    result = pursuit_suite.run(OmegaConf.to_object(compose_bench().bench.pursuit), quick=False)
     assert result.skipped == pursuit_suite.MISSING and "not installed" in result.skipped
     assert result.figures == [] and result.targets == [] and result.checks == {}
     assert result.to_json()["skipped"] == result.skipped

@@ -1,9 +1,17 @@
-"""One process a run folder, and a refused launch leaves nothing behind and touches no run."""
+"""One process a run folder; a refused launch leaves nothing behind and touches no run; a file-system
+fault is one clear error, in the output and in train.log, that keeps the last good checkpoint."""
+import errno
+import re
+import shutil
+import sys
 import time
+from pathlib import Path
 
 import pytest
+import torch
 
 import marl_api
+from marl_api.cli import train as train_cli
 from marl_api.cli.validate import ConfigError
 from marl_api.problems import SpidersAndFlies
 from marl_api.training import checkpoint
@@ -73,3 +81,59 @@ def test_a_refused_command_aimed_at_a_run_touches_none_of_its_files(tmp_path):
     changed = [path for path in after if path.name not in ("train.log", ".lock") and after[path] != before.get(path)]
     assert changed == [] and after.keys() == before.keys()
     assert [p.name for p in checkpoint.checkpoints(run_dir)] == ["iter_0000.pt", "iter_0001.pt"]
+
+
+def fail_second_checkpoint(monkeypatch, fault):
+    """`torch.save` as the checkpoint writer calls it, with `fault(tmp)` raised at iteration 1's."""
+    real, calls = torch.save, []
+
+    def save(state, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 2:
+            Path(path).write_bytes(b"PK\x03\x04 half a checkpoint")
+            fault(Path(path))
+        return real(state, path, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint.torch, "save", save)
+
+
+def full_disk(tmp):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def torch_writer_failure(tmp):
+    raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 29824 vs 29732")
+
+
+def no_permission(tmp):
+    raise PermissionError(errno.EACCES, "Permission denied", str(tmp))
+
+
+def folder_deleted(tmp):
+    shutil.rmtree(tmp.parent)
+    raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(tmp))
+
+
+@pytest.mark.parametrize("fault, cause", [
+    (full_disk, "the disk is full"),
+    (torch_writer_failure, r"\[enforce fail at inline_container.cc:672\] . unexpected pos 29824 vs 29732 \(\d+ MiB free"),
+    (no_permission, "Permission denied"),
+    (folder_deleted, "the folder .*run no longer exists"),
+])
+def test_a_file_system_fault_is_one_clear_error_that_keeps_the_last_good_checkpoint(fault, cause, tmp_path,
+                                                                                    monkeypatch):
+    fail_second_checkpoint(monkeypatch, fault)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["marl-train", *RUN, "name=run"])
+    with pytest.raises(SystemExit) as stop:
+        train_cli.main()
+    run_dir = (tmp_path / "checkpoints" / "run").resolve()
+    message = str(stop.value)
+    assert re.search(rf"^marl-train: error: could not write {run_dir}/iter_0001.pt: {cause}", message), message
+    if fault is folder_deleted:
+        assert message.endswith(f"the run folder {run_dir} is gone, with its checkpoints")
+        return
+    assert message.endswith(f"the last good checkpoint is {run_dir}/iter_0000.pt")
+    assert checkpoint.load(run_dir / "iter_0000.pt")["iteration"] == 0
+    assert not list(run_dir.glob("*.tmp"))
+    assert f"could not write {run_dir}/iter_0001.pt" in (run_dir / "train.log").read_text()

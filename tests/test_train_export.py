@@ -12,16 +12,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from marl_api.backends.exported import ExportError, load_export
-from marl_api.cli.schema import RolloutConfig
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import masked, policy_features
 from marl_api.training import checkpoint
 from marl_api.training.export import export_run, programs
 from marl_api.training.load import checkpoint_controllers, trained
-from train_helpers import TINY, train_in_process
+from train_helpers import TINY, compose_train, train_in_process
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 FRESH = """
@@ -93,7 +91,7 @@ def test_deploy_script_runs_autonomous_rollout(exported):
 
 def test_marl_eval_gets_the_runs_controllers(exported):
     root, run = exported
-    rollout = OmegaConf.structured(RolloutConfig(samples=2, truncation=4))
+    rollout = compose_train(["rollout.samples=2", "rollout.truncation=4"]).rollout
     names = ["base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent",
              "autonomous", "autonomous_base"]
     problem, controllers, _ = checkpoint_controllers(str(root / "run"), names, rollout)

@@ -5,3 +5,7 @@ defaults:
 
 name: local
 chunk_size: null   # null: one chunk a phase (trainer.chunk states in the improvement step)
+address: null      # Ray's settings (backend=ray) do not apply
+num_workers: null
+max_retries: null
+start_seconds: null

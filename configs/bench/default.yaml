@@ -13,6 +13,8 @@ simulate:               # base-policy simulation, 10x10 grid, 10 spiders, 3 rand
   reference_repeats: ${pick:3,1}
   repeats: ${pick:15,2}          # a batch takes about 0.1 s: many repeats, for a median a load spike spares
   target_ratio: 100.0           # engine / plain-Python reference agent-steps/s, at least (same run)
+  max_batch: 65536              # trajectories simulated at once
+  seed: 0
 
 decision:               # one state, 20x20 grid, q = 5, 6 random flies
   size: [20, 20]
@@ -23,6 +25,7 @@ decision:               # one state, 20x20 grid, q = 5, 6 random flies
   standard_limit_s: 10.0        # standard rollout is run only while predicted under this
   repeats: ${pick:7,2}
   target_ratio: 8.0             # multiagent t(32) / t(4), at most
+  seed: 0
 
 evaluate:               # paired evaluation, 10x10 grid, 2 spiders, 5 stationary flies, moves cost
   size: [10, 10]
@@ -34,6 +37,8 @@ evaluate:               # paired evaluation, 10x10 grid, 2 spiders, 5 stationary
   truncation: null
   repeats: ${pick:3,1}
   target_seconds: 5.0           # multiagent rollout, all episodes, at most
+  max_batch: 65536
+  seed: 0
 
 train:                  # one iteration of the trainer's config
   config: train
@@ -53,6 +58,7 @@ network:                # a policy network as base policy, the trainer's default
   target_policy_ratio: 3.0      # NetworkPolicy / problem.step, at most
   target_rollout_ratio: 2.5     # rollout batch on the network / on the heuristic, at most
   target_gflops: 60.0           # the agents' MLPs, at least
+  seed: 0
 
 memory:                 # peak memory of q_factors as max_batch grows, and as the work grows
   size: [10, 10]
@@ -65,6 +71,7 @@ memory:                 # peak memory of q_factors as max_batch grows, and as th
   repeats: ${pick:3,1}
   target_work_ratio: 1.5        # peak at the largest work less its 8 B/trajectory costs / at the smallest, at most
   target_batch_ratio: 4.0       # peak at the largest max_batch / at the smallest, at least
+  seed: 0
 
 pursuit:                # batched Pursuit model vs PettingZoo's own step (skipped without pettingzoo[sisl])
   x_size: 16                    # PettingZoo's defaults: 16x16 grid, 30 evaders, 8 pursuers
@@ -76,3 +83,4 @@ pursuit:                # batched Pursuit model vs PettingZoo's own step (skippe
   env_steps: ${pick:300,30}     # PettingZoo parallel steps a repeat
   repeats: ${pick:7,2}
   target_ratio: 1000.0          # model / PettingZoo agent-steps per wall second, at least
+  seed: 0

@@ -9,3 +9,6 @@ spiders: 3
 flies: 6
 fly_motion: random
 stage_cost: time
+stay: null          # null: stay allowed on a grid, not on a line
+spider_start: null  # null: uniform random cells
+fly_start: null

@@ -9,3 +9,6 @@ spiders: 3
 flies: 6
 fly_motion: stationary
 stage_cost: moves
+stay: null          # null: stay allowed on a grid, not on a line
+spider_start: null  # null: uniform random cells
+fly_start: null

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 from marl_api.backends import cluster_endpoint
 from marl_api.cli.validate import ConfigError
@@ -23,12 +24,12 @@ class BackendConfig:
     (null: the trainer's own batching). The results do not depend on the backend, `num_workers` or
     `chunk_size`."""
 
-    name: str = "local"
-    address: str = "local"
-    num_workers: int = 2
-    chunk_size: Optional[int] = None
-    max_retries: int = 3
-    start_seconds: float = 120.0
+    name: str = MISSING
+    address: Optional[str] = MISSING  # the Ray settings: null with backend=local
+    num_workers: Optional[int] = MISSING
+    chunk_size: Optional[int] = MISSING
+    max_retries: Optional[int] = MISSING
+    start_seconds: Optional[float] = MISSING
 
 
 def register() -> None:
@@ -40,15 +41,15 @@ def check_backend(backend) -> None:
     """The backend's name, sizes, address, and that Ray is installed when it is asked for."""
     if backend.name not in ("local", "ray"):
         raise ConfigError(f"backend.name must be 'local' or 'ray', got {backend.name!r}; choose with backend=ray")
-    for key, low in (("num_workers", 1), ("max_retries", 0)):
-        value = backend[key]
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-            raise ConfigError(f"backend.{key} must be an integer >= {low}, got {value!r}")
     if backend.chunk_size is not None and (isinstance(backend.chunk_size, bool) or backend.chunk_size < 1):
         raise ConfigError(f"backend.chunk_size must be null or an integer >= 1, got {backend.chunk_size!r}")
-    if isinstance(backend.start_seconds, bool) or not backend.start_seconds > 0:
-        raise ConfigError(f"backend.start_seconds must be a number > 0, got {backend.start_seconds!r}")
     if backend.name == "ray":
+        for key, low in (("num_workers", 1), ("max_retries", 0)):
+            value = backend[key]
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+                raise ConfigError(f"backend.{key} must be an integer >= {low}, got {value!r}")
+        if isinstance(backend.start_seconds, bool) or backend.start_seconds is None or not backend.start_seconds > 0:
+            raise ConfigError(f"backend.start_seconds must be a number > 0, got {backend.start_seconds!r}")
         try:
             cluster_endpoint(backend.address)
         except ValueError as err:

@@ -29,8 +29,8 @@ class ExportConfig:
 
     checkpoint: str = MISSING
     out: str = MISSING
-    format: str = "torch"
-    replace: bool = False
+    format: str = MISSING
+    replace: bool = MISSING
 
 
 ConfigStore.instance().store(group="schema", name="marl_export", node=ExportConfig)

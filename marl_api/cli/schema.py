@@ -4,7 +4,9 @@ Each YAML file of `configs/` names its schema first in its defaults list, so tha
 refuses a key the schema lacks or a value of the wrong type, naming the key. One schema per
 problem family (its fields are the family's constructor arguments, plus the `name`
 discriminator), one for the rollout settings, one for the evaluation settings and one for the
-`marl-eval` command. Values a type cannot express (ranges, choices) are checked by
+`marl-eval` command. The schemas give types and docs only (each field is MISSING, but for the
+family `name` and nested schemas): every value lives in one place, the YAML files of `configs/`
+(tested by composing every config). Values a type cannot express (ranges, choices) are checked by
 `marl_api.cli.validate`.
 
 Schemas are stored under the group `schema/<group>`, outside the groups users select from:
@@ -32,14 +34,14 @@ class SpidersFliesConfig(ProblemConfig):
     each (`spider_start: [[6], [7]]`); `null` positions are drawn at random."""
 
     name: str = "spiders_flies"
-    size: List[int] = field(default_factory=lambda: [10, 10])
-    spiders: int = 3
-    flies: int = 6
-    fly_motion: str = "random"
-    stage_cost: str = "time"
-    stay: Optional[bool] = None
-    spider_start: Optional[List[List[int]]] = None
-    fly_start: Optional[List[List[int]]] = None
+    size: List[int] = MISSING
+    spiders: int = MISSING
+    flies: int = MISSING
+    fly_motion: str = MISSING
+    stage_cost: str = MISSING
+    stay: Optional[bool] = MISSING
+    spider_start: Optional[List[List[int]]] = MISSING
+    fly_start: Optional[List[List[int]]] = MISSING
 
 
 @dataclass
@@ -48,7 +50,7 @@ class TeamGameConfig(ProblemConfig):
 
     name: str = "team_game"
     costs: Any = MISSING
-    base: Optional[List[int]] = None
+    base: Optional[List[int]] = MISSING
 
 
 @dataclass
@@ -57,15 +59,15 @@ class RepairConfig(ProblemConfig):
     `deterioration` is one probability or one a site; null starts are drawn at random."""
 
     name: str = "repair"
-    layout: Optional[List[int]] = None
-    sites: Optional[int] = None
-    edges: Optional[List[List[int]]] = None
-    robots: int = 2
-    levels: int = 3
-    deterioration: Any = 0.1
-    discount: float = 0.9
-    robot_start: Optional[List[int]] = None
-    damage_start: Optional[List[int]] = None
+    layout: Optional[List[int]] = MISSING
+    sites: Optional[int] = MISSING
+    edges: Optional[List[List[int]]] = MISSING
+    robots: int = MISSING
+    levels: int = MISSING
+    deterioration: Any = MISSING
+    discount: float = MISSING
+    robot_start: Optional[List[int]] = MISSING
+    damage_start: Optional[List[int]] = MISSING
 
 
 @dataclass
@@ -74,20 +76,20 @@ class PursuitConfig(ProblemConfig):
     default map, a list of cells `[x, y]` another one (`[]`: none); `base`: `greedy` or `surround`."""
 
     name: str = "pursuit"
-    x_size: int = 16
-    y_size: int = 16
-    n_evaders: int = 30
-    n_pursuers: int = 8
-    n_catch: int = 2
-    surround: bool = True
-    freeze_evaders: bool = False
-    tag_reward: float = 0.01
-    catch_reward: float = 5.0
-    urgency_reward: float = -0.1
-    max_cycles: int = 500
-    constraint_window: float = 1.0
-    obstacles: Optional[List[List[int]]] = None
-    base: str = "surround"
+    x_size: int = MISSING
+    y_size: int = MISSING
+    n_evaders: int = MISSING
+    n_pursuers: int = MISSING
+    n_catch: int = MISSING
+    surround: bool = MISSING
+    freeze_evaders: bool = MISSING
+    tag_reward: float = MISSING
+    catch_reward: float = MISSING
+    urgency_reward: float = MISSING
+    max_cycles: int = MISSING
+    constraint_window: float = MISSING
+    obstacles: Optional[List[List[int]]] = MISSING
+    base: str = MISSING
 
 
 @dataclass
@@ -104,14 +106,14 @@ class RolloutConfig:
     when no control is (clearly) better, its base control (`base`) or its signaling control
     (`signal`)."""
 
-    samples: int = 16
-    truncation: Optional[int] = None
-    max_batch: int = 1 << 16
-    max_candidates: int = 4096
-    order: Any = None
-    passes: int = 1
-    significance: float = 0.0
-    fallback: str = "base"
+    samples: int = MISSING
+    truncation: Optional[int] = MISSING
+    max_batch: int = MISSING
+    max_candidates: int = MISSING
+    order: Any = MISSING
+    passes: int = MISSING
+    significance: float = MISSING
+    fallback: str = MISSING
 
 
 @dataclass
@@ -120,10 +122,10 @@ class EvalSettings:
     `seed`, which also keys the disturbance streams; at most `max_steps` stages an episode;
     paired differences against `reference` (null: `base` when evaluated, else the first)."""
 
-    episodes: int = 100
-    seed: int = 0
-    max_steps: int = 200
-    reference: Optional[str] = None
+    episodes: int = MISSING
+    seed: int = MISSING
+    max_steps: int = MISSING
+    reference: Optional[str] = MISSING
 
 
 @dataclass
@@ -137,11 +139,11 @@ class EvalConfig:
     problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     eval: EvalSettings = field(default_factory=EvalSettings)
-    controllers: List[str] = field(default_factory=lambda: ["base", "multiagent", "standard"])
-    checkpoint: Optional[str] = None
-    export: Optional[str] = None
-    env: str = "model"
-    threads: int = 1
+    controllers: List[str] = MISSING
+    checkpoint: Optional[str] = MISSING
+    export: Optional[str] = MISSING
+    env: str = MISSING
+    threads: int = MISSING
 
 
 PROBLEM_SCHEMAS = {"spiders_flies": SpidersFliesConfig, "team_game": TeamGameConfig, "repair": RepairConfig,

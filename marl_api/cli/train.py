@@ -30,9 +30,9 @@ from marl_api.cli import backend_schema, refused, schema, train_schema
 from marl_api.cli.build import build_problem
 from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
 from marl_api.training import checkpoint, state
-from marl_api.training.checkpoint import CheckpointError
+from marl_api.training.checkpoint import CheckpointError, WriteError
 from marl_api.backends import BackendError
-from marl_api.training.loop import TrainingDiverged, train
+from marl_api.training.loop import TrainingDiverged, kept_checkpoint, train
 from marl_api.training.run_lock import LOCK, RunLocked, run_lock
 
 log = logging.getLogger(__name__)
@@ -184,8 +184,16 @@ def main(cfg: DictConfig) -> None:
                     refused.discard(out_dir)
                 raise
             log.info("training on %r in %s", problem, folder)
-            train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
-    except (ConfigError, CheckpointError, TrainingDiverged, BackendError, RunLocked) as err:
+            try:
+                train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
+            except WriteError as err:
+                err = WriteError(f"{err}; {kept_checkpoint(folder)}")
+                log.error("%s", err)  # into train.log, while the folder exists
+                raise err from None
+            except (TrainingDiverged, BackendError) as err:
+                log.error("%s", err)
+                raise
+    except (ConfigError, CheckpointError, TrainingDiverged, BackendError, RunLocked, WriteError) as err:
         raise SystemExit(f"marl-train: error: {err}") from None
 
 

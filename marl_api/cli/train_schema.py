@@ -1,9 +1,9 @@
 """Dataclass schemas of `marl-train`, registered in Hydra's ConfigStore.
 
 The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
-the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. The
-defaults below are the default run (`marl-train` with no arguments: 10x10 grid, 3 spiders, 6
-random flies), tuned to finish in under 15 minutes on 2 cores.
+the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. As every
+schema here, they give types and docs only (each field is MISSING): the values live in one place,
+the YAML files of `configs/` (the default run: `configs/trainer/default.yaml` and its siblings).
 Ranges and choices that types cannot express are checked by `check_training`.
 """
 from __future__ import annotations
@@ -34,18 +34,18 @@ class PolicyConfig:
     against the Q-factors' Boltzmann distribution at `temperature` (`marl_api.training.distil`); Adam with `lr` and `weight_decay`, `epochs` passes over the
     sampled states in minibatches of `batch_size`."""
 
-    sharing: str = "separate"
-    reformulated: bool = False
-    prefix_exploration: float = 0.0
-    view: str = "agent"
-    heuristic_input: bool = False
-    hidden: List[int] = field(default_factory=lambda: [64, 64])
-    loss: str = "soft_q"
-    temperature: float = 0.25
-    lr: float = 4e-3
-    weight_decay: float = 0.0
-    epochs: int = 40
-    batch_size: int = 1024
+    sharing: str = MISSING
+    reformulated: bool = MISSING
+    prefix_exploration: float = MISSING
+    view: str = MISSING
+    heuristic_input: bool = MISSING
+    hidden: List[int] = MISSING
+    loss: str = MISSING
+    temperature: float = MISSING
+    lr: float = MISSING
+    weight_decay: float = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
 
 
 @dataclass
@@ -54,13 +54,13 @@ class ValueConfig:
     `epochs`, `batch_size`) to Monte Carlo costs-to-go of mu^k, each the mean of `samples`
     trajectories of `truncation + 1` stages."""
 
-    hidden: List[int] = field(default_factory=lambda: [64, 64])
-    lr: float = 1e-3
-    weight_decay: float = 0.0
-    epochs: int = 10
-    batch_size: int = 256
-    samples: int = 4
-    truncation: int = 100
+    hidden: List[int] = MISSING
+    lr: float = MISSING
+    weight_decay: float = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    samples: int = MISSING
+    truncation: int = MISSING
 
 
 @dataclass
@@ -79,20 +79,20 @@ class TrainerConfig:
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count); `gif`: animate one evaluation episode at the end."""
 
-    iterations: int = 4
-    states: int = 60000
-    trajectories: int = 10000
-    horizon: int = 60
-    exploration: float = 0.1
-    holdout: float = 0.05
-    chunk: int = 4096
-    improve_samples: List[int] = field(default_factory=lambda: [8])
-    improve_significance: List[float] = field(default_factory=lambda: [0.0])
-    terminal_cost: bool = True
-    seed: int = 0
-    keep_last: int = 3
-    threads: int = 1
-    gif: bool = True
+    iterations: int = MISSING
+    states: int = MISSING
+    trajectories: int = MISSING
+    horizon: int = MISSING
+    exploration: float = MISSING
+    holdout: float = MISSING
+    chunk: int = MISSING
+    improve_samples: List[int] = MISSING
+    improve_significance: List[float] = MISSING
+    terminal_cost: bool = MISSING
+    seed: int = MISSING
+    keep_last: int = MISSING
+    threads: int = MISSING
+    gif: bool = MISSING
 
 
 @dataclass
@@ -100,8 +100,8 @@ class TrainConfig:
     """`marl-train`: approximate multiagent PI on `problem`, in the run folder
     `checkpoints/<name>` (default: the date and time); `resume`: a run folder or checkpoint to
     continue with its own config (`discard_newer`: allow resuming from a checkpoint file that
-newer checkpoints of its run follow, which the run then overwrites); `backend`: where the phases run (local or Ray); `progress`:
-    tqdm bars (only on a terminal)."""
+    newer checkpoints of its run follow, which the run then overwrites); `backend`: where the
+    phases run (local or Ray); `progress`: tqdm bars (only on a terminal)."""
 
     problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -110,10 +110,10 @@ newer checkpoints of its run follow, which the run then overwrites); `backend`: 
     value: ValueConfig = field(default_factory=ValueConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
-    name: Optional[str] = None
-    resume: Optional[str] = None
-    discard_newer: bool = False
-    progress: bool = True
+    name: Optional[str] = MISSING
+    resume: Optional[str] = MISSING
+    discard_newer: bool = MISSING
+    progress: bool = MISSING
 
 
 def register() -> None:

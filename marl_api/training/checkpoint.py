@@ -20,10 +20,12 @@ the last good checkpoint never goes before the new one is complete. Everything l
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
 import re
+import shutil
 from pathlib import Path
 
 import torch
@@ -79,11 +81,36 @@ def digest(state: dict) -> str:
     return hasher.hexdigest()
 
 
+class WriteError(RuntimeError):
+    """A run-folder file that could not be written (full disk, no permission, folder gone); the
+    file it would have replaced is intact."""
+
+
+def _cause(error: BaseException, folder: Path) -> str:
+    if not folder.is_dir():
+        return f"the folder {folder} no longer exists"
+    if isinstance(error, OSError) and error.errno == errno.ENOSPC:
+        return "the disk is full"
+    if isinstance(error, OSError):
+        return error.strerror or type(error).__name__
+    free = shutil.disk_usage(folder).free
+    first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return f"{first} ({free / 2**20:.0f} MiB free on its disk)"  # torch's writer gives no errno
+
+
 def write_atomic(path: Path, write) -> None:
-    """`write(tmp_path)`, then rename over `path`."""
+    """`write(tmp_path)`, then rename over `path`; a `WriteError` naming `path` and the cause
+    when the file system refuses, with the temporary file removed and `path` as it was."""
     tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as error:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise WriteError(f"could not write {path}: {_cause(error, path.parent)}") from error
 
 
 def save(run_dir: Path, state: dict, keep_last: int) -> Path:

@@ -49,8 +49,11 @@ log = logging.getLogger(__name__)
 
 
 def kept_checkpoint(run_dir: Path) -> str:
-    good = checkpoint.checkpoints(run_dir)
-    return f"the last good checkpoint is {good[-1]}" if good else "no checkpoint was written yet"
+    """Where the run can resume from: its newest readable checkpoint."""
+    if not Path(run_dir).is_dir():
+        return f"the run folder {run_dir} is gone, with its checkpoints"
+    good = checkpoint.newest_good(run_dir, say=lambda text: None)
+    return f"the last good checkpoint is {good[0]}" if good else "no checkpoint was written yet"
 
 
 def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
