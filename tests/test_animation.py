@@ -55,3 +55,13 @@ def test_the_scene_of_a_pursuit_state_holds_the_obstacles_and_only_the_surviving
     scene = problem.scene(x)
     assert len(scene.targets) == problem.n_evaders - 1 and len(scene.obstacles) == len(problem.obstacles) > 0
     assert isinstance(scene, Scene) and scene.shape == (problem.x_size, problem.y_size)
+
+
+def test_a_long_episode_is_drawn_in_at_most_max_frames(tmp_path):
+    problem = drawn("pursuit")
+    x0 = problem.initial_states(1, torch.Generator().manual_seed(0))[0]
+    states = animation.episode(problem, problem.base_policy(), x0, seed=0, max_steps=300)
+    assert len(states) > 2 * animation.MAX_FRAMES
+    animation.save_gif(problem, {"base": states}, tmp_path / "episode.gif")
+    with Image.open(tmp_path / "episode.gif") as gif:
+        assert 2 <= gif.n_frames <= animation.MAX_FRAMES + 2

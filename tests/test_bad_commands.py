@@ -1,7 +1,7 @@
 """Bad input to every command and to the Python API, in one table: each is refused before any work,
 with a message naming the bad value, leaves nothing behind and touches no existing run or export.
 
-The commands run in this process (their Hydra `main`, as the console scripts call it) in a folder
+The commands run in this process (the console scripts' functions) in a folder
 that holds a trained run, an export and a text file; the functions that do a command's work are
 replaced by ones that fail the test if they are reached."""
 import sys
@@ -52,6 +52,8 @@ CASES = {
                                                  "resume: policy.hidden cannot change on resume"),
     "train: resume of nothing": ("train", ["resume=nowhere"], "resume=nowhere: nowhere has no checkpoint and no config.yaml"),
     "train: resume of a text file": ("train", ["resume=notes.txt"], "notes.txt is unreadable"),
+    "train: a run folder under a file": ("train", ["resume=notes.txt/run"],
+                                         "resume=notes.txt/run: cannot make the folder notes.txt/run: notes.txt is a file"),
     # marl-eval
     "eval: unknown controller": ("eval", ["controllers=[nope]"], "unknown controller 'nope'"),
     "eval: no episodes": ("eval", ["eval.episodes=0"], "eval.episodes must be an integer >= 1, got 0"),
@@ -70,6 +72,8 @@ CASES = {
     # marl-export
     "export: a missing checkpoint": ("export", ["checkpoint=nowhere", "out=exports/new"], "no run folder"),
     "export: into an export": ("export", [f"checkpoint={RUN}", f"out={EXPORT}"], "is not an empty folder"),
+    "export: a folder under a file": ("export", [f"checkpoint={RUN}", "out=notes.txt/export"],
+                                      "out=notes.txt/export: cannot make the folder notes.txt/export: notes.txt is a file"),
     "export: an unknown format": ("export", [f"checkpoint={RUN}", "out=exports/new", "format=tf"],
                                   "format must be 'torch' or 'onnx', got 'tf'"),
     # marl-bench
@@ -94,8 +98,8 @@ API_CASES = {
     "check_problem(): not a problem": (lambda: marl_api.check_problem("grid"), ContractError,
                                        "str does not subclass marl_api.problems.Problem"),
 }
-MAINS = {"train": ("marl-train", train_cli.main), "eval": ("marl-eval", eval_cli.main),
-         "export": ("marl-export", export_cli.main), "bench": ("marl-bench", bench_cli.main)}
+MAINS = {"train": ("marl-train", train_cli.console), "eval": ("marl-eval", eval_cli.main),
+         "export": ("marl-export", export_cli.console), "bench": ("marl-bench", bench_cli.main)}
 
 
 @pytest.fixture(scope="module")

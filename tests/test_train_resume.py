@@ -173,3 +173,17 @@ def test_a_kill_after_the_last_checkpoint_is_repaired_by_the_resume(uninterrupte
         assert_same_state(checkpoint.load(run_dir / path.name), checkpoint.load(path))
     events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
     assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1, 2]
+
+
+def test_a_kill_between_a_checkpoints_temporary_file_and_its_rename_is_repaired(uninterrupted_gif, tmp_path):
+    run_dir = tmp_path / "run"
+    partial = tmp_path / "partial"
+    done = run_cli([*GIF_RUN, "trainer.iterations=2", f"hydra.run.dir={partial}"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    partial.rename(run_dir)
+    half = (uninterrupted_gif / "iter_0002.pt").read_bytes()
+    (run_dir / "iter_0002.pt.tmp").write_bytes(half[: len(half) // 2])  # written, not yet renamed
+    done = run_cli([f"resume={run_dir}", "trainer.iterations=3"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert outputs_of(run_dir) == outputs_of(uninterrupted_gif)
+    assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted_gif / "iter_0002.pt"))

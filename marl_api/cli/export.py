@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,5 +53,17 @@ def main(cfg: DictConfig) -> None:
         raise SystemExit(f"marl-export: error: {err}") from None
 
 
-if __name__ == "__main__":
+def console() -> None:
+    """The console script `marl-export`: `main`, once the folder `out=` names can be made (Hydra
+    makes it before `main` runs, and would fail with a traceback)."""
+    out = [arg.split("=", 1)[1] for arg in sys.argv[1:] if arg.startswith("out=")]
+    try:
+        if out:
+            refused.creatable(out[-1], "out", out[-1])
+    except ValueError as err:
+        raise SystemExit(f"marl-export: error: {err}") from None
     main()
+
+
+if __name__ == "__main__":
+    console()

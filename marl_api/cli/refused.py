@@ -3,6 +3,7 @@ before the command checks its config; when the command is refused before any wor
 goes again, so that a typo never litters `checkpoints/` or `outputs/` nor touches a run."""
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -25,3 +26,18 @@ def discard(folder: Path, own: tuple[str, ...] = ()) -> None:
             parent.rmdir()  # only when empty
         except OSError:
             break
+
+
+def creatable(folder, key: str, value) -> str:
+    """`folder`, once it exists or can be made: its nearest existing ancestor must be a folder this
+    process can write in; else a `ValueError` naming `key=value` and that ancestor (raised while
+    Hydra resolves its run folder, before it tries to make it)."""
+    path = Path(folder)
+    ancestor = next(p for p in (path, *path.parents) if p.exists() or p == Path(p.anchor or "."))
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{key}={value}: {path} is a file, not a folder")
+    if not ancestor.is_dir():
+        raise ValueError(f"{key}={value}: cannot make the folder {path}: {ancestor} is a file")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"{key}={value}: cannot make the folder {path}: this process may not write in {ancestor}")
+    return str(folder)

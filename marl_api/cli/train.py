@@ -17,6 +17,7 @@ given with it apply on top, except those that change the problem or the networks
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
@@ -197,5 +198,17 @@ def main(cfg: DictConfig) -> None:
         raise SystemExit(f"marl-train: error: {err}") from None
 
 
-if __name__ == "__main__":
+def console() -> None:
+    """The console script `marl-train`: `main`, once the run folder that `name=` or `resume=`
+    names can be made (Hydra makes it before `main` runs, and would fail with a traceback)."""
+    given = dict(arg.split("=", 1) for arg in sys.argv[1:] if "=" in arg and arg.split("=", 1)[0] in ("name", "resume"))
+    key = "resume" if "resume" in given else "name"
+    try:
+        refused.creatable(run_dir(given.get("resume"), given.get("name"), "now"), key, given.get(key))
+    except ValueError as err:
+        raise SystemExit(f"marl-train: error: {err}") from None
     main()
+
+
+if __name__ == "__main__":
+    console()

@@ -20,6 +20,8 @@ from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from marl_api import streams  # noqa: E402
 from marl_api.rollout.base import RolloutController  # noqa: E402
 
+MAX_FRAMES = 120
+
 
 def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> list[torch.Tensor]:
     """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
@@ -38,14 +40,17 @@ def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) ->
 
 def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: int = 3) -> None:
     """One panel a controller, each frame the state's `problem.scene(x)`: agents as coloured
-    discs, targets as black crosses, obstacles grey. Written to a temporary file, then renamed."""
+    discs, targets as black crosses, obstacles grey; at most `MAX_FRAMES` frames (then every
+    k-th stage). Written to a temporary file, then renamed."""
     scenes = {name: [problem.scene(x) for x in states] for name, states in episodes.items()}
     rows, cols = next(iter(scenes.values()))[0].shape
     figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.4 * max(rows / cols, 0.3)),
                                 squeeze=False)
-    frames = max(len(states) for states in scenes.values())
+    stages = max(len(states) for states in scenes.values())
+    stride = -(-stages // MAX_FRAMES)  # long episodes (pursuit's 500 stages) show every stride-th stage
 
-    def draw(t: int):
+    def draw(frame: int):
+        t = frame * stride
         for axis, (name, states) in zip(axes[0], scenes.items()):
             scene = states[min(t, len(states) - 1)]
             axis.clear()
@@ -62,7 +67,7 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
                          vmax=9, s=120)
             axis.set_title(f"{name}: stage {min(t, len(states) - 1)}", fontsize=9)
 
-    animation = FuncAnimation(figure, draw, frames=frames + 2)
+    animation = FuncAnimation(figure, draw, frames=-(-stages // stride) + 2)
     partial = path.with_name(f"{path.stem}.tmp{path.suffix}")  # Pillow picks the format by the suffix
     try:
         animation.save(str(partial), writer=PillowWriter(fps=fps))
