@@ -1,4 +1,5 @@
 """marl_api: multiagent rollout and multiagent policy iteration (Bertsekas) in PyTorch."""
+
 from marl_api.problems.check import check_problem
 
 __version__ = "0.1.0"
@@ -10,5 +11,6 @@ def __getattr__(name: str):
     brings Hydra and TensorBoard, which checking a problem does not need."""
     if name in ("train", "export"):
         from marl_api import api
+
         return getattr(api, name)
     raise AttributeError(f"module 'marl_api' has no attribute {name!r}")

@@ -11,6 +11,7 @@ run folder that already holds checkpoints is resumed with the run's own config: 
 stay, the single-key `overrides` apply as `marl-train resume=` applies them (e.g.
 `trainer.iterations=6` goes on), and a run of another problem is refused, naming both.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -37,11 +38,16 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
     """Approximate multiagent policy iteration on `problem` in `run_dir`; the metrics of every
     iteration done (one dict an iteration, as `metrics.jsonl` holds them)."""
     overrides = list(overrides)
-    chosen = [o for o in overrides if o.split("=")[0].lstrip("+~") in ("problem", "resume", "name")
-              or o.lstrip("+~").startswith("problem.")]
+    chosen = [
+        o
+        for o in overrides
+        if o.split("=")[0].lstrip("+~") in ("problem", "resume", "name") or o.lstrip("+~").startswith("problem.")
+    ]
     if chosen:
-        raise ConfigError(f"{chosen}: the problem is the object given to train(), and the run folder is run_dir; "
-                          f"leave problem, resume and name out of the overrides")
+        raise ConfigError(
+            f"{chosen}: the problem is the object given to train(), and the run folder is run_dir; "
+            f"leave problem, resume and name out of the overrides"
+        )
     record = problem_record(problem)
     cfg = compose_training("train", overrides)
     cfg.problem = problem_node(record)
@@ -57,8 +63,9 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
             else:
                 theirs = problem_record(build_problem(saved["config"]["problem"]))
                 if theirs != record:
-                    raise ConfigError(f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another "
-                                      f"run_dir")
+                    raise ConfigError(
+                        f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir"
+                    )
                 keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
                 cfg = resumed_config(typed_config(saved["config"]), cfg, keys)
                 trainer_state = state.from_checkpoint(problem, cfg, saved)
@@ -79,8 +86,10 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
     if format not in ("torch", "onnx"):
         raise ConfigError(f"format must be 'torch' or 'onnx', got {format!r}")
     if format == "onnx" and not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript")):
-        raise ConfigError("format=onnx needs the onnx and onnxscript packages (pip install onnx onnxscript); "
-                          "format=torch needs nothing more")
+        raise ConfigError(
+            "format=onnx needs the onnx and onnxscript packages (pip install onnx onnxscript); "
+            "format=torch needs nothing more"
+        )
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not replace:
         raise ConfigError(f"out={out} is not an empty folder: choose another, or replace=true to replace it whole")
@@ -91,8 +100,7 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
     fresh = out.with_name(out.name + ".exporting")
     shutil.rmtree(fresh, ignore_errors=True)
     try:
-        metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, fresh,
-                              onnx=format == "onnx")
+        metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, fresh, onnx=format == "onnx")
     except BaseException:
         shutil.rmtree(fresh, ignore_errors=True)
         raise

@@ -11,6 +11,7 @@ A backend (`marl_api.backends`) may run each controller's episodes in chunks of
 seed at stage t is the t-th draw of a generator seeded with `seed` in every chunk, so the costs are
 the same however the episodes are chunked.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,11 +36,11 @@ class PairedDifference:
 
 @dataclass
 class ControllerResult:
-    costs: torch.Tensor          # float64[N]: the (discounted) cost of each episode
-    terminated: float            # fraction of episodes that reached a terminal state
+    costs: torch.Tensor  # float64[N]: the (discounted) cost of each episode
+    terminated: float  # fraction of episodes that reached a terminal state
     q_factors_per_decision: float
     agent_steps_per_decision: float
-    ms_per_decision: float       # controller time / decisions (amortised over the batch)
+    ms_per_decision: float  # controller time / decisions (amortised over the batch)
     paired_diff: PairedDifference | None = None
 
     @property
@@ -52,10 +53,14 @@ class ControllerResult:
 
     def to_json(self) -> dict:
         """The eval.json entry; an interval that needs two episodes is null with one."""
-        out = {"mean_cost": self.mean, "ci95": _finite(self.ci95), "terminated": self.terminated,
-               "q_factors_per_decision": self.q_factors_per_decision,
-               "agent_steps_per_decision": self.agent_steps_per_decision,
-               "ms_per_decision": self.ms_per_decision}
+        out = {
+            "mean_cost": self.mean,
+            "ci95": _finite(self.ci95),
+            "terminated": self.terminated,
+            "q_factors_per_decision": self.q_factors_per_decision,
+            "agent_steps_per_decision": self.agent_steps_per_decision,
+            "ms_per_decision": self.ms_per_decision,
+        }
         if self.paired_diff is not None:
             d = self.paired_diff
             out["paired_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": _finite(d.ci95)}
@@ -70,19 +75,28 @@ class EvaluationReport(dict):
         self.episodes, self.seed, self.max_steps, self.reference = episodes, seed, max_steps, reference
 
     def to_json(self, problem_config: dict | None = None) -> dict:
-        return {"problem": problem_config or {}, "episodes": self.episodes, "seed": self.seed,
-                "max_steps": self.max_steps, "controllers": {k: v.to_json() for k, v in self.items()}}
+        return {
+            "problem": problem_config or {},
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "max_steps": self.max_steps,
+            "controllers": {k: v.to_json() for k, v in self.items()},
+        }
 
     def table(self) -> str:
-        head = (f"{'controller':<20} {'mean cost':>10} {'95% interval':>22} {'vs ' + self.reference:>28} "
-                f"{'terminated':>10} {'Q/decision':>10} {'ms/decision':>11}")
+        head = (
+            f"{'controller':<20} {'mean cost':>10} {'95% interval':>22} {'vs ' + self.reference:>28} "
+            f"{'terminated':>10} {'Q/decision':>10} {'ms/decision':>11}"
+        )
         rows = [head, "-" * len(head)]
         for name, r in self.items():
             lo, hi = r.ci95
             d = r.paired_diff
             diff = "" if d is None or name == self.reference else f"{d.mean:+.3f} [{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]"
-            rows.append(f"{name:<20} {r.mean:>10.3f} {f'[{lo:.3f}, {hi:.3f}]':>22} {diff:>28} "
-                        f"{r.terminated:>10.3f} {r.q_factors_per_decision:>10.1f} {r.ms_per_decision:>11.3f}")
+            rows.append(
+                f"{name:<20} {r.mean:>10.3f} {f'[{lo:.3f}, {hi:.3f}]':>22} {diff:>28} "
+                f"{r.terminated:>10.3f} {r.q_factors_per_decision:>10.1f} {r.ms_per_decision:>11.3f}"
+            )
         return "\n".join(rows)
 
 
@@ -100,8 +114,16 @@ def interval95(values: torch.Tensor) -> tuple[float, float]:
     return (mean - half, mean + half)
 
 
-def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps: int = 200, seed: int = 0,
-             reference: str | None = None, backend=None, progress=None) -> EvaluationReport:
+def evaluate(
+    problem,
+    controllers: dict,
+    initial_states: torch.Tensor,
+    max_steps: int = 200,
+    seed: int = 0,
+    reference: str | None = None,
+    backend=None,
+    progress=None,
+) -> EvaluationReport:
     """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
     same episodes; report costs, intervals and paired differences to `reference` (default: "base"
     when present, else the first controller). `progress(iterable, desc)`: a bar over the chunks
@@ -115,12 +137,19 @@ def evaluate(problem, controllers: dict, initial_states: torch.Tensor, max_steps
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
     initial_states = checked_states(problem, initial_states)
     backend = backend or LocalBackend()
-    shared = {"problem": problem, "controllers": controllers, "initial_states": initial_states,
-              "max_steps": max_steps, "seed": seed}
+    shared = {
+        "problem": problem,
+        "controllers": controllers,
+        "initial_states": initial_states,
+        "max_steps": max_steps,
+        "seed": seed,
+    }
     chunks = [(name, a, b) for name in controllers for a, b in chunk_bounds(len(initial_states), backend.chunk_size)]
     blocks = backend.map(episodes_chunk, shared, chunks, progress, desc="eval")
-    results = {name: combine([block for (chunk_name, _, _), block in zip(chunks, blocks) if chunk_name == name])
-               for name in controllers}
+    results = {
+        name: combine([block for (chunk_name, _, _), block in zip(chunks, blocks) if chunk_name == name])
+        for name in controllers
+    }
     base_costs = results[reference].costs
     for r in results.values():
         diff = r.costs - base_costs
@@ -144,25 +173,42 @@ def checked_states(problem, x) -> torch.Tensor:
     converted = x.to(problem.state_dtype)
     if integer and target_integer and torch.equal(converted.to(x.dtype), x):
         return converted
-    raise ValueError(f"initial_states must hold {problem.state_dtype} states (the problem's state_dtype), got {x.dtype}")
+    raise ValueError(
+        f"initial_states must hold {problem.state_dtype} states (the problem's state_dtype), got {x.dtype}"
+    )
 
 
 def episodes_chunk(shared: dict, chunk) -> dict:
     """A backend task: the episodes `start..stop-1` of one controller (`episode_block`)."""
     name, start, stop = chunk
-    return episode_block(shared["problem"], shared["controllers"][name], shared["initial_states"][start:stop],
-                         torch.arange(start, stop), shared["max_steps"], shared["seed"], name)
+    return episode_block(
+        shared["problem"],
+        shared["controllers"][name],
+        shared["initial_states"][start:stop],
+        torch.arange(start, stop),
+        shared["max_steps"],
+        shared["seed"],
+        name,
+    )
 
 
 def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
     """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
-    block = episode_block(problem, controller, checked_states(problem, initial_states),
-                          torch.arange(len(initial_states)), max_steps, seed)
+    block = episode_block(
+        problem, controller, checked_states(problem, initial_states), torch.arange(len(initial_states)), max_steps, seed
+    )
     return combine([block])
 
 
-def episode_block(problem, controller, initial_states: torch.Tensor, episodes: torch.Tensor, max_steps: int,
-                  seed: int, name: str = "the controller") -> dict:
+def episode_block(
+    problem,
+    controller,
+    initial_states: torch.Tensor,
+    episodes: torch.Tensor,
+    max_steps: int,
+    seed: int,
+    name: str = "the controller",
+) -> dict:
     """Episodes `episodes[n]` (their indices in the evaluation) from `initial_states[n]`, in one
     batch: their costs, which terminated, and the controller's work, decisions and seconds. A
     control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
@@ -193,19 +239,25 @@ def episode_block(problem, controller, initial_states: torch.Tensor, episodes: t
         if not bool(torch.isfinite(g).all()):
             state = before[~torch.isfinite(g)][0].tolist()
             raise ValueError(f"step returned the cost {g[~torch.isfinite(g)][0].item()} at the state {state}")
-        costs.index_add_(0, index, g.to(torch.float64) * problem.discount ** t)
+        costs.index_add_(0, index, g.to(torch.float64) * problem.discount**t)
         final[index] = x
-    return {"costs": costs, "terminated": problem.is_terminal(final),
-            "q_factors": controller.work.q_factors - work_before[0] if is_rollout else 0,
-            "agent_steps": controller.work.agent_steps - work_before[1] if is_rollout else 0,
-            "decisions": decisions, "seconds": seconds}
+    return {
+        "costs": costs,
+        "terminated": problem.is_terminal(final),
+        "q_factors": controller.work.q_factors - work_before[0] if is_rollout else 0,
+        "agent_steps": controller.work.agent_steps - work_before[1] if is_rollout else 0,
+        "decisions": decisions,
+        "seconds": seconds,
+    }
 
 
 def combine(blocks: list[dict]) -> ControllerResult:
     """One controller's result from its `episode_block`s, in episode order."""
     per = max(sum(b["decisions"] for b in blocks), 1)
-    return ControllerResult(costs=torch.cat([b["costs"] for b in blocks]),
-                            terminated=float(torch.cat([b["terminated"] for b in blocks]).double().mean()),
-                            q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
-                            agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
-                            ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per)
+    return ControllerResult(
+        costs=torch.cat([b["costs"] for b in blocks]),
+        terminated=float(torch.cat([b["terminated"] for b in blocks]).double().mean()),
+        q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
+        agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
+        ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per,
+    )

@@ -8,6 +8,7 @@ candidates of one state share the key. The mixing function is a 32-bit integer h
 "lowbias32"), computed in int64 tensors, in place on fresh tensors; a value folded in that is a
 Python int (a stage, a seed) is hashed in Python, with the same result.
 """
+
 from __future__ import annotations
 
 import functools

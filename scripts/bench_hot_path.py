@@ -9,6 +9,7 @@ random flies) at a large and a small batch.
 Each figure is the least thread CPU time over `--rounds` rounds of calls, which other processes
 on a shared machine disturb far less than wall time; run the two checkouts back to back.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,10 +47,15 @@ def main() -> None:
         u = policy(x)
         keys = streams.state_keys(x, 1, 0)
         w = problem.disturbance_from_uniform(streams.uniforms(keys, 0, problem.disturbance_shape))
-        rows = {"base policy": lambda: policy(x), "step": lambda: problem.step(x, u, w),
-                "uniforms + disturbance": lambda: problem.disturbance_from_uniform(
-                    streams.uniforms(keys, 3, problem.disturbance_shape)),
-                "is_terminal": lambda: problem.is_terminal(x), "state_keys": lambda: streams.state_keys(x, 1, 0)}
+        rows = {
+            "base policy": lambda: policy(x),
+            "step": lambda: problem.step(x, u, w),
+            "uniforms + disturbance": lambda: problem.disturbance_from_uniform(
+                streams.uniforms(keys, 3, problem.disturbance_shape)
+            ),
+            "is_terminal": lambda: problem.is_terminal(x),
+            "state_keys": lambda: streams.state_keys(x, 1, 0),
+        }
         for name, fn in rows.items():
             print(f"{name:<34} {n:>6} {cpu_us(fn, calls, args.rounds):>10.1f}")
     x = problem.initial_states(1024, torch.Generator().manual_seed(0))
@@ -57,7 +63,9 @@ def main() -> None:
     run = lambda: q_factors(problem, x, candidates, policy, samples=16, seed=0)  # noqa: E731
     print(f"{'q_factors, 1024 states x 16 samples':<34} {16384:>6} {cpu_us(run, 3, args.rounds):>10.1f}")
     one = SpidersAndFlies((20, 20), 32, 6, fly_motion="random").initial_states(1, torch.Generator().manual_seed(0))
-    print(f"{'state_keys, one 20x20 state, m=32':<34} {1:>6} {cpu_us(lambda: streams.state_keys(one, 1, 0), 200, args.rounds):>10.1f}")
+    print(
+        f"{'state_keys, one 20x20 state, m=32':<34} {1:>6} {cpu_us(lambda: streams.state_keys(one, 1, 0), 200, args.rounds):>10.1f}"
+    )
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ difference to the first checkpoint's policy, with the problem's heuristic beside
 
 A run folder stands for its newest good checkpoint. The checkpoints must share one problem.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,9 @@ def main() -> None:
     controllers = {name: run.policy for name, run in runs.items()}
     controllers["heuristic"] = problem.base_policy()
     initial = problem.initial_states(args.episodes, torch.Generator().manual_seed(args.seed))
-    report = evaluate(problem, controllers, initial, max_steps=args.max_steps, seed=args.seed,
-                      reference=next(iter(runs)))
+    report = evaluate(
+        problem, controllers, initial, max_steps=args.max_steps, seed=args.seed, reference=next(iter(runs))
+    )
     print(report.table())
 
 

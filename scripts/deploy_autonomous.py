@@ -32,6 +32,7 @@ All robots are computed here in one process and one batch, as they would be in p
 the decisions are played in closed loop on the model, from the example states, beside the base
 policy and the distilled policy on the same disturbances, and the mean costs printed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -73,11 +74,11 @@ class SpidersFlies:
         return coords[..., 0] * self.size[1] + coords[..., 1] if len(self.size) == 2 else coords[..., 0]
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return (x[:, self.m:] < 0).all(-1)
+        return (x[:, self.m :] < 0).all(-1)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Spider cells, fly cells with alive flags, spider-to-fly offsets, scaled (as the trainer's)."""
-        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m :])
         scale = self.upper.clamp(min=1).float()
         alive = (flies[..., :1] >= 0).float()
         s, fl = spiders.float() / scale, flies.float() / scale * alive
@@ -88,7 +89,7 @@ class SpidersFlies:
         """`float[B, m, F]`: spider l's own view (as the trainer's): its cell; the flies nearest first
         (the first on a tie, caught ones last), each with its offset and distance; their alive
         flags; the distance of the nearest other spider to each; the other spiders' offsets."""
-        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m :])
         scale = self.upper.clamp(min=1).float()
         alive = flies[..., 0] >= 0
         offset = (flies[:, None] - spiders[:, :, None]).float()  # [B, m, f, d]
@@ -99,8 +100,12 @@ class SpidersFlies:
         if self.m > 1:
             mine = torch.eye(self.m, dtype=torch.bool)[None, :, :, None]
             others = dist[:, None].masked_fill(mine, float("inf")).amin(2)  # [B, l, f]: min over j != l
-        flies = torch.cat([(offset / scale).gather(2, order[..., None].expand_as(offset)),
-                           dist.gather(-1, order)[..., None]], -1) * live[..., None]  # [B, m, f, d + 1]
+        flies = (
+            torch.cat(
+                [(offset / scale).gather(2, order[..., None].expand_as(offset)), dist.gather(-1, order)[..., None]], -1
+            )
+            * live[..., None]
+        )  # [B, m, f, d + 1]
         ego = [spiders.float() / scale, flies.flatten(2), live, others.gather(-1, order) * live]
         mates = (spiders[:, None] - spiders[:, :, None]).float() / scale  # [B, l, j, d]: j's offset from l
         ego.append(mates[:, ~torch.eye(self.m, dtype=torch.bool)].reshape(len(x), self.m, -1))
@@ -109,7 +114,7 @@ class SpidersFlies:
     def heuristic(self, x: torch.Tensor) -> torch.Tensor:
         """Each spider one step toward its nearest surviving fly (Manhattan; the first fly on a tie;
         along the axis where it is farther, rows on a tie; on a line right on a tie; 0 when none)."""
-        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m :])
         alive = flies[..., 0] >= 0
         offset = flies[:, None] - spiders[:, :, None]  # [B, m, f, d]
         dist = offset.abs().sum(-1).masked_fill(~alive[:, None], FAR)
@@ -124,7 +129,7 @@ class SpidersFlies:
     def step(self, x: torch.Tensor, u: torch.Tensor, uniform: torch.Tensor):
         """`(x', g)`: spiders move; flies on them are caught; the others move (`uniform[B, f]`) and
         are caught if they land on a spider; cost 1 while a fly lives (`time`) or moves made."""
-        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m:])
+        spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m :])
         alive = flies[..., 0] >= 0
         live = alive.any(-1)
         moved = torch.minimum((spiders + self.moves[u]).clamp(min=0), self.upper)
@@ -151,8 +156,10 @@ def verified(folder: Path) -> dict:
     if sums is None:
         raise SystemExit(f"{folder}: the export has no checksums (format {metadata.get('format')}); export it again")
     rest = {key: value for key, value in metadata.items() if key != "checksums"}
-    if hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest() != \
-            sums["metadata.json"]:
+    if (
+        hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+        != sums["metadata.json"]
+    ):
         raise SystemExit(f"{folder}: metadata.json was changed after export; export the run again")
     for name, digest in sums.items():
         if name != "metadata.json" and hashlib.sha256((folder / name).read_bytes()).hexdigest() != digest:
@@ -210,8 +217,16 @@ def signaling_controls(metadata: dict, programs: dict, features: torch.Tensor, v
     return signal
 
 
-def q_factors(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, candidates: torch.Tensor,
-              samples: int, truncation: int, generator: torch.Generator) -> torch.Tensor:
+def q_factors(
+    metadata: dict,
+    programs: dict,
+    model: SpidersFlies,
+    x: torch.Tensor,
+    candidates: torch.Tensor,
+    samples: int,
+    truncation: int,
+    generator: torch.Generator,
+) -> torch.Tensor:
     """`float[samples, B, C]`: the sampled costs of the base policy after the joint controls
     `candidates[B, C, m]` (their mean over samples is the Monte Carlo Q-factor)."""
     B, C, m = candidates.shape
@@ -225,15 +240,22 @@ def q_factors(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tens
             u = base_controls(metadata, programs, model, states)
         uniform = torch.rand(samples, B, 1, model.f, generator=generator).expand(samples, B, C, model.f)
         states, g = model.step(states, u, uniform.reshape(-1, model.f))
-        cost += alpha ** t * g
+        cost += alpha**t * g
     if metadata["terminal_cost"]:
         value = programs["value"](model.features(states)).double()
         cost += alpha ** (truncation + 1) * torch.where(model.terminal(states), 0.0, value)
     return cost.reshape(samples, B, C)
 
 
-def autonomous_decisions(metadata: dict, programs: dict, model: SpidersFlies, x: torch.Tensor, samples: int,
-                         truncation: int, generator: torch.Generator) -> torch.Tensor:
+def autonomous_decisions(
+    metadata: dict,
+    programs: dict,
+    model: SpidersFlies,
+    x: torch.Tensor,
+    samples: int,
+    truncation: int,
+    generator: torch.Generator,
+) -> torch.Tensor:
     """`long[B, m]`: every agent's autonomous rollout control at the states `x[B]` (eq. 24)."""
     m, q = metadata["num_agents"], metadata["num_controls"]
     valid = valid_controls(metadata, x)
@@ -254,8 +276,9 @@ def autonomous_decisions(metadata: dict, programs: dict, model: SpidersFlies, x:
     best = torch.where(kept_mean == mean.amin(-1), kept, mean.argmin(-1))
     gain = kept_mean - mean.gather(-1, best[..., None]).squeeze(-1)
     paired = costs.gather(-1, kept[None, ..., None].expand(samples, -1, -1, 1)) - costs.gather(
-        -1, best[None, ..., None].expand(samples, -1, -1, 1))
-    stderr = paired.squeeze(-1).std(0) / samples ** 0.5 if samples > 1 else torch.zeros_like(gain)
+        -1, best[None, ..., None].expand(samples, -1, -1, 1)
+    )
+    stderr = paired.squeeze(-1).std(0) / samples**0.5 if samples > 1 else torch.zeros_like(gain)
     clear = (gain > metadata["rollout"]["significance"] * stderr) | torch.isinf(kept_mean)
     return torch.where(clear, best, kept)
 

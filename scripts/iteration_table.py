@@ -6,6 +6,7 @@ each with its 95% interval, and the iteration's seconds.
 
     .venv/bin/python scripts/iteration_table.py checkpoints/default [checkpoints/seed1 ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,18 +26,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders")
     args = parser.parse_args()
-    print("| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | autonomous | - autonomous_base "
-          "| - multiagent | s |")
+    print(
+        "| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | autonomous | - autonomous_base "
+        "| - multiagent | s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         for line in (run / "metrics.jsonl").read_text().splitlines():
             e = json.loads(line)
             ev = e["eval"]
             auto = ev["autonomous"]
-            print(f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['multiagent'])} "
-                  f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {interval(auto)} "
-                  f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
-                  f"| {difference(auto['paired_diff_vs_multiagent'])} | {sum(e['time'].values()):.0f} |")
+            print(
+                f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['multiagent'])} "
+                f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {interval(auto)} "
+                f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
+                f"| {difference(auto['paired_diff_vs_multiagent'])} | {sum(e['time'].values()):.0f} |"
+            )
 
 
 if __name__ == "__main__":

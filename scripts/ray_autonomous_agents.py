@@ -12,6 +12,7 @@ the decisions equal the in-process autonomous controller's at the export's examp
 runs paired closed-loop episodes of both (`marl_api.evaluation`), which meet the same disturbances
 and so cost the same.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,12 +48,15 @@ def main() -> None:
     u = agents.decide(x, args.seed)
     seconds = time.perf_counter() - start
     same = torch.equal(u, in_process.decide(x, args.seed))
-    print(f"{len(agents.actors)} agent actors decided at {len(x)} broadcast states in {seconds:.3f} s; "
-          f"equal to the in-process autonomous rollout: {same}")
+    print(
+        f"{len(agents.actors)} agent actors decided at {len(x)} broadcast states in {seconds:.3f} s; "
+        f"equal to the in-process autonomous rollout: {same}"
+    )
     stages = torch.Generator().manual_seed(args.seed)  # one seed a stage, drawn as the evaluator draws them
     controllers = {"in_process": in_process, "ray_agents": lambda states: agents(states, stages)}
-    report = evaluate(in_process.problem, controllers, x, max_steps=args.max_steps, seed=args.seed,
-                      reference="in_process")
+    report = evaluate(
+        in_process.problem, controllers, x, max_steps=args.max_steps, seed=args.seed, reference="in_process"
+    )
     print(report.table())
     agents.close()
     ray.shutdown()

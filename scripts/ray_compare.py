@@ -4,6 +4,7 @@ run's `metrics.jsonl` as a Markdown table, after checking that the two runs' met
 
     .venv/bin/python scripts/ray_compare.py [--out checkpoints]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,10 +15,21 @@ from pathlib import Path
 
 from marl_api.training.outputs import without_timing
 
-RUN = ["trainer.iterations=2", "trainer.states=3000", "trainer.trajectories=600", "trainer.chunk=1000",
-       "eval.episodes=200", "value.samples=2", "value.truncation=40", "trainer.gif=false", "progress=false"]
-BACKENDS = {"local (1 torch thread)": ["backend=local"],
-            "ray, 2 workers, chunk 500": ["backend=ray", "backend.num_workers=2", "backend.chunk_size=500"]}
+RUN = [
+    "trainer.iterations=2",
+    "trainer.states=3000",
+    "trainer.trajectories=600",
+    "trainer.chunk=1000",
+    "eval.episodes=200",
+    "value.samples=2",
+    "value.truncation=40",
+    "trainer.gif=false",
+    "progress=false",
+]
+BACKENDS = {
+    "local (1 torch thread)": ["backend=local"],
+    "ray, 2 workers, chunk 500": ["backend=ray", "backend.num_workers=2", "backend.chunk_size=500"],
+}
 
 
 def train(folder: Path, overrides: list[str]) -> list[dict]:
@@ -32,15 +44,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("checkpoints"))
     args = parser.parse_args()
-    runs = {name: train(args.out / f"ray_compare_{i}", overrides) for i, (name, overrides) in enumerate(BACKENDS.items())}
+    runs = {
+        name: train(args.out / f"ray_compare_{i}", overrides) for i, (name, overrides) in enumerate(BACKENDS.items())
+    }
     untimed = [json.dumps([without_timing(entry) for entry in run], sort_keys=True) for run in runs.values()]
     same = len(set(untimed)) == 1
     print(f"\nmetrics identical across backends: {same}\n")
     print("| backend | iteration 0 | iteration 1 | improve | eval |\n|---|---|---|---|---|")
     for name, run in runs.items():
         first, second = (entry["time"] for entry in run[:2])
-        print(f"| {name} | {sum(first.values()):.1f} s | {sum(second.values()):.1f} s | {second['improve']:.2f} s "
-              f"| {second['eval']:.2f} s |")
+        print(
+            f"| {name} | {sum(first.values()):.1f} s | {sum(second.values()):.1f} s | {second['improve']:.2f} s "
+            f"| {second['eval']:.2f} s |"
+        )
     if not same:
         sys.exit("the backends' metrics differ")
 

@@ -4,6 +4,7 @@ divided by the number of tasks, after one warm-up map that starts the workers.
 
     .venv/bin/python scripts/ray_overhead.py [--tasks 400]
 """
+
 from __future__ import annotations
 
 import argparse

@@ -7,6 +7,7 @@ is a random admissible joint control at each state. Under alpha = 1 the base pol
 under w = 0 is to the terminal state, so the base policy is proper, while other policies may
 cycle (improper, of infinite cost).
 """
+
 from __future__ import annotations
 
 import torch
@@ -18,16 +19,17 @@ class RandomMDP(Problem):
     state_shape = (1,)
     disturbance_shape = ()
 
-    def __init__(self, states: int, agents: int, controls: int, disturbances: int, discount: float,
-                 generator: torch.Generator):
+    def __init__(
+        self, states: int, agents: int, controls: int, disturbances: int, discount: float, generator: torch.Generator
+    ):
         n, m, q, W = states, agents, controls, disturbances
         self.num_states, self.num_agents, self.num_controls, self.discount = n, m, q, discount
         keys = torch.rand(n + 1, m, q, generator=generator)
         self.mask = keys <= keys.amin(-1, keepdim=True) + 0.5  # at least one admissible control an agent
         self.probs = torch.rand(W, generator=generator, dtype=torch.float64) + 0.1
         self.probs /= self.probs.sum()
-        self.next = torch.randint(n + 1, (n + 1, q ** m, W), generator=generator)
-        self.costs = torch.randint(1, 4, (n + 1, q ** m, W), generator=generator).to(torch.float32)
+        self.next = torch.randint(n + 1, (n + 1, q**m, W), generator=generator)
+        self.costs = torch.randint(1, 4, (n + 1, q**m, W), generator=generator).to(torch.float32)
         self.next[n], self.costs[n] = n, 0.0
         admissible = torch.multinomial(self.mask.reshape(-1, q).float(), 1, generator=generator).reshape(n + 1, m)
         self.base = admissible
@@ -64,5 +66,11 @@ class RandomMDP(Problem):
         return lambda x: self.base[x[..., 0]]
 
     def config(self) -> dict:
-        return {"name": "random_mdp", "states": self.num_states, "agents": self.num_agents,
-                "controls": self.num_controls, "disturbances": len(self.probs), "discount": self.discount}
+        return {
+            "name": "random_mdp",
+            "states": self.num_states,
+            "agents": self.num_agents,
+            "controls": self.num_controls,
+            "disturbances": len(self.probs),
+            "discount": self.discount,
+        }

@@ -1,4 +1,5 @@
 """The episode GIF draws any problem that returns a `Scene`, and none that does not."""
+
 from pathlib import Path
 
 import pytest

@@ -7,6 +7,7 @@ the result is unchanged; an unreachable cluster address is refused before Ray is
 cluster connection stops the run with a clear error and keeps its last checkpoint; one Ray actor an
 agent decides as the in-process autonomous rollout, also after an agent's actor is killed and
 restarted."""
+
 from __future__ import annotations
 
 import copy
@@ -44,8 +45,15 @@ from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.load import trained  # noqa: E402
 from marl_api.training.sample import sample_states  # noqa: E402
 from marl_api.training.value import cost_to_go  # noqa: E402
-from train_helpers import (TINY, assert_same_state, compose_train, metrics, run_cli, train_in_process,  # noqa: E402
-                           without_timing)
+from train_helpers import (
+    TINY,
+    assert_same_state,
+    compose_train,
+    metrics,
+    run_cli,
+    train_in_process,  # noqa: E402
+    without_timing,
+)
 
 # (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
 LAYOUTS = [(1, 97), (2, 64), (2, None)]
@@ -68,8 +76,9 @@ def setting():
     problem = build_problem(cfg.problem)
     x = sample_states(problem, problem.base_policy(), 300, 100, 20, 0.1, torch.Generator().manual_seed(0))
     torch.manual_seed(0)
-    base = NetworkPolicy(problem, PolicyNetwork(problem.num_agent_features, problem.num_agents, problem.num_controls,
-                                                [16]))
+    base = NetworkPolicy(
+        problem, PolicyNetwork(problem.num_agent_features, problem.num_agents, problem.num_controls, [16])
+    )
     terminal_cost = TerminalCost(problem, ValueNetwork(problem.num_features, [16]))
     return cfg, problem, x, base, terminal_cost
 
@@ -77,8 +86,9 @@ def setting():
 def improve(setting, backend):
     cfg, problem, x, base, terminal_cost = setting
     work = Work()
-    u, q_table = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
-                                     torch.Generator().manual_seed(1), None, work, backend)
+    u, q_table = multiagent_controls(
+        problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, work, backend
+    )
     return u, q_table, work
 
 
@@ -94,8 +104,9 @@ def test_improvement_step_equals_local(setting, num_workers, chunk_size):
 def reformulate(setting, base, backend):
     cfg, problem, x, _, terminal_cost = setting
     work = Work()
-    targets, prefixes, _ = reformulated_controls(problem, base, x, cfg.rollout, terminal_cost, 0.3, 128,
-                                                 torch.Generator().manual_seed(6), None, work, backend)
+    targets, prefixes, _ = reformulated_controls(
+        problem, base, x, cfg.rollout, terminal_cost, 0.3, 128, torch.Generator().manual_seed(6), None, work, backend
+    )
     return targets, prefixes, work
 
 
@@ -103,8 +114,9 @@ def reformulate(setting, base, backend):
 def test_reformulated_improvement_step_equals_local(setting, num_workers, chunk_size):
     _, problem, x, _, _ = setting
     torch.manual_seed(1)
-    network = PolicyNetwork(problem.num_agent_features, problem.num_agents, problem.num_controls, [16],
-                            reformulated=True)
+    network = PolicyNetwork(
+        problem.num_agent_features, problem.num_agents, problem.num_controls, [16], reformulated=True
+    )
     base = NetworkPolicy(problem, network)
     targets, prefixes, work = reformulate(setting, base, LocalBackend())
     with closing(RayBackend(num_workers=num_workers, chunk_size=chunk_size)) as backend:
@@ -122,14 +134,18 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
     place puts them (and equals the local backend's)."""
     cfg, problem, x, base, terminal_cost = setting
     terminal_cost = TerminalCost(problem, copy.deepcopy(terminal_cost.network))
-    controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
-                                                                 terminal_cost=terminal_cost)}
+    controllers = {
+        "base": base,
+        "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4, terminal_cost=terminal_cost),
+    }
     states = problem.initial_states(40, torch.Generator().manual_seed(3))
     keys = [SharedPickles().key(value) for value in (problem, base.network)]
     with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
-        phases = [lambda: cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend),
-                  lambda: improve(setting, backend),
-                  lambda: evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend)]
+        phases = [
+            lambda: cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend),
+            lambda: improve(setting, backend),
+            lambda: evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend),
+        ]
         for phase in phases:
             phase()
             assert [SharedPickles().key(value) for value in (problem, base.network)] == keys
@@ -138,17 +154,29 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
         assert all(worker[key] <= 1 for worker in fetches for key in keys)
         assert sum(worker[keys[0]] for worker in fetches) >= 1
         puts = sum(backend.puts.values())
-        multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None,
-                            Work(), backend)
+        multiagent_controls(
+            problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, Work(), backend
+        )
         assert sum(backend.puts.values()) == puts
         with torch.no_grad():
             terminal_cost.network.body[0].bias.add_(0.5)
-        u_ray, _ = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
-                                       torch.Generator().manual_seed(1), None, Work(), backend)
+        u_ray, _ = multiagent_controls(
+            problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, Work(), backend
+        )
         assert backend.puts[SharedPickles().key(terminal_cost.network)] == 1
         assert sum(backend.puts.values()) > puts
-    u_local, _ = multiagent_controls(problem, base, x, cfg.rollout, terminal_cost, 128,
-                                     torch.Generator().manual_seed(1), None, Work(), LocalBackend())
+    u_local, _ = multiagent_controls(
+        problem,
+        base,
+        x,
+        cfg.rollout,
+        terminal_cost,
+        128,
+        torch.Generator().manual_seed(1),
+        None,
+        Work(),
+        LocalBackend(),
+    )
     assert torch.equal(u_ray, u_local)
 
 
@@ -174,17 +202,23 @@ def test_value_targets_equal_local(setting):
 
 def test_evaluation_equals_local(setting):
     cfg, problem, _, base, terminal_cost = setting
-    controllers = {"base": base, "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4,
-                                                                 terminal_cost=terminal_cost)}
+    controllers = {
+        "base": base,
+        "multiagent": MultiagentRollout(problem, base, samples=2, truncation=4, terminal_cost=terminal_cost),
+    }
     states = problem.initial_states(40, torch.Generator().manual_seed(3))
     with closing(RayBackend(num_workers=2, chunk_size=16)) as backend:
-        reports = [evaluate(problem, controllers, states, max_steps=20, seed=4, backend=b)
-                   for b in (LocalBackend(), backend)]
+        reports = [
+            evaluate(problem, controllers, states, max_steps=20, seed=4, backend=b) for b in (LocalBackend(), backend)
+        ]
     for name in controllers:
         a, b = (report[name] for report in reports)
         assert torch.equal(a.costs, b.costs)
-        assert (a.terminated, a.q_factors_per_decision, a.agent_steps_per_decision) == \
-               (b.terminated, b.q_factors_per_decision, b.agent_steps_per_decision)
+        assert (a.terminated, a.q_factors_per_decision, a.agent_steps_per_decision) == (
+            b.terminated,
+            b.q_factors_per_decision,
+            b.agent_steps_per_decision,
+        )
 
 
 def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_path, monkeypatch):
@@ -252,8 +286,11 @@ def test_agents_the_cluster_cannot_place_stop_with_a_clear_error(local_run, tmp_
     saved = checkpoint.load(local_run[1] / "iter_0001.pt")
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
-    with pytest.raises(BackendError, match=r"only [01] of the 2 agents' actors, num_cpus=2 each, started within 5 s; "
-                                           r"the cluster has 2 CPUs: give a smaller num_cpus \(e.g. 1\)"):
+    with pytest.raises(
+        BackendError,
+        match=r"only [01] of the 2 agents' actors, num_cpus=2 each, started within 5 s; "
+        r"the cluster has 2 CPUs: give a smaller num_cpus \(e.g. 1\)",
+    ):
         RayAgents(tmp_path / "export", num_cpus=2, start_seconds=5)
 
 
@@ -298,18 +335,43 @@ def test_a_head_node_killed_mid_run_leaves_a_checkpoint_that_resumes(tmp_path):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     ray_dir = tempfile.mkdtemp(prefix="rt", dir="/tmp")  # short: Ray's socket paths live in it
-    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", f"--port={port}",
-                             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats",
-                             f"--temp-dir={ray_dir}"], start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    head = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("ray")),
+            "start",
+            "--head",
+            "--block",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+            f"--temp-dir={ray_dir}",
+        ],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     run, log = tmp_path / "run", tmp_path / "trainer.log"
     trainer = None
     try:
         wait_for(lambda: accepts(port), 120, "the head node did not start")
         with log.open("w") as out:
-            trainer = subprocess.Popen([sys.executable, "-m", "marl_api.cli.train", *RUN, "trainer.iterations=3",
-                                        "trainer.states=2000", "backend=ray", f"backend.address=127.0.0.1:{port}",
-                                        f"hydra.run.dir={run}"], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+            trainer = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "marl_api.cli.train",
+                    *RUN,
+                    "trainer.iterations=3",
+                    "trainer.states=2000",
+                    "backend=ray",
+                    f"backend.address=127.0.0.1:{port}",
+                    f"hydra.run.dir={run}",
+                ],
+                cwd=tmp_path,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
         wait_for(lambda: first_iteration_written(run) or trainer.poll() is not None, 300, "no first iteration")
         kill_group(head)
         trainer.wait(timeout=300)
@@ -341,8 +403,11 @@ def kill_group(process: subprocess.Popen) -> None:
 
 def test_workers_the_cluster_cannot_place_stop_with_a_clear_error():
     """The local instance has 2 CPUs and a worker holds one for its life: a third never starts."""
-    with pytest.raises(BackendError, match=r"only [0-2] of backend.num_workers=3 Ray workers, one CPU each, started "
-                                           r"within 5 s; the cluster has 2 CPUs: lower backend.num_workers"):
+    with pytest.raises(
+        BackendError,
+        match=r"only [0-2] of backend.num_workers=3 Ray workers, one CPU each, started "
+        r"within 5 s; the cluster has 2 CPUs: lower backend.num_workers",
+    ):
         RayBackend(num_workers=3, start_seconds=5)
     with closing(RayBackend(num_workers=2)) as backend:  # the CPUs are free again
         assert backend.map(echo, {"value": 1}, [0, 1]) == [(1, 0), (1, 1)]

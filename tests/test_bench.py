@@ -1,5 +1,6 @@
 """`marl-bench`: `quick=true` runs every suite and writes a complete report whose work
 counts are exact. No assertion here is about time."""
+
 from __future__ import annotations
 
 import json
@@ -37,8 +38,9 @@ def quick_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bench")
     (folder / "BENCHMARKS.md").write_text("# Old report\n\nold figures\n\n" + NOTES)
     args = ["quick=true", "threads=1", f"output={folder / 'BENCHMARKS.md'}"]
-    done = subprocess.run([sys.executable, "-m", "marl_api.cli.bench", *args], cwd=folder, capture_output=True,
-                          text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "-m", "marl_api.cli.bench", *args], cwd=folder, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads((folder / "BENCHMARKS.json").read_text())
     return report, (folder / "BENCHMARKS.md").read_text(), done.stdout, args
@@ -89,8 +91,10 @@ def test_the_hand_written_notes_are_kept(quick_run):
 
 def test_the_notes_start_at_their_heading_not_at_a_mention_of_it(tmp_path):
     path = tmp_path / "BENCHMARKS.md"
-    path.write_text(f"# Benchmarks\n\nA target not met is explained under `{NOTES_HEADING}` below.\n\n"
-                    f"## simulate\n\nfigures\n\n" + NOTES)
+    path.write_text(
+        f"# Benchmarks\n\nA target not met is explained under `{NOTES_HEADING}` below.\n\n"
+        f"## simulate\n\nfigures\n\n" + NOTES
+    )
     assert bench_report.kept_notes(path) == NOTES
 
 
@@ -100,7 +104,9 @@ def test_simulate_counts_agent_steps_exactly(quick_run):
     engine, reference = figures["engine: agent-steps/s"], figures["plain-Python reference: agent-steps/s"]
     settings = suite["settings"]
     assert settings["reference_states"] >= settings["states"]  # quick: the reference runs every trajectory
-    assert engine["work"]["trajectories"] == reference["work"]["trajectories"] == settings["states"] * settings["samples"]
+    assert (
+        engine["work"]["trajectories"] == reference["work"]["trajectories"] == settings["states"] * settings["samples"]
+    )
     assert engine["work"]["agent_steps"] == reference["work"]["agent_steps"] > 0
     assert engine["work"]["agent_steps"] % settings["spiders"] == 0
 
@@ -145,8 +151,9 @@ def test_pursuit_counts_agent_steps_exactly(quick_run):
     assert 0 < model["agent_steps"] <= settings["batch"] * settings["model_steps"] * n
     assert model["agent_steps"] % n == 0
     ratio = figures["model / PettingZoo, per wall second"]
-    model_rates, env_rates = (figures[name]["values"] for name in ("model: agent-steps/s",
-                                                                    "PettingZoo step: agent-steps/s"))
+    model_rates, env_rates = (
+        figures[name]["values"] for name in ("model: agent-steps/s", "PettingZoo step: agent-steps/s")
+    )
     assert ratio["repeats"] == settings["repeats"]  # each repeat's ratio is of that repeat's two rates
     assert ratio["values"] == pytest.approx([a / b for a, b in zip(model_rates, env_rates)])
 
@@ -158,9 +165,21 @@ def test_pursuit_without_pettingzoo_is_a_skipped_suite_with_a_note(monkeypatch):
     assert result.figures == [] and result.targets == [] and result.checks == {}
     assert result.to_json()["skipped"] == result.skipped
     assert f"skipped pursuit: {result.skipped}" in bench_report.table([result])
-    markdown = bench_report.markdown([result], {"cpu": "x", "cores": 1, "torch": "t", "torch_threads": 1,
-                                                "omp_wait_policy": "p", "python": "3", "platform": "p"},
-                                     "marl-bench suite=pursuit", "now", quick=False)
+    markdown = bench_report.markdown(
+        [result],
+        {
+            "cpu": "x",
+            "cores": 1,
+            "torch": "t",
+            "torch_threads": 1,
+            "omp_wait_policy": "p",
+            "python": "3",
+            "platform": "p",
+        },
+        "marl-bench suite=pursuit",
+        "now",
+        quick=False,
+    )
     assert "## pursuit" in markdown and result.skipped in markdown and "| figure |" not in markdown
 
 

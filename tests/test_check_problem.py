@@ -1,5 +1,6 @@
 """`check_problem`: every shipped problem keeps the contract, and a problem broken in one rule is
 reported with the method and what is wrong (one deliberately broken problem a rule)."""
+
 from pathlib import Path
 
 import pytest
@@ -57,39 +58,84 @@ BROKEN = [
     (lambda: NotAProblem(), "does not subclass marl_api.problems.Problem"),
     (lambda: line({"num_agents": 0}), "num_agents: must be an integer >= 1"),
     (lambda: line({"discount": 1.5}), "discount: must be a number in (0, 1]"),
-    (lambda: line(initial_states=lambda self, n, g=None: SpidersAndFlies.initial_states(self, n, g).float()),
-     "initial_states: dtype torch.float32 instead of torch.int16"),
-    (lambda: line(initial_states=lambda self, n, g=None: SpidersAndFlies.initial_states(self, n, None)),
-     "initial_states: two calls with generators of the same seed gave different states"),
-    (lambda: line(control_mask=lambda self, x: torch.ones(len(x), 2, dtype=torch.bool)),
-     "control_mask: shape"),
-    (lambda: line(control_mask=lambda self, x: torch.ones(len(x), 2, 2, dtype=torch.bool).index_fill_(1, torch.tensor([1]), False)),
-     "control_mask: agent 1 has no allowed control at the non-terminal state"),
-    (lambda: line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0].float(),
-                                              SpidersAndFlies.step(self, x, u, w)[1])),
-     "step: next states dtype torch.float32 instead of torch.int16"),
-    (lambda: line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0],
-                                              SpidersAndFlies.step(self, x, u, w)[1].long())),
-     "step: costs dtype torch.int64 instead of a floating dtype"),
-    (lambda: line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0],
-                                              SpidersAndFlies.step(self, x, u, w)[1] + torch.rand(len(x)))),
-     "step: two calls with the same (x, u, w) gave different results"),
-    (lambda: line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0],
-                                              SpidersAndFlies.step(self, x, u, w)[1] + len(x))),
-     "step: a state's result depends on the other states of the batch"),
-    (lambda: line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0],
-                                              SpidersAndFlies.step(self, x, u, w)[1] * float("nan"))),
-     "step: costs must be finite"),
+    (
+        lambda: line(initial_states=lambda self, n, g=None: SpidersAndFlies.initial_states(self, n, g).float()),
+        "initial_states: dtype torch.float32 instead of torch.int16",
+    ),
+    (
+        lambda: line(initial_states=lambda self, n, g=None: SpidersAndFlies.initial_states(self, n, None)),
+        "initial_states: two calls with generators of the same seed gave different states",
+    ),
+    (lambda: line(control_mask=lambda self, x: torch.ones(len(x), 2, dtype=torch.bool)), "control_mask: shape"),
+    (
+        lambda: line(
+            control_mask=lambda self, x: torch.ones(len(x), 2, 2, dtype=torch.bool).index_fill_(
+                1, torch.tensor([1]), False
+            )
+        ),
+        "control_mask: agent 1 has no allowed control at the non-terminal state",
+    ),
+    (
+        lambda: line(
+            step=lambda self, x, u, w: (
+                SpidersAndFlies.step(self, x, u, w)[0].float(),
+                SpidersAndFlies.step(self, x, u, w)[1],
+            )
+        ),
+        "step: next states dtype torch.float32 instead of torch.int16",
+    ),
+    (
+        lambda: line(
+            step=lambda self, x, u, w: (
+                SpidersAndFlies.step(self, x, u, w)[0],
+                SpidersAndFlies.step(self, x, u, w)[1].long(),
+            )
+        ),
+        "step: costs dtype torch.int64 instead of a floating dtype",
+    ),
+    (
+        lambda: line(
+            step=lambda self, x, u, w: (
+                SpidersAndFlies.step(self, x, u, w)[0],
+                SpidersAndFlies.step(self, x, u, w)[1] + torch.rand(len(x)),
+            )
+        ),
+        "step: two calls with the same (x, u, w) gave different results",
+    ),
+    (
+        lambda: line(
+            step=lambda self, x, u, w: (
+                SpidersAndFlies.step(self, x, u, w)[0],
+                SpidersAndFlies.step(self, x, u, w)[1] + len(x),
+            )
+        ),
+        "step: a state's result depends on the other states of the batch",
+    ),
+    (
+        lambda: line(
+            step=lambda self, x, u, w: (
+                SpidersAndFlies.step(self, x, u, w)[0],
+                SpidersAndFlies.step(self, x, u, w)[1] * float("nan"),
+            )
+        ),
+        "step: costs must be finite",
+    ),
     (lambda: line(step=costly_terminal_state), "step: a terminal state must stay put at cost 0"),
     (lambda: repair(disturbance_support=support_summing_to_two), "probabilities must be >= 0 and sum to 1, got sum 2"),
-    (lambda: repair(disturbance_from_uniform=lambda self, uniform: Repair.disturbance_from_uniform(self, uniform) + 2),
-     "which is not among the support's values"),
+    (
+        lambda: repair(
+            disturbance_from_uniform=lambda self, uniform: Repair.disturbance_from_uniform(self, uniform) + 2
+        ),
+        "which is not among the support's values",
+    ),
     (lambda: repair(disturbance_support=lopsided_support), "but disturbance_from_uniform gives it"),
     (lambda: repair(is_deterministic=property(lambda self: True)), "is_deterministic: True, but the support has 16"),
     (lambda: line(features=lambda self, x: torch.zeros(len(x))), "features: must return floats [n, F]"),
     (lambda: line(agent_features=lambda self, x: torch.zeros(len(x), 3, 4)), "agent_features: must return floats"),
-    (lambda: line(base_policy=lambda self: (lambda x: torch.full((*x.shape[:-1], 2), 2, dtype=torch.long))),
-     "base_policy: controls must lie in [0, 2), got 2"),
+    (
+        lambda: line(base_policy=lambda self: lambda x: torch.full((*x.shape[:-1], 2), 2, dtype=torch.long)),
+        "base_policy: controls must lie in [0, 2), got 2",
+    ),
     (lambda: line(config=lambda self: ["size", 8]), "config: must return a dict"),
 ]
 

@@ -1,5 +1,6 @@
 """`marl-eval`: config composition and checks (in process), builders, and end-to-end runs of
 `python -m marl_api.cli.eval`."""
+
 from __future__ import annotations
 
 import functools
@@ -80,53 +81,59 @@ def test_line_config_is_the_fig5_configuration():
     assert fly1 < spider1 <= spider2 < fly2
 
 
-@pytest.mark.parametrize("override, key", [
-    ("eval.episodez=3", "eval.episodez"),
-    ("eval.episodes=abc", "eval.episodes"),
-    ("eval.seed=zero", "eval.seed"),
-    ("eval.max_steps=1.5", "eval.max_steps"),
-    ("rollout.samples=many", "rollout.samples"),
-    ("rollout.truncation=soon", "rollout.truncation"),
-    ("rollout.sample=4", "rollout.sample"),
-    ("problem.sizee=3", "problem.sizee"),
-    ("problem.spiders=two", "problem.spiders"),
-    ("problem.spider_start=[[1,x]]", "problem.spider_start"),
-    ("problem.costs=[[1]]", "problem.costs"),  # a team-game key on a spiders-and-flies problem
-    ("controllers=3", "controllers"),
-    ("checkpoint=[1,2]", "checkpoint"),
-    ("problem=nope", "problem/nope"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("eval.episodez=3", "eval.episodez"),
+        ("eval.episodes=abc", "eval.episodes"),
+        ("eval.seed=zero", "eval.seed"),
+        ("eval.max_steps=1.5", "eval.max_steps"),
+        ("rollout.samples=many", "rollout.samples"),
+        ("rollout.truncation=soon", "rollout.truncation"),
+        ("rollout.sample=4", "rollout.sample"),
+        ("problem.sizee=3", "problem.sizee"),
+        ("problem.spiders=two", "problem.spiders"),
+        ("problem.spider_start=[[1,x]]", "problem.spider_start"),
+        ("problem.costs=[[1]]", "problem.costs"),  # a team-game key on a spiders-and-flies problem
+        ("controllers=3", "controllers"),
+        ("checkpoint=[1,2]", "checkpoint"),
+        ("problem=nope", "problem/nope"),
+    ],
+)
 def test_composition_refuses_wrong_keys_and_types_naming_the_key(override, key):
     with pytest.raises(HydraException) as caught:
         compose_eval(override)
     assert key in message(caught.value)
 
 
-@pytest.mark.parametrize("overrides, key", [
-    (["eval.episodes=0"], "eval.episodes"),
-    (["eval.max_steps=0"], "eval.max_steps"),
-    (["eval.reference=standard", "controllers=[base,multiagent]"], "eval.reference"),
-    (["rollout.samples=0"], "rollout.samples"),
-    (["rollout.truncation=-1"], "rollout.truncation"),
-    (["rollout.max_batch=0"], "rollout.max_batch"),
-    (["rollout.max_candidates=0"], "rollout.max_candidates"),
-    (["rollout.passes=0"], "rollout.passes"),
-    (["rollout.order=best"], "rollout.order"),
-    (["rollout.order=[0,0,1]"], "rollout.order"),
-    (["controllers=[base,foo]"], "'foo'"),
-    (["controllers=[]"], "controllers"),
-    (["controllers=[base,base]"], "controllers"),
-    (["problem.name=nope"], "problem.name"),
-    (["problem.name=team_game"], "problem.name"),
-    (["+eval.foo=1"], "eval.foo"),
-    (["+bar=1"], "bar"),
-    (["problem.spiders=0"], "spiders"),
-    (["problem.fly_motion=teleport"], "fly_motion"),
-    (["problem=team_game_ex3", "problem.costs=[[1,2]]"], "costs"),
-    (["problem=repair_small", "problem.deterioration=2.0"], "deterioration"),
-    (["problem=repair_small"], "rollout.truncation"),  # discounted: rollout needs a truncation
-    (["rollout.max_candidates=10"], "max_candidates"),  # standard rollout: 5^3 joint controls
-])
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["eval.episodes=0"], "eval.episodes"),
+        (["eval.max_steps=0"], "eval.max_steps"),
+        (["eval.reference=standard", "controllers=[base,multiagent]"], "eval.reference"),
+        (["rollout.samples=0"], "rollout.samples"),
+        (["rollout.truncation=-1"], "rollout.truncation"),
+        (["rollout.max_batch=0"], "rollout.max_batch"),
+        (["rollout.max_candidates=0"], "rollout.max_candidates"),
+        (["rollout.passes=0"], "rollout.passes"),
+        (["rollout.order=best"], "rollout.order"),
+        (["rollout.order=[0,0,1]"], "rollout.order"),
+        (["controllers=[base,foo]"], "'foo'"),
+        (["controllers=[]"], "controllers"),
+        (["controllers=[base,base]"], "controllers"),
+        (["problem.name=nope"], "problem.name"),
+        (["problem.name=team_game"], "problem.name"),
+        (["+eval.foo=1"], "eval.foo"),
+        (["+bar=1"], "bar"),
+        (["problem.spiders=0"], "spiders"),
+        (["problem.fly_motion=teleport"], "fly_motion"),
+        (["problem=team_game_ex3", "problem.costs=[[1,2]]"], "costs"),
+        (["problem=repair_small", "problem.deterioration=2.0"], "deterioration"),
+        (["problem=repair_small"], "rollout.truncation"),  # discounted: rollout needs a truncation
+        (["rollout.max_candidates=10"], "max_candidates"),  # standard rollout: 5^3 joint controls
+    ],
+)
 def test_impossible_values_are_refused_naming_the_key(overrides, key):
     cfg = compose_eval("eval.episodes=2", *overrides)
     with pytest.raises(ConfigError) as caught:
@@ -144,8 +151,13 @@ def test_unknown_controller_is_refused_before_any_work(monkeypatch):
 
 
 def test_build_controllers_follows_the_names_and_the_rollout_settings():
-    cfg = compose_eval("problem=spiders_flies_line", "rollout.samples=3", "rollout.truncation=7",
-                       "rollout.order=[1,0]", "rollout.passes=2")
+    cfg = compose_eval(
+        "problem=spiders_flies_line",
+        "rollout.samples=3",
+        "rollout.truncation=7",
+        "rollout.order=[1,0]",
+        "rollout.passes=2",
+    )
     problem = build_problem(cfg.problem)
     controllers = build_controllers(problem, list(CONTROLLER_NAMES[::-1]), cfg.rollout, problem.initial_states(1))
     assert list(controllers) == list(CONTROLLER_NAMES[::-1])
@@ -167,8 +179,15 @@ def test_optimal_refuses_a_problem_too_large_for_exact_dp(monkeypatch):
 
 def test_optimal_terminates_under_a_cost_free_stay():
     """With the `moves` cost, staying put is free: the optimal policy must still catch the flies."""
-    cfg = compose_eval("problem=spiders_flies_stationary", "problem.size=[3,3]", "problem.spiders=2",
-                       "problem.flies=2", "controllers=[base,optimal]", "eval.episodes=10", "eval.max_steps=30")
+    cfg = compose_eval(
+        "problem=spiders_flies_stationary",
+        "problem.size=[3,3]",
+        "problem.spiders=2",
+        "problem.flies=2",
+        "controllers=[base,optimal]",
+        "eval.episodes=10",
+        "eval.max_steps=30",
+    )
     problem, controllers, states, _ = eval_cli.prepare(cfg)
     report = evaluate(problem, controllers, states, max_steps=30)
     assert report["optimal"].terminated == 1.0
@@ -187,21 +206,32 @@ def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     def checkpoint_controllers(checkpoint, names, rollout_cfg):
         calls.append((checkpoint, names, rollout_cfg.samples))
         problem = TeamGame([[1, 0], [0, 2]])
-        return problem, {"base": problem.base_policy(), "policy": ConstantPolicy([1, 0])}, {"checkpoint": checkpoint,
-                                                                                           "skipped": []}
+        return (
+            problem,
+            {"base": problem.base_policy(), "policy": ConstantPolicy([1, 0])},
+            {"checkpoint": checkpoint, "skipped": []},
+        )
 
-    monkeypatch.setitem(sys.modules, "marl_api.training.load",
-                        types.SimpleNamespace(checkpoint_controllers=checkpoint_controllers))
-    report = eval_cli.run(compose_eval("checkpoint=runs/x", "controllers=[base,policy]", "eval.episodes=3",
-                                       "rollout.samples=5"), tmp_path)
+    monkeypatch.setitem(
+        sys.modules, "marl_api.training.load", types.SimpleNamespace(checkpoint_controllers=checkpoint_controllers)
+    )
+    report = eval_cli.run(
+        compose_eval("checkpoint=runs/x", "controllers=[base,policy]", "eval.episodes=3", "rollout.samples=5"), tmp_path
+    )
     assert calls == [("runs/x", ["base", "policy"], 5)]
     assert report["policy"].mean == 0.0
     assert json.loads((tmp_path / "eval.json").read_text())["problem"]["name"] == "team_game"
 
 
 def test_repair_small_runs_with_a_truncation(tmp_path):
-    cfg = compose_eval("problem=repair_small", "rollout.truncation=5", "rollout.samples=4",
-                       "controllers=[base,multiagent,optimal]", "eval.episodes=6", "eval.max_steps=20")
+    cfg = compose_eval(
+        "problem=repair_small",
+        "rollout.truncation=5",
+        "rollout.samples=4",
+        "controllers=[base,multiagent,optimal]",
+        "eval.episodes=6",
+        "eval.max_steps=20",
+    )
     report = eval_cli.run(cfg, tmp_path)
     assert set(report) == {"base", "multiagent", "optimal"}
     assert report["base"].terminated == 0.0  # the repair problem never terminates
@@ -209,8 +239,12 @@ def test_repair_small_runs_with_a_truncation(tmp_path):
 
 
 def run_cli(tmp_path: Path, *overrides: str) -> tuple[dict, str]:
-    done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", *overrides, f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "marl_api.cli.eval", *overrides, f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     return json.loads((tmp_path / "eval.json").read_text()), done.stdout
 
@@ -220,16 +254,18 @@ def check_shape(out: dict, names: list[str], episodes: int, seed: int, max_steps
     assert (out["episodes"], out["seed"], out["max_steps"]) == (episodes, seed, max_steps)
     assert list(out["controllers"]) == names
     for result in out["controllers"].values():
-        assert {"mean_cost", "ci95", "terminated", "q_factors_per_decision", "ms_per_decision",
-                "paired_diff"} <= set(result)
+        assert {"mean_cost", "ci95", "terminated", "q_factors_per_decision", "ms_per_decision", "paired_diff"} <= set(
+            result
+        )
         assert len(result["ci95"]) == 2 and set(result["paired_diff"]) == {"vs", "mean", "ci95"}
         assert result["paired_diff"]["vs"] == "base"
 
 
 def test_example3_from_the_command_line(tmp_path):
     names = ["base", "multiagent", "autonomous", "standard", "optimal"]
-    out, stdout = run_cli(tmp_path, "problem=team_game_ex3", f"controllers=[{','.join(names)}]",
-                          "eval.episodes=4", "eval.seed=3")
+    out, stdout = run_cli(
+        tmp_path, "problem=team_game_ex3", f"controllers=[{','.join(names)}]", "eval.episodes=4", "eval.seed=3"
+    )
     check_shape(out, names, episodes=4, seed=3, max_steps=200)
     assert out["problem"] == {"name": "team_game", "costs": [[1.0, 0.0], [0.0, 2.0]], "base": [0, 0]}
     costs = {name: r["mean_cost"] for name, r in out["controllers"].items()}
@@ -241,8 +277,13 @@ def test_example3_from_the_command_line(tmp_path):
 
 def test_example2_line_from_the_command_line(tmp_path):
     names = ["base", "multiagent", "standard", "optimal"]
-    out, _ = run_cli(tmp_path, "problem=spiders_flies_line", f"controllers=[{','.join(names)}]",
-                     "eval.episodes=2", "eval.max_steps=50")
+    out, _ = run_cli(
+        tmp_path,
+        "problem=spiders_flies_line",
+        f"controllers=[{','.join(names)}]",
+        "eval.episodes=2",
+        "eval.max_steps=50",
+    )
     check_shape(out, names, episodes=2, seed=0, max_steps=50)
     assert out["problem"]["size"] == [12] and out["problem"]["fly_start"] == [[1], [10]]
     costs = {name: r["mean_cost"] for name, r in out["controllers"].items()}
@@ -251,8 +292,12 @@ def test_example2_line_from_the_command_line(tmp_path):
 
 
 def test_a_bad_value_exits_with_its_key(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", "eval.episodes=0", f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "marl_api.cli.eval", "eval.episodes=0", f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode != 0
     assert "eval.episodes must be an integer >= 1, got 0" in done.stderr
     assert "Traceback" not in done.stderr
@@ -260,4 +305,5 @@ def test_a_bad_value_exits_with_its_key(tmp_path):
 
 def test_the_config_store_has_a_schema_for_every_registered_family():
     from marl_api.problems.registry import PROBLEMS as REGISTRY
+
     assert set(schema.PROBLEM_SCHEMAS) == set(REGISTRY) and PROBLEMS is REGISTRY

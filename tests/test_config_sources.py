@@ -1,6 +1,7 @@
 """One source for each default: the YAML files hold every value, the schema dataclasses only types
 and docs. Every config of every command, with every option of every group, composes with no value
 missing, and no schema field carries a value of its own."""
+
 import dataclasses
 from pathlib import Path
 
@@ -19,12 +20,17 @@ def options(group: str) -> list[str]:
     return sorted(path.stem for path in (CONFIGS / group).glob("*.yaml"))
 
 
-COMPOSITIONS = ([("eval", [f"problem={p}"]) for p in options("problem")]
-                + [("train", [f"problem={p}"]) for p in options("problem")]
-                + [("train", [f"{group}={option}"]) for group in ("rollout", "eval", "policy", "value", "backend",
-                                                                  "trainer") for option in options(group)]
-                + [("train", [f"+experiment={option}"]) for option in options("experiment")]
-                + [("bench", []), ("bench", ["quick=true"]), ("export", ["checkpoint=run", "out=export"])])
+COMPOSITIONS = (
+    [("eval", [f"problem={p}"]) for p in options("problem")]
+    + [("train", [f"problem={p}"]) for p in options("problem")]
+    + [
+        ("train", [f"{group}={option}"])
+        for group in ("rollout", "eval", "policy", "value", "backend", "trainer")
+        for option in options(group)
+    ]
+    + [("train", [f"+experiment={option}"]) for option in options("experiment")]
+    + [("bench", []), ("bench", ["quick=true"]), ("export", ["checkpoint=run", "out=export"])]
+)
 
 
 def compose_config(name: str, overrides: list[str]):

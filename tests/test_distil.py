@@ -2,6 +2,7 @@
 of one state, the argmin labels' most frequent winner is a noisy, worse control (the minimum of
 noisy estimates is biased low), while regression on the Q-factors and the cross-entropy against
 their Boltzmann distribution at a temperature above the noise learn the control of least mean."""
+
 import pytest
 import torch
 
@@ -29,8 +30,21 @@ def learned_control(loss: str, temperature: float = 1.0) -> int:
     mask = torch.ones(STATES, 1, Q, dtype=torch.bool)
     labels = q_table.argmin(-1)
     optimizer = torch.optim.Adam(network.parameters(), lr=0.01)
-    distil(network, optimizer, features, mask, labels, labels, 10, 256, generator, lambda it, **_: it, loss, q_table,
-           temperature)
+    distil(
+        network,
+        optimizer,
+        features,
+        mask,
+        labels,
+        labels,
+        10,
+        256,
+        generator,
+        lambda it, **_: it,
+        loss,
+        q_table,
+        temperature,
+    )
     with torch.no_grad():
         return int(network(features[:1]).argmax(-1))
 

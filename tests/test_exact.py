@@ -1,5 +1,6 @@
 """Unit tests of exact DP: the tabular model, evaluation, VI, standard PI, and controllers
 evaluated as policies."""
+
 import itertools
 
 import pytest
@@ -26,8 +27,9 @@ class NoSupport(TeamGame):
 
 def brute_force_optimum(model):
     """The componentwise minimum of J_mu over every deterministic stationary policy."""
-    choices = [model.valid[s].nonzero().squeeze(1).tolist() if not model.terminal[s] else [0]
-               for s in range(model.num_states)]
+    choices = [
+        model.valid[s].nonzero().squeeze(1).tolist() if not model.terminal[s] else [0] for s in range(model.num_states)
+    ]
     best = torch.full((model.num_states,), float("inf"), dtype=torch.float64)
     for policy in itertools.product(*choices):
         best = torch.minimum(best, exact.evaluate_policy(model, torch.tensor(policy)))
@@ -84,8 +86,9 @@ def test_index_of_finds_every_state_and_refuses_unknown_ones():
 def test_too_many_states_is_refused_naming_the_limit():
     problem = SpidersAndFlies(size=8, spiders=2, flies=2, fly_motion="random")
     with pytest.raises(ValueError, match="max_states=50"):
-        exact.TabularModel.from_problem(problem, problem.initial_states(4, torch.Generator().manual_seed(0)),
-                                        max_states=50)
+        exact.TabularModel.from_problem(
+            problem, problem.initial_states(4, torch.Generator().manual_seed(0)), max_states=50
+        )
 
 
 def test_bad_initial_states_and_bad_policies_are_refused():
@@ -119,7 +122,8 @@ def test_improper_policy_has_infinite_cost():
     assert torch.equal(J[left], (spider - fly)[left].double())
     assert (J[model.terminal] == 0).all()
     assert not exact.proper_states(model, exact.policy_indices(model, ConstantPolicy([0])))[
-        ~model.terminal & (fly > spider)].any()
+        ~model.terminal & (fly > spider)
+    ].any()
 
 
 @pytest.mark.parametrize("discount", [1.0, 0.9])
@@ -212,8 +216,9 @@ def test_rollout_controllers_evaluate_as_their_exact_counterparts():
     for order in ([0, 1], [1, 0]):
         controller = MultiagentRollout(problem, base, order=order, samples=1)
         assert torch.equal(exact.policy_indices(model, controller), exact.multiagent_rollout(model, base, order))
-    assert torch.equal(exact.policy_indices(model, StandardRollout(problem, base, samples=1)),
-                       exact.standard_rollout(model, base))
+    assert torch.equal(
+        exact.policy_indices(model, StandardRollout(problem, base, samples=1)), exact.standard_rollout(model, base)
+    )
 
 
 def test_tabular_policy_gives_back_its_controls():

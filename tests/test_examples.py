@@ -5,6 +5,7 @@ possibly the same) and of the two flies (distinct cells, not under a spider). Th
 applied to every state of the tabular model in one batch and evaluated exactly; the problem is
 deterministic, so one sample makes their Q-factors exact.
 """
+
 import itertools
 
 import pytest
@@ -21,8 +22,11 @@ SIZE = 12
 def line():
     """Example 2's problem, its tabular model from every placement, and the exact costs there."""
     problem = SpidersAndFlies(size=SIZE, spiders=2, flies=2, fly_motion="stationary")
-    placements = [[s1, s2, f1, f2] for s1, s2, f1, f2 in itertools.product(range(SIZE), repeat=4)
-                  if f1 != f2 and f1 not in (s1, s2) and f2 not in (s1, s2)]  # a line's cells are its positions
+    placements = [
+        [s1, s2, f1, f2]
+        for s1, s2, f1, f2 in itertools.product(range(SIZE), repeat=4)
+        if f1 != f2 and f1 not in (s1, s2) and f2 not in (s1, s2)
+    ]  # a line's cells are its positions
     starts = torch.tensor(placements, dtype=problem.state_dtype)
     model = exact.TabularModel.from_problem(problem, starts)
     base = problem.base_policy()
@@ -32,10 +36,21 @@ def line():
         return exact.evaluate_policy(model, policy)[at]
 
     s1, s2, f1, f2 = starts.long().unbind(1)
-    return {"problem": problem, "model": model, "base": base, "starts": starts, "cost": cost,
-            "s1": s1, "s2": s2, "f1": f1, "f2": f2, "fig5": (f1 < s1) & (s1 <= s2) & (s2 < f2),
-            "optimal": exact.value_iteration(model).J[at], "base_cost": cost(base),
-            "multiagent": cost(MultiagentRollout(problem, base, samples=1))}
+    return {
+        "problem": problem,
+        "model": model,
+        "base": base,
+        "starts": starts,
+        "cost": cost,
+        "s1": s1,
+        "s2": s2,
+        "f1": f1,
+        "f2": f2,
+        "fig5": (f1 < s1) & (s1 <= s2) & (s2 < f2),
+        "optimal": exact.value_iteration(model).J[at],
+        "base_cost": cost(base),
+        "multiagent": cost(MultiagentRollout(problem, base, samples=1)),
+    }
 
 
 # -- Example 2 ----------------------------------------------------------------------------------
@@ -154,7 +169,9 @@ def test_example7_autonomous_rollout_with_arbitrary_signaling(line):
     generator = torch.Generator().manual_seed(7)
     adjacent_missed = 0
     for _ in range(5):  # random signaling policies: an arbitrary joint control at every state
-        signaling = exact.TabularPolicy(model, torch.randint(len(model.joint), (model.num_states,), generator=generator))
+        signaling = exact.TabularPolicy(
+            model, torch.randint(len(model.joint), (model.num_states,), generator=generator)
+        )
         cost = line["cost"](AutonomousRollout(problem, base, signaling_policy=signaling, samples=1))
         assert torch.equal(cost[apart], optimal[apart])
         adjacent_missed += int((cost[adjacent] > optimal[adjacent]).sum())

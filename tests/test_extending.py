@@ -1,5 +1,6 @@
 """`docs/extending.md` runs as written: its first Python block saved as `pickers.py`, then every
 other block in order, in a fresh folder; each prints what the guide says it shows."""
+
 import re
 import sys
 from pathlib import Path

@@ -1,6 +1,7 @@
 """The policy networks (Section IV-D) and the agents' views they read: batched per-agent MLPs equal
 the per-agent computation, each agent's logits come from its own view, and the spiders' egocentric
 view holds what its docstring says."""
+
 import pytest
 import torch
 from torch import nn
@@ -64,13 +65,12 @@ def test_network_policy_is_the_same_for_every_batching():
 
 def test_the_spiders_view_is_egocentric_and_sorted():
     problem = grid()
-    x = problem.make_state(spiders=[[0, 0], [9, 9], [0, 9]],
-                           flies=[[5, 5], None, [0, 2], [9, 7], None, [1, 1]])
+    x = problem.make_state(spiders=[[0, 0], [9, 9], [0, 9]], flies=[[5, 5], None, [0, 2], [9, 7], None, [1, 1]])
     view = problem.agent_features(x[None])[0]  # [3, F]
     assert view.shape == (3, problem.num_agent_features)
     f = 6
-    own, flies = view[:, :2], view[:, 2:2 + 3 * f].reshape(3, f, 3)
-    alive, others, mates = view[:, 2 + 3 * f:2 + 4 * f], view[:, 2 + 4 * f:2 + 5 * f], view[:, 2 + 5 * f:]
+    own, flies = view[:, :2], view[:, 2 : 2 + 3 * f].reshape(3, f, 3)
+    alive, others, mates = view[:, 2 + 3 * f : 2 + 4 * f], view[:, 2 + 4 * f : 2 + 5 * f], view[:, 2 + 5 * f :]
     assert own.tolist() == [[0, 0], [1, 1], [0, 1]]
     # spider 0 at (0, 0): flies at distances 2 (1, 1), 2 (0, 2), 10 (5, 5), 16 (9, 7); the slot order breaks the tie
     assert (flies[0, :, 2] * 18).round().tolist() == [2, 2, 10, 16, 0, 0]
@@ -122,11 +122,20 @@ def plain_view(problem, state: list[int]) -> list[list[float]]:
         view = [c / k for c, k in zip(s, scale)]
         for j in order:
             fly = flies[j]
-            view += [0.0] * (len(s) + 1) if fly is None else [
-                *[(a - b) / k for a, b, k in zip(fly, s, scale)], distance(s, fly) / reach]
+            view += (
+                [0.0] * (len(s) + 1)
+                if fly is None
+                else [*[(a - b) / k for a, b, k in zip(fly, s, scale)], distance(s, fly) / reach]
+            )
         view += [0.0 if flies[j] is None else 1.0 for j in order]
-        view += [0.0 if flies[j] is None else min(distance(o, flies[j]) for i, o in enumerate(spiders) if i != l) / reach
-                 for j in order] if m > 1 else [0.0] * f
+        view += (
+            [
+                0.0 if flies[j] is None else min(distance(o, flies[j]) for i, o in enumerate(spiders) if i != l) / reach
+                for j in order
+            ]
+            if m > 1
+            else [0.0] * f
+        )
         for i, o in enumerate(spiders):
             if i != l:
                 view += [(a - b) / k for a, b, k in zip(o, s, scale)]

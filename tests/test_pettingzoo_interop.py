@@ -1,12 +1,14 @@
 """Controllers acting in the real PettingZoo environment, `marl-eval env=pettingzoo`, the generic
 `ParallelEnv` adapter and the throughput measurement."""
+
 import json
 
 import pytest
 import torch
 
-pytest.importorskip("pettingzoo.sisl", reason="PettingZoo's SISL environments are not installed "
-                                              "(pip install 'marl_api[pettingzoo]')")
+pytest.importorskip(
+    "pettingzoo.sisl", reason="PettingZoo's SISL environments are not installed (pip install 'marl_api[pettingzoo]')"
+)
 
 from marl_api.cli import eval as eval_cli  # noqa: E402
 from marl_api.cli.validate import ConfigError  # noqa: E402
@@ -25,9 +27,12 @@ SMALL = {"x_size": 8, "y_size": 8, "n_evaders": 3, "n_pursuers": 4, "max_cycles"
 def test_episodes_in_pettingzoo_are_paired_and_pay_pettingzoos_reward():
     problem = Pursuit(**SMALL)
     base = problem.base_policy()
-    controllers = {"random": RandomControls(problem, 0), "base": base,
-                   "multiagent": MultiagentRollout(problem, base, samples=2, truncation=3),
-                   "autonomous": AutonomousRollout(problem, base, samples=2, truncation=3)}
+    controllers = {
+        "random": RandomControls(problem, 0),
+        "base": base,
+        "multiagent": MultiagentRollout(problem, base, samples=2, truncation=3),
+        "autonomous": AutonomousRollout(problem, base, samples=2, truncation=3),
+    }
     report = evaluate_in_env(problem, controllers, episodes=3, seed=4, max_steps=25)
     assert list(report) == list(controllers) and report.seeds == pettingzoo_seeds(3, 4)
     for r in report.values():
@@ -51,9 +56,16 @@ def test_episodes_in_pettingzoo_are_paired_and_pay_pettingzoos_reward():
 
 
 def test_marl_eval_env_pettingzoo_writes_the_report(tmp_path):
-    cfg = compose_eval("problem=pursuit", *[f"problem.{k}={v}" for k, v in SMALL.items()], "env=pettingzoo",
-                       "controllers=[random,base,multiagent,autonomous]", "eval.episodes=2", "eval.max_steps=25",
-                       "rollout.samples=2", "rollout.truncation=2")
+    cfg = compose_eval(
+        "problem=pursuit",
+        *[f"problem.{k}={v}" for k, v in SMALL.items()],
+        "env=pettingzoo",
+        "controllers=[random,base,multiagent,autonomous]",
+        "eval.episodes=2",
+        "eval.max_steps=25",
+        "rollout.samples=2",
+        "rollout.truncation=2",
+    )
     report = eval_cli.run(cfg, tmp_path)
     written = json.loads((tmp_path / "eval.json").read_text())
     assert written["env"] == "pettingzoo" and written["episodes"] == 2
@@ -62,10 +74,14 @@ def test_marl_eval_env_pettingzoo_writes_the_report(tmp_path):
     assert written["problem"]["x_size"] == 8
 
 
-@pytest.mark.parametrize("overrides, key", [(["env=gym"], "env must be one of"),
-                                            (["env=pettingzoo", "problem=spiders_flies_grid"], "problem=pursuit"),
-                                            (["env=pettingzoo", "problem=pursuit", "controllers=[base,optimal]"],
-                                             "optimal")])
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["env=gym"], "env must be one of"),
+        (["env=pettingzoo", "problem=spiders_flies_grid"], "problem=pursuit"),
+        (["env=pettingzoo", "problem=pursuit", "controllers=[base,optimal]"], "optimal"),
+    ],
+)
 def test_env_values_that_cannot_work_are_refused(overrides, key):
     with pytest.raises(ConfigError, match=key):
         eval_cli.prepare(compose_eval(*overrides))
@@ -73,6 +89,7 @@ def test_env_values_that_cannot_work_are_refused(overrides, key):
 
 def adapter_for(model):
     """The adapter's documented example: pursuit through the state bridge."""
+
     def save(env):
         return bridge.read_state(env, model)
 

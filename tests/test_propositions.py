@@ -10,6 +10,7 @@ Q-factors (`exact.multiagent_rollout`, the expectation over the disturbance supp
 Monte Carlo). Proposition 2: the costs of multiagent PI never increase, and it stops at an
 agent-by-agent optimal policy; standard PI and PI on the reformulated problem stop at an optimal one.
 """
+
 import pytest
 import torch
 from hypothesis import event, given, settings
@@ -28,16 +29,20 @@ seeds = st.integers(0, 2**31 - 1)
 
 @st.composite
 def team_games(draw):
-    game = TeamGame.random(draw(st.integers(1, 4)), draw(st.integers(1, 3)),
-                           torch.Generator().manual_seed(draw(seeds)))
+    game = TeamGame.random(draw(st.integers(1, 4)), draw(st.integers(1, 3)), torch.Generator().manual_seed(draw(seeds)))
     return game, game.initial_states(1)
 
 
 @st.composite
 def random_mdps(draw):
-    problem = RandomMDP(states=draw(st.integers(1, 8)), agents=draw(st.integers(1, 3)),
-                        controls=draw(st.integers(1, 3)), disturbances=draw(st.integers(1, 3)),
-                        discount=draw(st.sampled_from([1.0, 0.9])), generator=torch.Generator().manual_seed(draw(seeds)))
+    problem = RandomMDP(
+        states=draw(st.integers(1, 8)),
+        agents=draw(st.integers(1, 3)),
+        controls=draw(st.integers(1, 3)),
+        disturbances=draw(st.integers(1, 3)),
+        discount=draw(st.sampled_from([1.0, 0.9])),
+        generator=torch.Generator().manual_seed(draw(seeds)),
+    )
     return problem, problem.initial_states(1)
 
 
@@ -51,14 +56,22 @@ def spider_lines(draw, fly_motion=st.sampled_from(["stationary", "random"])):
 
 @st.composite
 def repairs(draw):
-    problem = Repair(layout=draw(st.sampled_from([(1, 3), (2, 2), (1, 4)])), robots=draw(st.integers(1, 2)),
-                     levels=draw(st.integers(1, 2)), deterioration=draw(st.sampled_from([0.2, 0.5, 0.9])),
-                     discount=draw(st.sampled_from([0.8, 0.95])))
+    problem = Repair(
+        layout=draw(st.sampled_from([(1, 3), (2, 2), (1, 4)])),
+        robots=draw(st.integers(1, 2)),
+        levels=draw(st.integers(1, 2)),
+        deterioration=draw(st.sampled_from([0.2, 0.5, 0.9])),
+        discount=draw(st.sampled_from([0.8, 0.95])),
+    )
     return problem, problem.initial_states(3, torch.Generator().manual_seed(draw(seeds)))
 
 
-FAMILIES = {"team_game": team_games(), "random_mdp": random_mdps(), "spiders_flies": spider_lines(),
-            "repair": repairs()}
+FAMILIES = {
+    "team_game": team_games(),
+    "random_mdp": random_mdps(),
+    "spiders_flies": spider_lines(),
+    "repair": repairs(),
+}
 DETERMINISTIC = {"team_game": team_games(), "spiders_flies": spider_lines(fly_motion=st.just("stationary"))}
 
 
@@ -119,6 +132,8 @@ def test_standard_and_reformulated_pi_reach_the_optimum(family, data):
     problem, starts = data.draw(FAMILIES[family])
     model = exact.TabularModel.from_problem(problem, starts)
     optimal = exact.value_iteration(model).J
-    for result in (exact.policy_iteration(model, problem.base_policy()),
-                   exact.reformulated_policy_iteration(model, problem.base_policy())):
+    for result in (
+        exact.policy_iteration(model, problem.base_policy()),
+        exact.reformulated_policy_iteration(model, problem.base_policy()),
+    ):
         assert torch.allclose(result.J, optimal, rtol=1e-7, atol=1e-7)

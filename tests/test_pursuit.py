@@ -1,6 +1,7 @@
 """The batched pursuit model on its own: the order of events within a step,
 captures, the reward, termination, the initial law, the base policies. Its equality with
 PettingZoo step for step is in tests/test_pursuit_pettingzoo.py."""
+
 import pytest
 import torch
 
@@ -57,7 +58,7 @@ def test_a_border_evader_needs_three_and_a_corner_evader_two_and_one_pursuer_cou
 
 def _tags(p, x):
     """sum_j 4 * tag(p_j) for pursuers that stay put (every sub-step sees the same positions)."""
-    pursuers, evaders = x[:p.n_pursuers].long(), x[p.n_pursuers:-1].long()
+    pursuers, evaders = x[: p.n_pursuers].long(), x[p.n_pursuers : -1].long()
     return sum(4 * sum(int((evaders == c).sum()) for c in p.tag_cells[q].tolist()) for q in pursuers)
 
 
@@ -129,10 +130,19 @@ def test_an_impossible_placement_is_refused_instead_of_searching_forever():
         Pursuit(x_size=4, y_size=4, n_evaders=5, obstacles=[]).initial_states(3)
 
 
-@pytest.mark.parametrize("kw, key", [({"x_size": 0}, "x_size"), ({"n_catch": 0}, "n_catch"),
-                                     ({"surround": 1}, "surround"), ({"obstacles": [[16, 0]]}, "obstacles"),
-                                     ({"constraint_window": 0.0}, "constraint_window"), ({"base": "best"}, "base"),
-                                     ({"tag_reward": "a"}, "tag_reward"), ({"x_size": 100, "y_size": 100}, "cells")])
+@pytest.mark.parametrize(
+    "kw, key",
+    [
+        ({"x_size": 0}, "x_size"),
+        ({"n_catch": 0}, "n_catch"),
+        ({"surround": 1}, "surround"),
+        ({"obstacles": [[16, 0]]}, "obstacles"),
+        ({"constraint_window": 0.0}, "constraint_window"),
+        ({"base": "best"}, "base"),
+        ({"tag_reward": "a"}, "tag_reward"),
+        ({"x_size": 100, "y_size": 100}, "cells"),
+    ],
+)
 def test_bad_arguments_are_refused_naming_them(kw, key):
     with pytest.raises(ValueError, match=key):
         Pursuit(**kw)
@@ -166,8 +176,9 @@ def test_multiagent_rollout_improves_the_greedy_base_on_the_model():
     p = open_grid(n_evaders=2, n_pursuers=4, max_cycles=25, base="greedy")
     x = p.initial_states(16, torch.Generator().manual_seed(3))
     base = p.base_policy()
-    report = evaluate(p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=4)}, x,
-                      max_steps=25)
+    report = evaluate(
+        p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=4)}, x, max_steps=25
+    )
     assert report["multiagent"].paired_diff.ci95[1] < 0
 
 
@@ -177,7 +188,7 @@ def caught_and_reward(p, policy, x, generator):
     while not bool(p.is_terminal(x).all()):
         x, cost = p.step(x, policy(x), torch.randint(5, (len(x), p.n_evaders), generator=generator))
         reward -= cost
-    return (x[:, p.n_pursuers:-1] < 0).sum(1).double(), reward
+    return (x[:, p.n_pursuers : -1] < 0).sum(1).double(), reward
 
 
 def test_the_default_surround_base_catches_more_and_earns_more_than_random():
@@ -196,6 +207,7 @@ def test_multiagent_rollout_improves_the_default_surround_base_on_the_model():
     p = Pursuit()
     x = p.initial_states(8, torch.Generator().manual_seed(0))
     base = p.base_policy()
-    report = evaluate(p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=5)}, x,
-                      max_steps=40)
+    report = evaluate(
+        p, {"base": base, "multiagent": MultiagentRollout(p, base, samples=2, truncation=5)}, x, max_steps=40
+    )
     assert report["multiagent"].paired_diff.ci95[1] < 0

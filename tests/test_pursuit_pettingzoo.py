@@ -4,6 +4,7 @@ and the state bridge. Every step compares, exactly: the model's next state with 
 of PettingZoo's generator after the step with a copy advanced by the model's survivors; rewards
 agree to 1e-12 (PettingZoo sums floats in another order). 10 cases of 520 steps: 5,200 steps,
 random, greedy, surround-aware and mixed actions, over many seeds."""
+
 import copy
 import math
 
@@ -11,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("pettingzoo.sisl", reason="PettingZoo's SISL environments are not installed "
-                                              "(pip install 'marl_api[pettingzoo]')")
+pytest.importorskip(
+    "pettingzoo.sisl", reason="PettingZoo's SISL environments are not installed (pip install 'marl_api[pettingzoo]')"
+)
 
 from marl_api.pettingzoo import bridge  # noqa: E402
 from marl_api.problems import Pursuit  # noqa: E402
@@ -25,15 +27,45 @@ CASES = {
     "defaults_surround_base": {"base": "surround"},
     "small_surround": {"x_size": 8, "y_size": 8, "n_evaders": 6, "n_pursuers": 6, "base": "surround"},
     "small_n_catch": {"x_size": 8, "y_size": 8, "n_evaders": 6, "n_pursuers": 5, "surround": False, "n_catch": 2},
-    "n_catch_1_rewards": {"x_size": 9, "y_size": 6, "n_evaders": 5, "n_pursuers": 3, "surround": False,
-                          "n_catch": 1, "tag_reward": 0.3, "catch_reward": 2.5, "urgency_reward": -0.25},
+    "n_catch_1_rewards": {
+        "x_size": 9,
+        "y_size": 6,
+        "n_evaders": 5,
+        "n_pursuers": 3,
+        "surround": False,
+        "n_catch": 1,
+        "tag_reward": 0.3,
+        "catch_reward": 2.5,
+        "urgency_reward": -0.25,
+    },
     # obstacles on row x = 0 and column y = 0, where PettingZoo's need_to_surround skips them
-    "obstacles_on_the_edges": {"x_size": 7, "y_size": 5, "n_evaders": 4, "n_pursuers": 5, "base": "surround",
-                               "obstacles": [[0, 2], [2, 0], [3, 3], [4, 3], [6, 1]]},
-    "open_window_truncation": {"x_size": 12, "y_size": 10, "n_evaders": 8, "n_pursuers": 6, "obstacles": [],
-                               "base": "surround", "constraint_window": 0.6, "max_cycles": 40},
-    "frozen_evaders": {"x_size": 8, "y_size": 8, "n_evaders": 5, "n_pursuers": 4, "freeze_evaders": True,
-                       "base": "surround", "max_cycles": 60},
+    "obstacles_on_the_edges": {
+        "x_size": 7,
+        "y_size": 5,
+        "n_evaders": 4,
+        "n_pursuers": 5,
+        "base": "surround",
+        "obstacles": [[0, 2], [2, 0], [3, 3], [4, 3], [6, 1]],
+    },
+    "open_window_truncation": {
+        "x_size": 12,
+        "y_size": 10,
+        "n_evaders": 8,
+        "n_pursuers": 6,
+        "obstacles": [],
+        "base": "surround",
+        "constraint_window": 0.6,
+        "max_cycles": 40,
+    },
+    "frozen_evaders": {
+        "x_size": 8,
+        "y_size": 8,
+        "n_evaders": 5,
+        "n_pursuers": 4,
+        "freeze_evaders": True,
+        "base": "surround",
+        "max_cycles": 60,
+    },
     "one_pursuer": {"x_size": 6, "y_size": 6, "n_evaders": 3, "n_pursuers": 1, "surround": False, "n_catch": 1},
     "default_map_small": {"x_size": 10, "y_size": 10, "n_evaders": 8, "n_pursuers": 4, "base": "surround"},
 }
@@ -49,11 +81,11 @@ def env_step(env, problem, x, u):
     for r in rewards.values():
         assert math.isclose(r, -cost.item(), rel_tol=1e-12, abs_tol=1e-12), (r, -cost.item())
     truncated = bool(y[-1] >= problem.max_cycles)
-    all_caught = bool((y[problem.n_pursuers:-1] < 0).all())
+    all_caught = bool((y[problem.n_pursuers : -1] < 0).all())
     assert set(truncations.values()) == {truncated}
     assert set(terminations.values()) == {all_caught and not truncated}
     if generator is not None:
-        generator.integers(5, size=int((y[problem.n_pursuers:-1] >= 0).sum()))
+        generator.integers(5, size=int((y[problem.n_pursuers : -1] >= 0).sum()))
         assert generator.bit_generator.state == bridge.evader_generator(env).bit_generator.state
     return y
 
@@ -61,8 +93,10 @@ def env_step(env, problem, x, u):
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_the_model_steps_exactly_as_pettingzoo(case):
     problem = Pursuit(**CASES[case])
-    policies = {"greedy": Pursuit(**{**CASES[case], "base": "greedy"}).base_policy(),
-                "surround": Pursuit(**{**CASES[case], "base": "surround"}).base_policy()}
+    policies = {
+        "greedy": Pursuit(**{**CASES[case], "base": "greedy"}).base_policy(),
+        "surround": Pursuit(**{**CASES[case], "base": "surround"}).base_policy(),
+    }
     rng = np.random.default_rng(len(case))
     steps, caught, ended, seed = 0, 0, 0, 0  # ended: episodes that PettingZoo terminated or truncated
     while steps < STEPS_PER_CASE:
@@ -77,7 +111,7 @@ def test_the_model_steps_exactly_as_pettingzoo(case):
                 chosen = policies["surround" if mode == "mixed" else mode](x)
                 u = torch.where(torch.from_numpy(rng.random(problem.n_pursuers) < 0.8) | (mode != "mixed"), chosen, u)
             y = env_step(env, problem, x, u)
-            caught += int((x[problem.n_pursuers:-1] >= 0).sum() - (y[problem.n_pursuers:-1] >= 0).sum())
+            caught += int((x[problem.n_pursuers : -1] >= 0).sum() - (y[problem.n_pursuers : -1] >= 0).sum())
             x, steps = y, steps + 1
         ended += not env.agents
         seed += 1
@@ -100,13 +134,11 @@ def test_several_captures_in_one_step_with_a_shared_and_a_stacked_surrounder():
     problem = Pursuit(x_size=8, y_size=8, n_evaders=4, n_pursuers=6, obstacles=[])
     # evaders at (0, 0) and (0, 2) share the surround cell (0, 1); pursuer 1 moves onto (1, 0), where
     # pursuer 5 stands: both are paid
-    env, x = constructed(problem, [[0, 1], [1, 1], [1, 2], [0, 3], [6, 6], [1, 0]],
-                         [[0, 0], [0, 2], [7, 7], [4, 4]])
+    env, x = constructed(problem, [[0, 1], [1, 1], [1, 2], [0, 3], [6, 6], [1, 0]], [[0, 0], [0, 2], [7, 7], [4, 4]])
     y = env_step(env, problem, x, torch.tensor([STAY, DOWN, STAY, STAY, STAY, STAY]))
     assert (y[6:8] < 0).all() and (y[8:10] >= 0).all()
     # three captures in one step; the corner evader at (7, 7) by a pursuer that moves in
-    env, x = constructed(problem, [[0, 1], [1, 0], [1, 2], [0, 3], [6, 7], [7, 5]],
-                         [[0, 0], [0, 2], [7, 7], [4, 4]])
+    env, x = constructed(problem, [[0, 1], [1, 0], [1, 2], [0, 3], [6, 7], [7, 5]], [[0, 0], [0, 2], [7, 7], [4, 4]])
     y = env_step(env, problem, x, torch.tensor([STAY, STAY, STAY, STAY, STAY, UP]))
     assert (y[6:9] < 0).all() and y[9] >= 0
 
@@ -120,8 +152,8 @@ def test_evaders_on_one_cell_are_caught_together_and_n_catch_counts_stacked_purs
 
 def test_need_to_surround_skips_obstacles_on_row_0_and_column_0_as_pettingzoo_does():
     problem = Pursuit(x_size=6, y_size=6, n_evaders=2, n_pursuers=6, obstacles=[[0, 3], [4, 3]])
-    assert problem.need[1 * 6 + 3].item() == 4   # the obstacle (0, 3) is not subtracted: never caught
-    assert problem.need[3 * 6 + 3].item() == 3   # the obstacle (4, 3) is
+    assert problem.need[1 * 6 + 3].item() == 4  # the obstacle (0, 3) is not subtracted: never caught
+    assert problem.need[3 * 6 + 3].item() == 3  # the obstacle (4, 3) is
     env, x = constructed(problem, [[2, 3], [1, 4], [1, 2], [3, 4], [3, 2], [2, 2]], [[1, 3], [3, 3]])
     y = env_step(env, problem, x, torch.tensor([STAY] * 6))
     assert y[6] >= 0 and y[7] < 0
@@ -183,4 +215,6 @@ def test_pettingzoo_initial_states_satisfy_the_models_placement_rules():
         x = bridge.read_state(bridge.make_env(problem, seed=seed), problem)
         for group in problem.positions(x):
             gap = (group.unsqueeze(-2) - group.unsqueeze(-3)).abs().sum(-1)
-            assert (gap + 99 * torch.eye(len(group), dtype=torch.long) >= 2).all() and not problem.wall[group[:, 0], group[:, 1]].any()
+            assert (gap + 99 * torch.eye(len(group), dtype=torch.long) >= 2).all() and not problem.wall[
+                group[:, 0], group[:, 1]
+            ].any()

@@ -1,5 +1,6 @@
 """The Q-factor engine (eq. 5 with the truncation of Section II-F) and the work the rollout
 controllers do with it (eqs. 5 and 8, Sections II-E and IV-B, eqs. 10, 24)."""
+
 import itertools
 import math
 
@@ -23,8 +24,16 @@ def random_repair(**kw):
 def split_path():
     """Two robots in the middle of the path 0 - 1 - 2 - 3 - 4, damage 1 at both ends, no
     deterioration: the base policy sends both robots left (control 1), then both right."""
-    p = Repair(sites=5, edges=[[i, i + 1] for i in range(4)], robots=2, levels=1, deterioration=0.0,
-               discount=ALPHA, robot_start=[2, 2], damage_start=[1, 0, 0, 0, 1])
+    p = Repair(
+        sites=5,
+        edges=[[i, i + 1] for i in range(4)],
+        robots=2,
+        levels=1,
+        deterioration=0.0,
+        discount=ALPHA,
+        robot_start=[2, 2],
+        damage_start=[1, 0, 0, 0, 1],
+    )
     return p, p.initial_states(1)
 
 
@@ -60,8 +69,9 @@ def test_chunking_by_max_batch_leaves_results_bit_equal(make, truncation):
     runs = []
     for max_batch in (1 << 16, 1000, 7, 1):
         work = Work()
-        result = q_factors(p, x, candidates, p.base_policy(), samples=4, truncation=truncation, seed=11,
-                           max_batch=max_batch, work=work)
+        result = q_factors(
+            p, x, candidates, p.base_policy(), samples=4, truncation=truncation, seed=11, max_batch=max_batch, work=work
+        )
         runs.append((result, work))
     reference, reference_work = runs[0]
     for result, work in runs[1:]:
@@ -77,7 +87,7 @@ def test_one_sample_is_exact_for_a_deterministic_problem():
     work = Work()
     result = q_factors(p, x, candidates, p.base_policy(), samples=16, truncation=10, work=work)
     # base (both left): damage 2 after stage 0, then 1 for four stages until both robots reach site 4
-    base = 2 + ALPHA + ALPHA ** 2 + ALPHA ** 3 + ALPHA ** 4
+    base = 2 + ALPHA + ALPHA**2 + ALPHA**3 + ALPHA**4
     assert result.mean.tolist() == [pytest.approx([base, 2.0, 2.0], rel=1e-12)]
     assert result.stderr.tolist() == [[0.0, 0.0, 0.0]]
     assert work.agent_steps == 3 * 11 * 2  # one trajectory a candidate, not 16
@@ -91,7 +101,7 @@ def test_truncation_adds_the_terminal_cost_at_x_T_plus_1_discounted_by_alpha_to_
         return 10.0 * y[..., 0].double()
 
     # robot 0's site after stages 0, 1, 2: 1, 0, 1
-    for truncation, expected in [(0, 2 + ALPHA * 10), (1, 2 + ALPHA), (2, 2 + ALPHA + ALPHA ** 2 + ALPHA ** 3 * 10)]:
+    for truncation, expected in [(0, 2 + ALPHA * 10), (1, 2 + ALPHA), (2, 2 + ALPHA + ALPHA**2 + ALPHA**3 * 10)]:
         result = q_factors(p, x, base, p.base_policy(), truncation=truncation, terminal_cost=robot_0_site)
         assert result.mean.item() == pytest.approx(expected, rel=1e-12)
 
@@ -103,16 +113,16 @@ def test_a_constant_terminal_cost_adds_exactly_its_discounted_value(truncation):
     candidates = all_candidates(p, 3)
     settings = dict(samples=6, truncation=truncation, seed=5)
     without = q_factors(p, x, candidates, p.base_policy(), **settings)
-    with_cost = q_factors(p, x, candidates, p.base_policy(), terminal_cost=lambda y: torch.full(y.shape[:1], 7.0),
-                          **settings)
+    with_cost = q_factors(
+        p, x, candidates, p.base_policy(), terminal_cost=lambda y: torch.full(y.shape[:1], 7.0), **settings
+    )
     difference = with_cost.mean - without.mean
     assert torch.allclose(difference, torch.full_like(difference, 7.0 * p.discount ** (truncation + 1)), atol=1e-9)
 
 
 def stationary_line():
     """Spiders at 0 and 7 of a line of 8, flies fixed at 2 and 5; controls 0 left, 1 right."""
-    return SpidersAndFlies(size=8, spiders=2, flies=2, fly_motion="stationary", spider_start=[0, 7],
-                           fly_start=[2, 5])
+    return SpidersAndFlies(size=8, spiders=2, flies=2, fly_motion="stationary", spider_start=[0, 7], fly_start=[2, 5])
 
 
 def test_terminated_trajectories_leave_the_batch():
@@ -126,14 +136,22 @@ def test_terminated_trajectories_leave_the_batch():
     assert result.mean.tolist() == [[2.0, 3.0, 3.0]]
     assert work.q_factors == 3 and work.agent_steps == (2 + 3 + 3) * 2
     work = Work()
-    truncated = q_factors(p, x, candidates, p.base_policy(), truncation=1, work=work,
-                          terminal_cost=lambda y: torch.full(y.shape[:1], 10.0))
+    truncated = q_factors(
+        p,
+        x,
+        candidates,
+        p.base_policy(),
+        truncation=1,
+        work=work,
+        terminal_cost=lambda y: torch.full(y.shape[:1], 10.0),
+    )
     assert truncated.mean.tolist() == [[2.0, 12.0, 12.0]]  # no terminal cost once terminated
     assert work.agent_steps == (2 + 2 + 2) * 2
 
 
 def test_untruncated_trajectories_that_do_not_terminate_are_reported():
     p = stationary_line()
+
     def outward(y):  # both spiders push against their ends of the line
         return torch.tensor([0, 1]).repeat(len(y), 1)
 
@@ -161,15 +179,18 @@ def grid_flies():
     return SpidersAndFlies(size=(5, 5), spiders=3, flies=2, fly_motion="stationary")
 
 
-@pytest.mark.parametrize("make, per_decision", [
-    (lambda p: StandardRollout(p, p.base_policy(), truncation=2), 5 ** 3),
-    (lambda p: MultiagentRollout(p, p.base_policy(), truncation=2), 3 * 5),
-    (lambda p: MultiagentRollout(p, p.base_policy(), order=[2, 0, 1], truncation=2), 3 * 5),
-    (lambda p: MultiagentRollout(p, p.base_policy(), order="optimized", truncation=2), 5 * 3 * 4 // 2),
-    (lambda p: MultiagentRollout(p, p.base_policy(), passes=2, truncation=2), 2 * 3 * 5),
-    (lambda p: MultiagentRollout(p, p.base_policy(), passes=3, truncation=2), 3 * 3 * 5),
-    (lambda p: AutonomousRollout(p, p.base_policy(), truncation=2), 3 * 5),
-])
+@pytest.mark.parametrize(
+    "make, per_decision",
+    [
+        (lambda p: StandardRollout(p, p.base_policy(), truncation=2), 5**3),
+        (lambda p: MultiagentRollout(p, p.base_policy(), truncation=2), 3 * 5),
+        (lambda p: MultiagentRollout(p, p.base_policy(), order=[2, 0, 1], truncation=2), 3 * 5),
+        (lambda p: MultiagentRollout(p, p.base_policy(), order="optimized", truncation=2), 5 * 3 * 4 // 2),
+        (lambda p: MultiagentRollout(p, p.base_policy(), passes=2, truncation=2), 2 * 3 * 5),
+        (lambda p: MultiagentRollout(p, p.base_policy(), passes=3, truncation=2), 3 * 3 * 5),
+        (lambda p: AutonomousRollout(p, p.base_policy(), truncation=2), 3 * 5),
+    ],
+)
 def test_q_factor_counts_per_decision(make, per_decision):
     p = grid_flies()
     x = p.initial_states(4, torch.Generator().manual_seed(0))
@@ -216,7 +237,7 @@ def test_a_batch_of_states_gets_the_controls_each_state_gets_alone(name, make_pr
     x = p.initial_states(5, torch.Generator().manual_seed(4))
     controller = CONTROLLERS[name](p)
     batched = controller(x, torch.Generator().manual_seed(9))
-    alone = torch.cat([controller(x[i:i + 1], torch.Generator().manual_seed(9)) for i in range(len(x))])
+    alone = torch.cat([controller(x[i : i + 1], torch.Generator().manual_seed(9)) for i in range(len(x))])
     assert torch.equal(batched, alone)
 
 
@@ -300,7 +321,9 @@ def test_autonomous_rollout_falls_back_to_its_signaling_control_when_told():
     assert torch.equal(stubborn(x, torch.Generator().manual_seed(0)), signal(x))
     assert torch.equal(AutonomousRollout(p, base, significance=1e9, **settings)(x), base(x))
     # with the base policy as signaling policy the two fallbacks are one rule
-    same = [AutonomousRollout(p, base, fallback=f, significance=1.0, samples=8, truncation=4) for f in ("base", "signal")]
+    same = [
+        AutonomousRollout(p, base, fallback=f, significance=1.0, samples=8, truncation=4) for f in ("base", "signal")
+    ]
     assert torch.equal(same[0](x, torch.Generator().manual_seed(1)), same[1](x, torch.Generator().manual_seed(1)))
     with pytest.raises(ValueError, match="fallback"):
         AutonomousRollout(p, base, fallback="neither")

@@ -1,5 +1,6 @@
 """The README's Python examples run as written and print what the README shows after each (in
 the `text` block that follows it; `…` stands for a figure that depends on the machine)."""
+
 import re
 from pathlib import Path
 
@@ -16,8 +17,9 @@ def test_every_python_example_shows_its_output():
 
 def expected(line: str) -> re.Pattern:
     """A printed line: the README's, `…` any number."""
-    return re.compile("^" + r"\s*[-+0-9.e]+".join(re.escape(part.rstrip()) for part in line.rstrip().split("…"))
-                      + r"\s*$")
+    return re.compile(
+        "^" + r"\s*[-+0-9.e]+".join(re.escape(part.rstrip()) for part in line.rstrip().split("…")) + r"\s*$"
+    )
 
 
 @pytest.mark.parametrize("index", range(len(SHOWN)))

@@ -1,5 +1,6 @@
 """The repair problem (reference [64] of the paper, fully observed): dynamics, control sets, cost,
 disturbance support, the nearest-damage base policy, and rollout on it with truncation."""
+
 import pytest
 import torch
 
@@ -27,7 +28,7 @@ def test_grid_masks_remove_moves_off_the_grid_at_corners_and_edges():
     mask = p.control_mask(x)
     assert mask.shape == (3, 5)
     assert mask[0].tolist() == [True, True, False, True, False]  # corner (0, 0): stay, +row, +col
-    assert mask[1].tolist() == [True, True, False, True, True]   # top edge (0, 1): no -row
+    assert mask[1].tolist() == [True, True, False, True, True]  # top edge (0, 1): no -row
     assert mask[2].tolist() == [True, False, True, False, True]  # corner (1, 2): stay, -row, -col
 
 
@@ -105,7 +106,7 @@ def test_support_lists_every_rise_pattern_with_probabilities_summing_to_one():
 def test_support_of_a_grid_sums_to_one():
     p = grid_2x3(deterioration=0.3)
     values, probabilities = p.disturbance_support()
-    assert len(values) == 2 ** 6 and len(set(map(tuple, values.tolist()))) == 2 ** 6
+    assert len(values) == 2**6 and len(set(map(tuple, values.tolist()))) == 2**6
     assert probabilities.sum().item() == pytest.approx(1.0, abs=1e-12)
 
 
@@ -153,10 +154,13 @@ def test_features_are_one_hot_robot_sites_and_scaled_damage():
     assert p.features(torch.stack([x, x])).shape == (2, 18)
 
 
-@pytest.mark.parametrize("problem", [
-    grid_2x3(robots=2, levels=2, deterioration=0.2, discount=0.8, robot_start=[0, 1]),
-    Repair(sites=3, edges=[[1, 0], [1, 2]], robots=1, deterioration=[0.1, 0.2, 0.3], damage_start=[0, 1, 3]),
-])
+@pytest.mark.parametrize(
+    "problem",
+    [
+        grid_2x3(robots=2, levels=2, deterioration=0.2, discount=0.8, robot_start=[0, 1]),
+        Repair(sites=3, edges=[[1, 0], [1, 2]], robots=1, deterioration=[0.1, 0.2, 0.3], damage_start=[0, 1, 3]),
+    ],
+)
 def test_config_rebuilds_the_problem(problem):
     config = problem.config()
     assert config["name"] == "repair"

@@ -1,5 +1,6 @@
 """`rollout_controller`, the one factory behind `marl-eval`, the trainer's evaluation, checkpoint
 loading and the Ray agents: its settings mean what the controllers' own arguments mean."""
+
 import types
 
 import pytest
@@ -9,8 +10,16 @@ from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
 from marl_api.rollout.factory import rollout_controller
 
-SETTINGS = {"samples": 3, "truncation": 4, "max_batch": 512, "significance": 1.0, "max_candidates": 128,
-            "order": (2, 0, 1), "passes": 2, "fallback": "signal"}
+SETTINGS = {
+    "samples": 3,
+    "truncation": 4,
+    "max_batch": 512,
+    "significance": 1.0,
+    "max_candidates": 128,
+    "order": (2, 0, 1),
+    "passes": 2,
+    "fallback": "signal",
+}
 
 
 @pytest.fixture
@@ -26,9 +35,11 @@ def decide(controller, states):
 def test_each_kind_equals_its_controller_built_by_hand(problem, rollout):
     base, states = problem.base_policy(), problem.initial_states(16, torch.Generator().manual_seed(3))
     shared = {"samples": 3, "truncation": 4, "max_batch": 512, "significance": 1.0}
-    by_hand = {"standard": StandardRollout(problem, base, max_candidates=128, **shared),
-               "multiagent": MultiagentRollout(problem, base, order=[2, 0, 1], passes=2, **shared),
-               "autonomous": AutonomousRollout(problem, base, fallback="signal", **shared)}
+    by_hand = {
+        "standard": StandardRollout(problem, base, max_candidates=128, **shared),
+        "multiagent": MultiagentRollout(problem, base, order=[2, 0, 1], passes=2, **shared),
+        "autonomous": AutonomousRollout(problem, base, fallback="signal", **shared),
+    }
     for kind, expected in by_hand.items():
         built = rollout_controller(kind, problem, base, rollout)
         assert type(built) is type(expected)

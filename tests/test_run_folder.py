@@ -1,5 +1,6 @@
 """One process a run folder; a refused launch leaves nothing behind and touches no run; a file-system
 fault is one clear error, in the output and in train.log, that keeps the last good checkpoint."""
+
 import errno
 import re
 import shutil
@@ -34,8 +35,9 @@ def test_a_second_process_on_a_run_folder_is_refused_at_once_naming_the_holder(t
         time.sleep(0.02)
     second = run_cli([*RUN, "name=same"], tmp_path)
     assert first.poll() is None  # refused while the first was still running
-    assert second.returncode != 0 and f"{run_dir} is in use by another marl-train (process {first.pid})" in \
-        second.stdout, second.stdout
+    assert (
+        second.returncode != 0 and f"{run_dir} is in use by another marl-train (process {first.pid})" in second.stdout
+    ), second.stdout
     first.kill()
     first.wait()
 
@@ -43,8 +45,9 @@ def test_a_second_process_on_a_run_folder_is_refused_at_once_naming_the_holder(t
 def test_a_lock_dies_with_its_process_and_refuses_only_while_held(tmp_path):
     with run_lock(tmp_path / "run"):
         with pytest.raises(RunLocked, match="run is in use"):
-            marl_api.train(SpidersAndFlies(size=(4, 4), spiders=2, flies=2), tmp_path / "run",
-                           ["trainer=smoke", "progress=false"])
+            marl_api.train(
+                SpidersAndFlies(size=(4, 4), spiders=2, flies=2), tmp_path / "run", ["trainer=smoke", "progress=false"]
+            )
     process = cli([*RUN, "name=killed"], tmp_path)
     run_dir = tmp_path / "checkpoints" / "killed"
     deadline = time.monotonic() + 60
@@ -72,8 +75,11 @@ def test_a_refused_command_aimed_at_a_run_touches_none_of_its_files(tmp_path):
     assert done.returncode == 0, done.stdout
     run_dir = tmp_path / "checkpoints" / "run"
     before = files_of(run_dir)
-    for args in ([*RUN, "name=run"], [f"resume={run_dir}", "rollout.samples=0"],
-                 [f"resume={run_dir / 'iter_0000.pt'}"]):
+    for args in (
+        [*RUN, "name=run"],
+        [f"resume={run_dir}", "rollout.samples=0"],
+        [f"resume={run_dir / 'iter_0000.pt'}"],
+    ):
         refused = run_cli(args, tmp_path)
         assert refused.returncode != 0 and "marl-train: error: " in refused.stdout, refused.stdout
     after = files_of(run_dir)
@@ -114,14 +120,21 @@ def folder_deleted(tmp):
     raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(tmp))
 
 
-@pytest.mark.parametrize("fault, cause", [
-    (full_disk, "the disk is full"),
-    (torch_writer_failure, r"\[enforce fail at inline_container.cc:672\] . unexpected pos 29824 vs 29732 \(\d+ MiB free"),
-    (no_permission, "Permission denied"),
-    (folder_deleted, "the folder .*run no longer exists"),
-])
-def test_a_file_system_fault_is_one_clear_error_that_keeps_the_last_good_checkpoint(fault, cause, tmp_path,
-                                                                                    monkeypatch):
+@pytest.mark.parametrize(
+    "fault, cause",
+    [
+        (full_disk, "the disk is full"),
+        (
+            torch_writer_failure,
+            r"\[enforce fail at inline_container.cc:672\] . unexpected pos 29824 vs 29732 \(\d+ MiB free",
+        ),
+        (no_permission, "Permission denied"),
+        (folder_deleted, "the folder .*run no longer exists"),
+    ],
+)
+def test_a_file_system_fault_is_one_clear_error_that_keeps_the_last_good_checkpoint(
+    fault, cause, tmp_path, monkeypatch
+):
     fail_second_checkpoint(monkeypatch, fault)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["marl-train", *RUN, "name=run"])

@@ -1,6 +1,7 @@
 """Contract violations at run time are clear errors naming what broke them: controls outside
 U^l(x) from a policy, a base policy or a rollout, empty control sets, `step` results of the
 wrong shape or dtype, non-finite costs and terminal costs, and bad evaluation inputs."""
+
 import pytest
 import torch
 
@@ -41,8 +42,13 @@ def test_a_policy_returning_one_row_is_refused():
         evaluate(problem, {"row": lambda x: torch.zeros(2, dtype=torch.long)}, states(problem), max_steps=5)
 
 
-@pytest.mark.parametrize("make", [lambda p, b: MultiagentRollout(p, b, samples=1, truncation=3),
-                                  lambda p, b: AutonomousRollout(p, b, samples=1, truncation=3)])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda p, b: MultiagentRollout(p, b, samples=1, truncation=3),
+        lambda p, b: AutonomousRollout(p, b, samples=1, truncation=3),
+    ],
+)
 def test_a_base_policy_outside_its_set_is_refused_inside_a_rollout(make):
     problem = line(control_mask=no_right_for_agent_0)
     with pytest.raises(ValueError, match=r"the base policy chose control 1 for agent 0"):
@@ -68,8 +74,12 @@ def test_an_empty_control_set_is_an_error_naming_the_agent():
 
 
 def test_a_step_of_the_wrong_dtype_is_an_error_naming_step():
-    problem = line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0].float(),
-                                               SpidersAndFlies.step(self, x, u, w)[1]))
+    problem = line(
+        step=lambda self, x, u, w: (
+            SpidersAndFlies.step(self, x, u, w)[0].float(),
+            SpidersAndFlies.step(self, x, u, w)[1],
+        )
+    )
     with pytest.raises(ValueError, match=r"step must return next states torch.int16\[8, 4\], got torch.float32"):
         evaluate(problem, {"base": problem.base_policy()}, states(problem), max_steps=5)
     rollout = MultiagentRollout(problem, problem.base_policy(), samples=1, truncation=2)
@@ -78,13 +88,22 @@ def test_a_step_of_the_wrong_dtype_is_an_error_naming_step():
 
 
 def test_a_nan_cost_and_a_nan_terminal_cost_are_errors():
-    problem = line(step=lambda self, x, u, w: (SpidersAndFlies.step(self, x, u, w)[0],
-                                               SpidersAndFlies.step(self, x, u, w)[1] * float("nan")))
+    problem = line(
+        step=lambda self, x, u, w: (
+            SpidersAndFlies.step(self, x, u, w)[0],
+            SpidersAndFlies.step(self, x, u, w)[1] * float("nan"),
+        )
+    )
     with pytest.raises(ValueError, match=r"step returned the cost nan at the state"):
         evaluate(problem, {"base": problem.base_policy()}, states(problem), max_steps=5)
     good = line()
-    rollout = MultiagentRollout(good, good.base_policy(), samples=1, truncation=0,
-                                terminal_cost=lambda x: torch.full(x.shape[:-1], float("nan")))
+    rollout = MultiagentRollout(
+        good,
+        good.base_policy(),
+        samples=1,
+        truncation=0,
+        terminal_cost=lambda x: torch.full(x.shape[:-1], float("nan")),
+    )
     with pytest.raises(ValueError, match=r"terminal_cost returned nan at the state"):
         rollout(states(good), torch.Generator().manual_seed(0))
 

@@ -1,5 +1,6 @@
 """`marl-train` refuses a wrong key, a wrong type or an impossible value before any work, naming
 the key; a resumed run refuses overrides that change its problem."""
+
 from __future__ import annotations
 
 import pytest
@@ -81,17 +82,24 @@ def test_the_command_refuses_before_any_work(tmp_path):
 def test_resume_refuses_overrides_that_change_the_problem(tmp_path):
     run_dir = tmp_path / "run"
     train_in_process(run_dir, [*TINY, "trainer.iterations=1", "trainer.gif=false"])
-    for override, key in (("problem.spiders=3", "problem.spiders"), ("policy.hidden=[8]", "policy.hidden"),
-                          ("problem=spiders_flies_line", "problem")):
+    for override, key in (
+        ("problem.spiders=3", "problem.spiders"),
+        ("policy.hidden=[8]", "policy.hidden"),
+        ("problem=spiders_flies_line", "problem"),
+    ):
         with pytest.raises(ConfigError, match=key):
             train_cli.start(compose_train([f"resume={run_dir}", override]), run_dir, [f"resume={run_dir}", override])
-    cfg, _, _, state = train_cli.start(compose_train([f"resume={run_dir}", "trainer.iterations=2"]), run_dir,
-                                       [f"resume={run_dir}", "trainer.iterations=2"])
+    cfg, _, _, state = train_cli.start(
+        compose_train([f"resume={run_dir}", "trainer.iterations=2"]),
+        run_dir,
+        [f"resume={run_dir}", "trainer.iterations=2"],
+    )
     assert cfg.trainer.iterations == 2 and cfg.problem.size == [4, 4] and state.iteration == 0
 
 
 def test_held_out_states_are_spread_evenly():
     from marl_api.training.loop import held_out
+
     fit, held = held_out(100, 0.05)
     assert int(held.sum()) == 5 and torch.equal(fit, ~held)
     assert held.nonzero().squeeze(1).tolist() == [19, 39, 59, 79, 99]
@@ -100,6 +108,7 @@ def test_held_out_states_are_spread_evenly():
 
 def test_the_improvement_samples_follow_the_schedule():
     from marl_api.training.loop import improvement_settings
+
     cfg = compose_train(["trainer.improve_samples=[8,16]", "trainer.improve_significance=[0.5,2]", "rollout.samples=4"])
     assert [improvement_settings(cfg, k).samples for k in range(4)] == [8, 16, 16, 16]
     assert [improvement_settings(cfg, k).significance for k in range(3)] == [0.5, 2.0, 2.0]

@@ -2,6 +2,7 @@
 iterations, a resume to a third, an export, and the run's controllers evaluated from its
 checkpoint, each problem in seconds; what export and `marl-eval checkpoint=` refuse; and `marl-eval
 export=` on what a run deployed."""
+
 import json
 import subprocess
 import sys
@@ -20,8 +21,17 @@ from marl_api.training.load import checkpoint_controllers
 from train_helpers import CONFIGS, compose_train, metrics, train_in_process
 
 PROBLEM_CONFIGS = sorted(path.stem for path in (Path(CONFIGS) / "problem").glob("*.yaml"))
-SMALL = ["trainer=smoke", "trainer.states=300", "trainer.trajectories=60", "trainer.chunk=150", "eval.episodes=20",
-         "eval.max_steps=30", "trainer.gif=false", "progress=false", "trainer.threads=1"]
+SMALL = [
+    "trainer=smoke",
+    "trainer.states=300",
+    "trainer.trajectories=60",
+    "trainer.chunk=150",
+    "eval.episodes=20",
+    "eval.max_steps=30",
+    "trainer.gif=false",
+    "progress=false",
+    "trainer.threads=1",
+]
 
 
 @pytest.mark.parametrize("name", PROBLEM_CONFIGS)
@@ -56,8 +66,13 @@ def test_export_refuses_a_non_empty_folder_and_replaces_it_whole_when_told(tmp_p
 def test_marl_eval_names_an_unreadable_or_missing_checkpoint(tmp_path):
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     for target, message in ((tmp_path / "junk.pt", "junk.pt is unreadable"), (tmp_path / "nowhere", "no run folder")):
-        done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", f"checkpoint={target}", "controllers=[base]"],
-                              cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        done = subprocess.run(
+            [sys.executable, "-m", "marl_api.cli.eval", f"checkpoint={target}", "controllers=[base]"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert done.returncode != 0 and "marl-eval: error: " in done.stderr + done.stdout
         assert message in done.stderr + done.stdout and "Traceback" not in done.stderr
 
@@ -67,8 +82,20 @@ def test_marl_eval_says_and_records_a_fallback_to_an_older_checkpoint(tmp_path):
     train_in_process(run, ["problem=spiders_flies_small", *SMALL])
     newest = run / "iter_0001.pt"
     newest.write_bytes(newest.read_bytes()[:500])
-    done = subprocess.run([sys.executable, "-m", "marl_api.cli.eval", f"checkpoint={run}", "controllers=[base,policy]",
-                           "eval.episodes=10"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "marl_api.cli.eval",
+            f"checkpoint={run}",
+            "controllers=[base,policy]",
+            "eval.episodes=10",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "iter_0001.pt is unreadable" in done.stdout + done.stderr and "falling back" in done.stdout + done.stderr
     [report] = list(tmp_path.glob("outputs/*/*/eval.json"))
@@ -87,8 +114,17 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
     marl_api.export(run, out)
     names = list(EXPORT_CONTROLLERS)
-    cfg = compose_eval([f"export={out}", f"controllers=[{','.join(names)}]", "eval.episodes=20", "eval.max_steps=30",
-                        "rollout.samples=2", "rollout.truncation=4", "rollout.fallback=signal"])
+    cfg = compose_eval(
+        [
+            f"export={out}",
+            f"controllers=[{','.join(names)}]",
+            "eval.episodes=20",
+            "eval.max_steps=30",
+            "rollout.samples=2",
+            "rollout.truncation=4",
+            "rollout.fallback=signal",
+        ]
+    )
     report = eval_cli.run(cfg, tmp_path)
     assert list(report) == names
     assert json.loads((tmp_path / "eval.json").read_text())["source"] == {"export": str(out.resolve())}
@@ -98,16 +134,21 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     states = problem.initial_states(64, torch.Generator().manual_seed(5))
     assert torch.equal(exported["signaling"](states), trained["policy"](states))
     assert torch.equal(exported["base"](states), trained["trained_base"](states))
-    decide = {name: c["autonomous"](states, torch.Generator().manual_seed(2)) for name, c in (("export", exported),
-                                                                                               ("checkpoint", trained))}
+    decide = {
+        name: c["autonomous"](states, torch.Generator().manual_seed(2))
+        for name, c in (("export", exported), ("checkpoint", trained))
+    }
     assert torch.equal(decide["export"], decide["checkpoint"])
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["export=nowhere", "controllers=[base]"], "export=nowhere is not a readable marl-export folder"),
-    (["export=nowhere", "checkpoint=elsewhere"], "give one source of controllers"),
-    (["export=nowhere", "controllers=[base,multiagent]"], "unknown controller 'multiagent'"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["export=nowhere", "controllers=[base]"], "export=nowhere is not a readable marl-export folder"),
+        (["export=nowhere", "checkpoint=elsewhere"], "give one source of controllers"),
+        (["export=nowhere", "controllers=[base,multiagent]"], "unknown controller 'multiagent'"),
+    ],
+)
 def test_marl_eval_refuses_a_bad_export_naming_it(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
         eval_cli.prepare(compose_eval(overrides))

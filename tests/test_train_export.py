@@ -1,6 +1,7 @@
 """`marl-export`: the exported programs, loaded in a fresh process that does not
 import marl_api, give the networks' outputs; the deployment example's model matches the problem;
 `marl-eval checkpoint=` gets the run's controllers."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -60,8 +61,18 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     u = torch.randint(problem.num_controls, (len(x), problem.num_agents), generator=generator)
     uniform = torch.rand(len(x), problem.num_flies, generator=generator)
     torch.save({"calls": calls, "states": x, "controls": u, "uniform": uniform}, tmp_path / "in.pt")
-    done = subprocess.run([sys.executable, "-c", FRESH.format(scripts=str(SCRIPTS)), str(root / "export"),
-                           str(tmp_path / "in.pt"), str(tmp_path / "out.pt")], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            FRESH.format(scripts=str(SCRIPTS)),
+            str(root / "export"),
+            str(tmp_path / "in.pt"),
+            str(tmp_path / "out.pt"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr
     out = torch.load(tmp_path / "out.pt", weights_only=True)
     with torch.no_grad():
@@ -83,8 +94,12 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
 
 def test_deploy_script_runs_autonomous_rollout(exported):
     root, _ = exported
-    done = subprocess.run([sys.executable, str(SCRIPTS / "deploy_autonomous.py"), str(root / "export"),
-                           "--episodes", "8"], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, str(SCRIPTS / "deploy_autonomous.py"), str(root / "export"), "--episodes", "8"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert "autonomous rollout controls" in done.stdout and "autonomous  mean cost" in done.stdout
 
@@ -92,8 +107,16 @@ def test_deploy_script_runs_autonomous_rollout(exported):
 def test_marl_eval_gets_the_runs_controllers(exported):
     root, run = exported
     rollout = compose_train(["rollout.samples=2", "rollout.truncation=4"]).rollout
-    names = ["base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent",
-             "autonomous", "autonomous_base"]
+    names = [
+        "base",
+        "multiagent",
+        "trained_base",
+        "trained_base_multiagent",
+        "policy",
+        "policy_multiagent",
+        "autonomous",
+        "autonomous_base",
+    ]
     problem, controllers, _ = checkpoint_controllers(str(root / "run"), names, rollout)
     assert list(controllers) == names
     x = problem.initial_states(9, torch.Generator().manual_seed(3))
@@ -112,13 +135,21 @@ def onnx_export(exported, tmp_path_factory):
     pytest.importorskip("onnxscript")
     root, run = exported
     out = tmp_path_factory.mktemp("onnx")
-    export_run(run.problem, run.policy_net, run.base, run.value_net, checkpoint.load(root / "run" / "iter_0001.pt"),
-               out, onnx=True)
+    export_run(
+        run.problem,
+        run.policy_net,
+        run.base,
+        run.value_net,
+        checkpoint.load(root / "run" / "iter_0001.pt"),
+        out,
+        onnx=True,
+    )
     return out, run
 
 
 def test_onnx_export_writes_checked_models(onnx_export):
     import onnx
+
     out, _ = onnx_export
     assert sorted(path.stem for path in out.glob("*.onnx")) == ONNX_PROGRAMS
     for name in ONNX_PROGRAMS:
@@ -149,6 +180,7 @@ def test_onnx_runtime_runs_the_exported_files_as_the_torch_programs(onnx_export)
 
 def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     from test_train_reformulated import EXAMPLE_5
+
     train_in_process(tmp_path / "run", ["policy=reformulated", "policy.sharing=shared", *EXAMPLE_5])
     saved = checkpoint.load(tmp_path / "run" / "iter_0001.pt")
     run = trained(saved)
@@ -187,12 +219,15 @@ def drop_program(folder):
     (folder / "value.pt2").unlink()
 
 
-@pytest.mark.parametrize("edit, message", [
-    (edit_discount, "metadata.json was changed after export"),
-    (edit_controls, "metadata.json was changed after export"),
-    (flip_program, "policy.pt2 was changed after export"),
-    (drop_program, "value.pt2"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (edit_discount, "metadata.json was changed after export"),
+        (edit_controls, "metadata.json was changed after export"),
+        (flip_program, "policy.pt2 was changed after export"),
+        (drop_program, "value.pt2"),
+    ],
+)
 def test_an_edited_export_is_refused_naming_what_changed(exported, edit, message, tmp_path):
     spec = importlib.util.spec_from_file_location("deploy_autonomous", SCRIPTS / "deploy_autonomous.py")
     deploy = importlib.util.module_from_spec(spec)

@@ -1,6 +1,7 @@
 """The reformulated-problem input (Section IV-E) on the paper's Example 5: approximate PI with agent
 2 seeing agent 1's control reaches the optimum (1, 1) that exact DP finds, where PI on the plain
 input stays at the agent-by-agent optimum (0, 0) (Proposition 2)."""
+
 from __future__ import annotations
 
 import torch
@@ -11,10 +12,27 @@ from marl_api.training import checkpoint
 from marl_api.training.load import trained
 from train_helpers import train_in_process
 
-EXAMPLE_5 = ["problem=team_game_ex5", "trainer.iterations=2", "trainer.states=64", "trainer.trajectories=64",
-             "trainer.horizon=1", "trainer.exploration=0", "trainer.chunk=64", "trainer.threads=1", "rollout.samples=1",
-             "rollout.truncation=0", "value.samples=1", "value.truncation=0", "value.hidden=[8]", "policy.hidden=[16]",
-             "policy.epochs=60", "policy.batch_size=16", "policy.lr=0.01", "eval.episodes=4", "progress=false"]
+EXAMPLE_5 = [
+    "problem=team_game_ex5",
+    "trainer.iterations=2",
+    "trainer.states=64",
+    "trainer.trajectories=64",
+    "trainer.horizon=1",
+    "trainer.exploration=0",
+    "trainer.chunk=64",
+    "trainer.threads=1",
+    "rollout.samples=1",
+    "rollout.truncation=0",
+    "value.samples=1",
+    "value.truncation=0",
+    "value.hidden=[8]",
+    "policy.hidden=[16]",
+    "policy.epochs=60",
+    "policy.batch_size=16",
+    "policy.lr=0.01",
+    "eval.episodes=4",
+    "progress=false",
+]
 
 
 def final_policy(run_dir) -> tuple:

@@ -1,5 +1,6 @@
 """Resume: a run killed with SIGKILL mid-iteration and resumed equals an
 uninterrupted run bit for bit; a corrupt checkpoint is named and skipped; a NaN loss stops."""
+
 from __future__ import annotations
 
 import time
@@ -11,8 +12,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from marl_api.cli import train as train_cli
 from marl_api.training import checkpoint
 from marl_api.training.loop import TrainingDiverged
-from train_helpers import (TINY, assert_same_state, cli, compose_train, metrics, run_cli, train_in_process,
-                           without_timing)
+from train_helpers import (
+    TINY,
+    assert_same_state,
+    cli,
+    compose_train,
+    metrics,
+    run_cli,
+    train_in_process,
+    without_timing,
+)
 
 RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false"]
 
@@ -44,7 +53,8 @@ def test_sigkill_mid_iteration_then_resume_equals_uninterrupted(uninterrupted, t
     events = EventAccumulator(str(run_dir / "tensorboard")).Reload()  # one event a step, the killed run's purged
     assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1, 2]
     assert [e.value for e in events.Scalars("eval/policy/mean_cost")] == pytest.approx(
-        [m["eval"]["policy"]["mean_cost"] for m in metrics(uninterrupted)])
+        [m["eval"]["policy"]["mean_cost"] for m in metrics(uninterrupted)]
+    )
 
 
 def copy_run(uninterrupted, run_dir):
@@ -76,7 +86,7 @@ def flip_weight_bytes(path, saved: dict) -> None:
     data = bytearray(path.read_bytes())
     at = data.find(weight.numpy().tobytes()[:256])
     assert at > 0
-    data[at + 64:at + 128] = bytes(b ^ 0xFF for b in data[at + 64:at + 128])
+    data[at + 64 : at + 128] = bytes(b ^ 0xFF for b in data[at + 64 : at + 128])
     path.write_bytes(bytes(data))
 
 
@@ -143,9 +153,12 @@ def uninterrupted_gif(tmp_path_factory):
 def outputs_of(run_dir):
     """What a run folder shows besides its checkpoints: metrics without timing, the learning
     curve, the GIF, the checkpoints kept, and no partial file."""
-    return {"metrics": without_timing(metrics(run_dir)), "curve": (run_dir / "learning_curve.png").read_bytes(),
-            "gif": (run_dir / "episode.gif").read_bytes(),
-            "files": sorted(p.name for p in run_dir.iterdir() if p.name not in ("train.log", ".lock"))}
+    return {
+        "metrics": without_timing(metrics(run_dir)),
+        "curve": (run_dir / "learning_curve.png").read_bytes(),
+        "gif": (run_dir / "episode.gif").read_bytes(),
+        "files": sorted(p.name for p in run_dir.iterdir() if p.name not in ("train.log", ".lock")),
+    }
 
 
 def killed_after_the_last_checkpoint(uninterrupted_gif, run_dir):

@@ -1,4 +1,5 @@
 """`marl-train trainer=smoke`: a complete two-iteration run on a tiny grid and everything it writes."""
+
 from __future__ import annotations
 
 import json
@@ -48,7 +49,9 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         improvement = train["improvement"]
         assert improvement["minimisations"] == entry["states"] * 2  # every sampled state, both agents
         assert 0 <= improvement["significant"] <= improvement["departures"] <= 1
-        assert all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
+        assert (
+            all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
+        )
         assert set(entry["time"]) == {"sample", "value", "improve", "distil", "eval"}
         diff = entry["eval"]["autonomous"]["paired_diff_vs_multiagent"]
         assert diff["ci95"][0] <= diff["mean"] <= diff["ci95"][1]
@@ -60,11 +63,24 @@ def test_smoke_run_tensorboard_tags(smoke_run):
     events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
     tags = set(events.Tags()["scalars"])
     expected = {f"eval/{name}/mean_cost" for name in CONTROLLERS} | {
-        "train/value_loss", "train/policy_loss", "train/policy_accuracy/agent_0", "train/policy_accuracy/agent_1",
-        "work/q_factors", "work/agent_steps", "time/sample_s", "time/value_s", "time/improve_s", "time/distil_s",
-        "time/eval_s", "train/value_held_out/mse", "train/value_held_out/explained_variance",
-        "train/improvement/departures", "train/improvement/significant",
-        "train/policy_held_out_accuracy/agent_0", "train/policy_held_out_accuracy/agent_1"}
+        "train/value_loss",
+        "train/policy_loss",
+        "train/policy_accuracy/agent_0",
+        "train/policy_accuracy/agent_1",
+        "work/q_factors",
+        "work/agent_steps",
+        "time/sample_s",
+        "time/value_s",
+        "time/improve_s",
+        "time/distil_s",
+        "time/eval_s",
+        "train/value_held_out/mse",
+        "train/value_held_out/explained_variance",
+        "train/improvement/departures",
+        "train/improvement/significant",
+        "train/policy_held_out_accuracy/agent_0",
+        "train/policy_held_out_accuracy/agent_1",
+    }
     assert expected <= tags
     assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1]
     assert "config" in events.Tags()["tensors"] or "config/text_summary" in events.Tags()["tensors"]

@@ -3,6 +3,7 @@
 without any change to the library: `check_problem`, `marl-eval` with a problem config that names
 it by `_target_`, `marl-train` with the smoke preset, `marl-export`, `marl-eval checkpoint=`, and
 `marl_api.train` from Python, whose runs refuse a different problem."""
+
 import importlib
 import json
 import os
@@ -21,8 +22,14 @@ from marl_api.cli.validate import ConfigError
 from marl_api.training import checkpoint
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
-SMALL = ["trainer=smoke", "trainer.states=300", "trainer.trajectories=60", "eval.episodes=40", "trainer.gif=false",
-         "progress=false"]
+SMALL = [
+    "trainer=smoke",
+    "trainer.states=300",
+    "trainer.trajectories=60",
+    "eval.episodes=40",
+    "trainer.gif=false",
+    "progress=false",
+]
 
 
 @pytest.fixture(scope="module")
@@ -48,22 +55,34 @@ def user_configs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("configs")
     (folder / "problem").mkdir()
     (folder / "problem" / "pickers.yaml").write_text(
-        "_target_: pickers.Pickers\nlength: 8\npickers: 2\nitems: 3\nslip: 0.2\n")
+        "_target_: pickers.Pickers\nlength: 8\npickers: 2\nitems: 3\nslip: 0.2\n"
+    )
     return folder
 
 
 def cli(module: str, args: list[str], cwd: Path, module_folder: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": f"{module_folder}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    done = subprocess.run([sys.executable, "-m", f"marl_api.cli.{module}", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", f"marl_api.cli.{module}", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     return done
 
 
 def test_the_user_problem_keeps_the_contract(Pickers):
     check_problem(Pickers())
-    assert problem_record(Pickers(length=6)) == {"_target_": "pickers.Pickers", "length": 6, "pickers": 2,
-                                                 "items": 3, "slip": 0.2}
+    assert problem_record(Pickers(length=6)) == {
+        "_target_": "pickers.Pickers",
+        "length": 6,
+        "pickers": 2,
+        "items": 3,
+        "slip": 0.2,
+    }
     assert build_problem(problem_record(Pickers(length=6))).config() == Pickers(length=6).config()
 
 
@@ -84,8 +103,18 @@ def test_marl_eval_train_export_and_eval_checkpoint_take_the_user_problem(user_c
     def run(module, args):
         return cli(module, args, tmp_path, module_folder)
 
-    done = run("eval", ["--config-dir", str(user_configs), "problem=pickers", "controllers=[base,multiagent]",
-                        "eval.episodes=30", "rollout.samples=4", "rollout.truncation=6"])
+    done = run(
+        "eval",
+        [
+            "--config-dir",
+            str(user_configs),
+            "problem=pickers",
+            "controllers=[base,multiagent]",
+            "eval.episodes=30",
+            "rollout.samples=4",
+            "rollout.truncation=6",
+        ],
+    )
     assert "multiagent" in done.stdout
     run("train", ["--config-dir", str(user_configs), "problem=pickers", "name=pickers", *SMALL])
     folder = tmp_path / "checkpoints" / "pickers"
@@ -94,11 +123,27 @@ def test_marl_eval_train_export_and_eval_checkpoint_take_the_user_problem(user_c
     run("export", [f"checkpoint={folder}", f"out={tmp_path / 'export'}"])
     metadata = json.loads((tmp_path / "export" / "metadata.json").read_text())
     assert metadata["problem"]["_target_"] == "pickers.Pickers"
-    done = run("eval", [f"checkpoint={folder}", "controllers=[base,policy,policy_multiagent]", "eval.episodes=30",
-                        "rollout.samples=4", "rollout.truncation=6"])
+    done = run(
+        "eval",
+        [
+            f"checkpoint={folder}",
+            "controllers=[base,policy,policy_multiagent]",
+            "eval.episodes=30",
+            "rollout.samples=4",
+            "rollout.truncation=6",
+        ],
+    )
     assert "policy_multiagent" in done.stdout
-    done = run("eval", [f"export={tmp_path / 'export'}", "controllers=[heuristic,signaling,autonomous]",
-                        "eval.episodes=30", "rollout.samples=4", "rollout.truncation=6"])
+    done = run(
+        "eval",
+        [
+            f"export={tmp_path / 'export'}",
+            "controllers=[heuristic,signaling,autonomous]",
+            "eval.episodes=30",
+            "rollout.samples=4",
+            "rollout.truncation=6",
+        ],
+    )
     assert "signaling" in done.stdout and "autonomous" in done.stdout
 
 

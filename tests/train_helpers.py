@@ -1,5 +1,6 @@
 """Shared by the trainer's tests: composing `marl-train` configs in-process, running the trainer
 in-process or as a subprocess, and reading what a run wrote."""
+
 from __future__ import annotations
 
 import json
@@ -16,8 +17,16 @@ from marl_api.training import outputs
 
 CONFIGS = str(Path(train_cli.__file__).resolve().parents[1] / "configs")
 # A run of seconds: the smoke preset, smaller still, on one thread (bit-for-bit comparisons).
-TINY = ["problem=spiders_flies_small", "trainer=smoke", "trainer.states=400", "trainer.trajectories=100", "trainer.chunk=200", "eval.episodes=60",
-        "trainer.threads=1", "progress=false"]
+TINY = [
+    "problem=spiders_flies_small",
+    "trainer=smoke",
+    "trainer.states=400",
+    "trainer.trajectories=100",
+    "trainer.chunk=200",
+    "eval.episodes=60",
+    "trainer.threads=1",
+    "progress=false",
+]
 
 
 def compose_train(overrides: list[str]):
@@ -36,8 +45,15 @@ def train_in_process(run_dir: Path, overrides: list[str]) -> list[dict]:
 def cli(args: list[str], cwd: Path, **kwargs) -> subprocess.Popen:
     """`python -m marl_api.cli.train ARGS` started in `cwd` (the caller waits or kills it)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "marl_api.cli.train", *args], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "marl_api.cli.train", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kwargs,
+    )
 
 
 def run_cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
@@ -64,7 +80,7 @@ def assert_same_state(a: dict, b: dict) -> None:
         assert flat_a.keys() == flat_b.keys()
         for key in flat_a:
             x, y = flat_a[key], flat_b[key]
-            assert (torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y), f"{group} {key} differ"
+            assert torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y, f"{group} {key} differ"
     assert without_timing(a["metrics"]) == without_timing(b["metrics"])
 
 

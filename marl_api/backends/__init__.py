@@ -15,6 +15,7 @@ which worker runs a chunk.
   cluster, that keep the shared objects between calls (`marl_api.backends.ray`; needs
   `pip install .[ray]`).
 """
+
 from __future__ import annotations
 
 import re
@@ -52,8 +53,13 @@ def make_backend(settings):
         return LocalBackend(chunk_size=settings.chunk_size)
     from marl_api.backends.ray import RayBackend
 
-    return RayBackend(address=settings.address, num_workers=settings.num_workers, chunk_size=settings.chunk_size,
-                      max_retries=settings.max_retries, start_seconds=settings.start_seconds)
+    return RayBackend(
+        address=settings.address,
+        num_workers=settings.num_workers,
+        chunk_size=settings.chunk_size,
+        max_retries=settings.max_retries,
+        start_seconds=settings.start_seconds,
+    )
 
 
 __all__ = ["BackendError", "LocalBackend", "chunk_bounds", "cluster_endpoint", "make_backend"]

@@ -8,6 +8,7 @@ without the folder, such as a Ray actor on another node, loads the export from t
   the reformulated input agent l reads the signaling controls of the agents before it);
 - `terminal_cost`: J~_k from `value.pt2`, zero at terminal states, when the run used it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -91,16 +92,20 @@ def verify(files: dict[str, bytes], metadata: dict, where: str) -> None:
     have none."""
     sums = metadata.get("checksums")
     if sums is None:
-        log.warning("export %s has no checksums (format %s): its files cannot be verified", where,
-                    metadata.get("format"))
+        log.warning(
+            "export %s has no checksums (format %s): its files cannot be verified", where, metadata.get("format")
+        )
         return
     if sums.get("metadata.json") != metadata_digest(metadata):
-        raise ExportError(f"export {where}: metadata.json was changed after export (its checksum does not match); "
-                          f"export the run again")
+        raise ExportError(
+            f"export {where}: metadata.json was changed after export (its checksum does not match); "
+            f"export the run again"
+        )
     for name, data in files.items():
         if name != "metadata.json" and sums.get(name) != sha256(data):
-            raise ExportError(f"export {where}: {name} was changed after export (its checksum does not match); "
-                              f"export the run again")
+            raise ExportError(
+                f"export {where}: {name} was changed after export (its checksum does not match); export the run again"
+            )
 
 
 def export_files(folder: Path) -> dict[str, bytes]:
@@ -112,8 +117,9 @@ def export_files(folder: Path) -> dict[str, bytes]:
         names = ["metadata.json", *(spec["file"] for spec in metadata["programs"].values())]
         return {name: (folder / name).read_bytes() for name in names}
     except OSError as err:
-        raise ExportError(f"export {folder} is not a readable marl-export folder: {err.filename}: "
-                          f"{err.strerror}") from None
+        raise ExportError(
+            f"export {folder} is not a readable marl-export folder: {err.filename}: {err.strerror}"
+        ) from None
     except (ValueError, KeyError, TypeError) as err:
         raise ExportError(f"export {folder}: metadata.json is not a marl-export's: {err!r}") from None
 
@@ -124,11 +130,13 @@ def load_export(export: Path | dict[str, bytes]) -> Exported:
     metadata = json.loads(files["metadata.json"])
     verify(files, metadata, "(files)" if isinstance(export, dict) else str(export))
     problem = build_problem(metadata["problem"])
-    programs = {name: torch.export.load(io.BytesIO(files[spec["file"]])).module()
-                for name, spec in metadata["programs"].items()}
+    programs = {
+        name: torch.export.load(io.BytesIO(files[spec["file"]])).module() for name, spec in metadata["programs"].items()
+    }
     inputs = {"view": metadata["features"]["view"], "heuristic_input": metadata["features"]["heuristic_input"]}
-    base = (ProgramPolicy(problem, programs["base_policy"], inputs) if "base_policy" in programs
-            else problem.base_policy())
+    base = (
+        ProgramPolicy(problem, programs["base_policy"], inputs) if "base_policy" in programs else problem.base_policy()
+    )
     agents = [programs[f"signaling_agent_{l}"] for l in range(metadata["num_agents"])]
     signaling = SignalingPolicy(problem, agents, inputs, metadata["controls"]["reformulated"])
     terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
@@ -148,10 +156,20 @@ def export_controllers(export: Path | dict[str, bytes], names, rollout) -> tuple
     `rollout` (`marl_api.rollout.factory`) and the exported J~ as terminal cost."""
     exported = load_export(export)
     problem, base = exported.problem, exported.base_policy
-    build = {"heuristic": problem.base_policy, "base": lambda: base, "signaling": lambda: exported.signaling_policy,
-             "autonomous": lambda: rollout_controller("autonomous", problem, base, rollout,
-                                                      signaling_policy=exported.signaling_policy,
-                                                      terminal_cost=exported.terminal_cost),
-             "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout,
-                                                           terminal_cost=exported.terminal_cost)}
+    build = {
+        "heuristic": problem.base_policy,
+        "base": lambda: base,
+        "signaling": lambda: exported.signaling_policy,
+        "autonomous": lambda: rollout_controller(
+            "autonomous",
+            problem,
+            base,
+            rollout,
+            signaling_policy=exported.signaling_policy,
+            terminal_cost=exported.terminal_cost,
+        ),
+        "autonomous_base": lambda: rollout_controller(
+            "autonomous", problem, base, rollout, terminal_cost=exported.terminal_cost
+        ),
+    }
     return problem, {name: build[name]() for name in names}

@@ -1,4 +1,5 @@
 """The in-process backend (`backend=local`, the default): every chunk in this process, in order."""
+
 from __future__ import annotations
 
 

@@ -31,6 +31,7 @@ iteration, so the last good checkpoint stays as it was. When the Ray processes o
 own node die, Ray ends the driver process itself, before any handler runs; the checkpoints are
 intact there too, and the run resumes.
 """
+
 from __future__ import annotations
 
 import logging
@@ -94,8 +95,10 @@ def started_within(actors: list, ping, seconds: float, what: str, advice: str) -
     except ray.exceptions.RayError as err:
         raise BackendError(f"{what} could not start: {type(err).__name__}: {err}") from err
     if len(ready) < len(actors):
-        raise BackendError(f"only {len(ready)} of {what} started within {seconds:g} s; the cluster has "
-                           f"{ray.cluster_resources().get('CPU', 0):g} CPUs: {advice}")
+        raise BackendError(
+            f"only {len(ready)} of {what} started within {seconds:g} s; the cluster has "
+            f"{ray.cluster_resources().get('CPU', 0):g} CPUs: {advice}"
+        )
 
 
 def check_reachable(address: str, host: str, port: int) -> None:
@@ -103,8 +106,10 @@ def check_reachable(address: str, host: str, port: int) -> None:
     try:
         socket.create_connection((host, port), timeout=CONNECT_SECONDS).close()
     except OSError as err:
-        raise BackendError(f"backend.address={address!r}: nothing accepts connections at {host}:{port} ({err}); "
-                           f"start a cluster with `ray start --head` or use backend.address=local") from err
+        raise BackendError(
+            f"backend.address={address!r}: nothing accepts connections at {host}:{port} ({err}); "
+            f"start a cluster with `ray start --head` or use backend.address=local"
+        ) from err
 
 
 class RayBackend:
@@ -113,8 +118,14 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, address: str = "local", num_workers: int = 2, chunk_size: int | None = 1024,
-                 max_retries: int = 3, start_seconds: float = 120.0):
+    def __init__(
+        self,
+        address: str = "local",
+        num_workers: int = 2,
+        chunk_size: int | None = 1024,
+        max_retries: int = 3,
+        start_seconds: float = 120.0,
+    ):
         endpoint = cluster_endpoint(address)
         self.address, self.num_workers, self.chunk_size = address, num_workers, chunk_size
         self.start_seconds = start_seconds
@@ -128,8 +139,10 @@ class RayBackend:
                 else:
                     ray.init(address=address)
             except (ConnectionError, RuntimeError, ValueError) as err:
-                raise BackendError(f"backend.address={address!r}: cannot connect to a Ray cluster there ({err}); "
-                                   f"start one with `ray start --head` or use backend.address=local") from err
+                raise BackendError(
+                    f"backend.address={address!r}: cannot connect to a Ray cluster there ({err}); "
+                    f"start one with `ray start --head` or use backend.address=local"
+                ) from err
         self.max_retries = max_retries
         options = {"num_cpus": 1, "max_restarts": -1, "max_task_retries": max_retries}
         self.workers = [remote_worker.options(**options).remote() for _ in range(num_workers)]
@@ -142,10 +155,14 @@ class RayBackend:
         """`BackendError` unless every worker is up within `start_seconds`: a worker holds one CPU for
         its life, and one that the cluster cannot place would leave its chunks waiting forever."""
         try:
-            started_within(self.workers, lambda worker: worker.fetches.remote(), self.start_seconds,
-                           f"backend.num_workers={self.num_workers} Ray workers, one CPU each,",
-                           f"lower backend.num_workers, add CPUs to the cluster at {self.address!r} or raise "
-                           f"backend.start_seconds={self.start_seconds:g}")
+            started_within(
+                self.workers,
+                lambda worker: worker.fetches.remote(),
+                self.start_seconds,
+                f"backend.num_workers={self.num_workers} Ray workers, one CPU each,",
+                f"lower backend.num_workers, add CPUs to the cluster at {self.address!r} or raise "
+                f"backend.start_seconds={self.start_seconds:g}",
+            )
         except BackendError:
             self.close()
             raise
@@ -187,17 +204,21 @@ class RayBackend:
             return results
         except ray.exceptions.RayTaskError as err:
             if isinstance(err.cause, ray.exceptions.RayError):  # a worker could not fetch a shared object
-                raise BackendError(f"a worker lost its connection to the objects of the Ray cluster at "
-                                   f"{self.address!r} ({type(err.cause).__name__}: {err.cause})") from err
+                raise BackendError(
+                    f"a worker lost its connection to the objects of the Ray cluster at "
+                    f"{self.address!r} ({type(err.cause).__name__}: {err.cause})"
+                ) from err
             raise  # the task's own exception (also an instance of its class)
         except ray.exceptions.ActorUnavailableError as err:
             raise BackendError(f"a worker of the Ray cluster at {self.address!r} is unreachable ({err})") from err
         except ray.exceptions.RayActorError as err:
-            raise BackendError(f"a chunk's worker died on each of its {self.max_retries + 1} tries; giving up "
-                               f"({err})") from err
+            raise BackendError(
+                f"a chunk's worker died on each of its {self.max_retries + 1} tries; giving up ({err})"
+            ) from err
         except (ray.exceptions.RayError, ConnectionError) as err:
-            raise BackendError(f"lost the connection to the Ray cluster at {self.address!r} ({type(err).__name__}: "
-                               f"{err})") from err
+            raise BackendError(
+                f"lost the connection to the Ray cluster at {self.address!r} ({type(err).__name__}: {err})"
+            ) from err
 
     def fetches(self, timeout: float | None = None) -> list[Counter]:
         """The pickles each worker fetched since it (re)started, by fingerprint."""
@@ -213,8 +234,12 @@ class RayBackend:
             fetched = [sum(worker.values()) for worker in self.fetches(CLOSE_SECONDS)] if self.puts else []
         except (ray.exceptions.RayError, ConnectionError) as err:
             fetched = f"unknown ({type(err).__name__})"
-        log.info("Ray backend: %d shared pickles put (%.1f MB); fetched by the workers: %s",
-                 sum(self.puts.values()), self.put_bytes / 1e6, fetched)
+        log.info(
+            "Ray backend: %d shared pickles put (%.1f MB); fetched by the workers: %s",
+            sum(self.puts.values()),
+            self.put_bytes / 1e6,
+            fetched,
+        )
         try:
             for worker in self.workers:
                 ray.kill(worker)

@@ -16,6 +16,7 @@ it loads the export anew) and its call retried.
     u = agents(x, generator)          # long[B, m], one actor a column
     agents.close()
 """
+
 from __future__ import annotations
 
 import json
@@ -31,16 +32,23 @@ from marl_api.rollout import AutonomousRollout
 from marl_api.rollout.factory import rollout_controller
 
 
-def autonomous_rollout(export: Path | dict[str, bytes], samples: int | None = None,
-                       truncation: int | None = None) -> AutonomousRollout:
+def autonomous_rollout(
+    export: Path | dict[str, bytes], samples: int | None = None, truncation: int | None = None
+) -> AutonomousRollout:
     """The in-process autonomous rollout controller of an export, its folder or its files' bytes
     (eq. 24), with the run's rollout settings (`metadata.json`) unless `samples` or `truncation`
     are given."""
     exported = load_export(export)
     given = {"samples": samples, "truncation": truncation}
     settings = {**exported.metadata["rollout"], **{key: value for key, value in given.items() if value is not None}}
-    return rollout_controller("autonomous", exported.problem, exported.base_policy, settings,
-                              signaling_policy=exported.signaling_policy, terminal_cost=exported.terminal_cost)
+    return rollout_controller(
+        "autonomous",
+        exported.problem,
+        exported.base_policy,
+        settings,
+        signaling_policy=exported.signaling_policy,
+        terminal_cost=exported.terminal_cost,
+    )
 
 
 @ray.remote
@@ -48,8 +56,7 @@ class Agent:
     """Agent l: loads the export from its files' bytes once, then computes its control at each
     broadcast state."""
 
-    def __init__(self, files: dict[str, bytes], agent: int, samples: int | None, truncation: int | None,
-                 threads: int):
+    def __init__(self, files: dict[str, bytes], agent: int, samples: int | None, truncation: int | None, threads: int):
         torch.set_num_threads(threads)
         self.agent = agent
         self.controller = autonomous_rollout(files, samples, truncation)
@@ -69,19 +76,32 @@ class RayAgents:
     on this machine. Call with Ray initialised. `BackendError` unless every actor has started and
     loaded the export within `start_seconds` (the cluster cannot place m actors of `num_cpus`)."""
 
-    def __init__(self, folder, samples: int | None = None, truncation: int | None = None, num_cpus: float = 1,
-                 max_restarts: int = 3, start_seconds: float = 120.0):
+    def __init__(
+        self,
+        folder,
+        samples: int | None = None,
+        truncation: int | None = None,
+        num_cpus: float = 1,
+        max_restarts: int = 3,
+        start_seconds: float = 120.0,
+    ):
         files = export_files(folder)
         self.export = ray.put(files)  # kept while the agents live: a restarted actor is given it again
         options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
         agents = json.loads(files["metadata.json"])["num_agents"]
-        self.actors = [Agent.options(**options).remote(self.export, l, samples, truncation, torch.get_num_threads())
-                       for l in range(agents)]
+        self.actors = [
+            Agent.options(**options).remote(self.export, l, samples, truncation, torch.get_num_threads())
+            for l in range(agents)
+        ]
         try:
-            started_within(self.actors, lambda actor: actor.ready.remote(), start_seconds,
-                           f"the {agents} agents' actors, num_cpus={num_cpus:g} each,",
-                           f"give a smaller num_cpus (e.g. {ray.cluster_resources().get('CPU', 0) / agents:g}), more "
-                           f"CPUs, or a larger start_seconds={start_seconds:g}")
+            started_within(
+                self.actors,
+                lambda actor: actor.ready.remote(),
+                start_seconds,
+                f"the {agents} agents' actors, num_cpus={num_cpus:g} each,",
+                f"give a smaller num_cpus (e.g. {ray.cluster_resources().get('CPU', 0) / agents:g}), more "
+                f"CPUs, or a larger start_seconds={start_seconds:g}",
+            )
         except BackendError:
             self.close()
             raise

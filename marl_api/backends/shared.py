@@ -12,6 +12,7 @@ of a network included, and weights changed in place (the value network after its
 
 `load(data, part)` unpickles on a worker, `part(fingerprint)` giving the object of a reference.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -75,7 +76,9 @@ class SharedPickles:
         buffer = io.BytesIO()
         PartPickler(buffer, value, self).dump(value)
         data = buffer.getvalue()
-        key = sys.intern(hashlib.blake2b(data, digest_size=16).hexdigest())  # one str: a pickle that refers to two copies is one that refers to one twice
+        key = sys.intern(
+            hashlib.blake2b(data, digest_size=16).hexdigest()
+        )  # one str: a pickle that refers to two copies is one that refers to one twice
         self.pickles[key] = data
         self.keys[id(value)] = (key, value)
         return key

@@ -10,6 +10,7 @@ standard decision measured (or of multiagent rollout at the same m) by the growt
 q^m candidates of m agents, at the agent-steps rate measured; beyond it is marked infeasible
 without being run.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -22,11 +23,12 @@ from marl_api.rollout import MultiagentRollout, StandardRollout, Work
 
 
 def expected_q_factors(kind: str, m: int, q: int) -> int:
-    return {"multiagent": m * q, "optimized": q * m * (m + 1) // 2, "standard": q ** m}[kind]
+    return {"multiagent": m * q, "optimized": q * m * (m + 1) // 2, "standard": q**m}[kind]
 
 
 def _measure(controller, x, repeats: int, seed: int):
     """`(wall seconds, work of one decision)`."""
+
     def decide():
         controller.work = Work()
         controller(x, torch.Generator().manual_seed(seed))
@@ -41,7 +43,7 @@ def _predicted_standard_seconds(m: int, q: int, last_standard, multiagent_second
     work (candidates x agents a trajectory), from `last_standard` = (m', seconds), the last
     standard decision measured, or else from multiagent rollout's m q candidates at this m."""
     if last_standard is None:
-        return multiagent_seconds * q ** m / (m * q)
+        return multiagent_seconds * q**m / (m * q)
     last_m, seconds = last_standard
     return seconds * q ** (m - last_m) * m / last_m
 
@@ -55,33 +57,47 @@ def run(settings, quick: bool) -> SuiteResult:
         x = problem.initial_states(1, torch.Generator().manual_seed(settings.seed))
         base = problem.base_policy()
         common = {"samples": settings.samples, "truncation": settings.truncation}
-        kinds = {"multiagent": lambda: MultiagentRollout(problem, base, **common),
-                 "optimized": lambda: MultiagentRollout(problem, base, order="optimized", **common),
-                 "standard": lambda: StandardRollout(problem, base, max_candidates=q ** m, **common)}
+        kinds = {
+            "multiagent": lambda: MultiagentRollout(problem, base, **common),
+            "optimized": lambda: MultiagentRollout(problem, base, order="optimized", **common),
+            "standard": lambda: StandardRollout(problem, base, max_candidates=q**m, **common),
+        }
         for kind, make in kinds.items():
             expected = expected_q_factors(kind, m, q)
             if kind == "standard":
                 predicted = _predicted_standard_seconds(m, q, last_standard, medians[("multiagent", m)])
                 if predicted > settings.standard_limit_s:
-                    notes.append(f"standard rollout, m={m}: infeasible ({expected} Q-factors a decision, "
-                                 f"predicted {predicted:.3g} s > {settings.standard_limit_s} s); not run")
+                    notes.append(
+                        f"standard rollout, m={m}: infeasible ({expected} Q-factors a decision, "
+                        f"predicted {predicted:.3g} s > {settings.standard_limit_s} s); not run"
+                    )
                     continue
             seconds, work = _measure(make(), x, settings.repeats, settings.seed)
-            figure = Figure(f"{kind}, m={m}: ms per decision", "ms", [1000 * s for s in seconds],
-                            work={"q_factors": work.q_factors, "expected_q_factors": expected,
-                                  "agent_steps": work.agent_steps})
+            figure = Figure(
+                f"{kind}, m={m}: ms per decision",
+                "ms",
+                [1000 * s for s in seconds],
+                work={"q_factors": work.q_factors, "expected_q_factors": expected, "agent_steps": work.agent_steps},
+            )
             figures.append(figure)
             checks[f"{kind}, m={m}: Q-factors = {expected}"] = work.q_factors == expected
             medians[(kind, m)] = figure.median / 1000
             if kind == "standard":
                 last_standard = (m, medians[(kind, m)])
                 if last_standard[1] > settings.standard_limit_s:
-                    notes.append(f"standard rollout, m={m}: {last_standard[1]:.3g} s a decision, over "
-                                 f"{settings.standard_limit_s} s: infeasible")
+                    notes.append(
+                        f"standard rollout, m={m}: {last_standard[1]:.3g} s a decision, over "
+                        f"{settings.standard_limit_s} s: infeasible"
+                    )
     targets = []
     if not quick and ("multiagent", 4) in medians and ("multiagent", 32) in medians:
         ratio = medians[("multiagent", 32)] / medians[("multiagent", 4)]
-        targets.append(Target("decision: multiagent t(32) / t(4)", ratio, settings.target_ratio, at_most=True, unit="x"))
-    notes.insert(0, f"{settings.size[0]}x{settings.size[1]} grid, {settings.flies} random flies, q = 5, "
-                    f"{settings.samples} samples, truncation {settings.truncation}, one state")
+        targets.append(
+            Target("decision: multiagent t(32) / t(4)", ratio, settings.target_ratio, at_most=True, unit="x")
+        )
+    notes.insert(
+        0,
+        f"{settings.size[0]}x{settings.size[1]} grid, {settings.flies} random flies, q = 5, "
+        f"{settings.samples} samples, truncation {settings.truncation}, one state",
+    )
     return SuiteResult("decision", asdict(settings), figures, targets, checks, notes)

@@ -6,6 +6,7 @@ and disturbance streams. Figures: the total time of each controller's episodes, 
 and the paired difference. The target is multiagent rollout's total under `target_seconds`. The
 check: multiagent rollout computes exactly m q Q-factors at every decision.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -19,17 +20,22 @@ from marl_api.rollout import MultiagentRollout
 
 
 def run(settings, quick: bool) -> SuiteResult:
-    problem = SpidersAndFlies(tuple(settings.size), settings.spiders, settings.flies, fly_motion="stationary",
-                              stage_cost="moves")
+    problem = SpidersAndFlies(
+        tuple(settings.size), settings.spiders, settings.flies, fly_motion="stationary", stage_cost="moves"
+    )
     states = problem.initial_states(settings.episodes, torch.Generator().manual_seed(settings.seed))
     base = problem.base_policy()
-    multiagent = MultiagentRollout(problem, base, samples=settings.samples, truncation=settings.truncation,
-                                   max_batch=settings.max_batch)
+    multiagent = MultiagentRollout(
+        problem, base, samples=settings.samples, truncation=settings.truncation, max_batch=settings.max_batch
+    )
     figures, results = [], {}
     for name, controller in {"base": base, "multiagent": multiagent}.items():
         before = multiagent.work.decisions, multiagent.work.q_factors, multiagent.work.agent_steps
-        seconds, _, result = timed(lambda: run_episodes(problem, controller, states, settings.max_steps, settings.seed),
-                                settings.repeats, warmup=False)
+        seconds, _, result = timed(
+            lambda: run_episodes(problem, controller, states, settings.max_steps, settings.seed),
+            settings.repeats,
+            warmup=False,
+        )
         results[name] = result
         work = {"episodes": settings.episodes, "mean_cost": result.mean}
         if controller is multiagent:
@@ -40,15 +46,26 @@ def run(settings, quick: bool) -> SuiteResult:
     work = figures[1].work
     diff = results["multiagent"].costs - results["base"].costs
     low, high = interval95(diff)
-    notes = [f"{problem!r}; {settings.episodes} episodes, at most {settings.max_steps} stages",
-             f"mean cost: base {results['base'].mean:.4f}, multiagent {results['multiagent'].mean:.4f}; "
-             f"paired difference {float(diff.mean()):+.4f} [{low:+.4f}, {high:+.4f}] (95%)",
-             f"multiagent: {work['decisions']} decisions, {work['q_factors']} Q-factors, "
-             f"{work['agent_steps']} agent-steps, terminated {results['multiagent'].terminated:.3f}"]
+    notes = [
+        f"{problem!r}; {settings.episodes} episodes, at most {settings.max_steps} stages",
+        f"mean cost: base {results['base'].mean:.4f}, multiagent {results['multiagent'].mean:.4f}; "
+        f"paired difference {float(diff.mean()):+.4f} [{low:+.4f}, {high:+.4f}] (95%)",
+        f"multiagent: {work['decisions']} decisions, {work['q_factors']} Q-factors, "
+        f"{work['agent_steps']} agent-steps, terminated {results['multiagent'].terminated:.3f}",
+    ]
     q_per_decision = problem.num_agents * problem.num_controls
-    checks = {f"multiagent: Q-factors = m q = {q_per_decision} per decision":
-              work["q_factors"] == q_per_decision * work["decisions"],
-              "multiagent never costs more than base on average": float(diff.mean()) <= 0.0}
-    targets = [] if quick else [Target("evaluate: multiagent total time", figures[1].median, settings.target_seconds,
-                                       at_most=True, unit="s")]
+    checks = {
+        f"multiagent: Q-factors = m q = {q_per_decision} per decision": work["q_factors"]
+        == q_per_decision * work["decisions"],
+        "multiagent never costs more than base on average": float(diff.mean()) <= 0.0,
+    }
+    targets = (
+        []
+        if quick
+        else [
+            Target(
+                "evaluate: multiagent total time", figures[1].median, settings.target_seconds, at_most=True, unit="s"
+            )
+        ]
+    )
     return SuiteResult("evaluate", asdict(settings), figures, targets, checks, notes)

@@ -6,6 +6,7 @@ reset before the block by writing 5 to `/proc/self/clear_refs`, after `malloc_tr
 freed heap pages back, so that it measures the block and not what ran before it. Where the reset
 is not available the figure is the process's lifetime peak (`ru_maxrss`), and says so.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -39,8 +40,16 @@ class Figure:
 
     def to_json(self) -> dict:
         low, high = self.spread
-        return {"name": self.name, "unit": self.unit, "median": self.median, "min": low, "max": high,
-                "repeats": len(self.values), "values": self.values, "work": self.work}
+        return {
+            "name": self.name,
+            "unit": self.unit,
+            "median": self.median,
+            "min": low,
+            "max": high,
+            "repeats": len(self.values),
+            "values": self.values,
+            "work": self.work,
+        }
 
 
 @dataclass
@@ -58,8 +67,14 @@ class Target:
         return self.measured <= self.limit if self.at_most else self.measured >= self.limit
 
     def to_json(self) -> dict:
-        return {"description": self.description, "measured": self.measured, "limit": self.limit,
-                "at_most": self.at_most, "unit": self.unit, "met": self.met}
+        return {
+            "description": self.description,
+            "measured": self.measured,
+            "limit": self.limit,
+            "at_most": self.at_most,
+            "unit": self.unit,
+            "met": self.met,
+        }
 
 
 @dataclass
@@ -83,12 +98,21 @@ class SuiteResult:
     cpu_seconds: float = 0.0
 
     def to_json(self) -> dict:
-        return {"name": self.name, "settings": self.settings, "figures": [f.to_json() for f in self.figures],
-                "targets": [t.to_json() for t in self.targets], "checks": self.checks, "notes": self.notes,
-                "skipped": self.skipped, "peak_rss_mib": self.peak_rss_mib,
-                "peak_increase_mib": self.peak_increase_mib,
-                "memory_method": self.memory_method, "load_average": self.load, "seconds": self.seconds,
-                "cpu_seconds": self.cpu_seconds}
+        return {
+            "name": self.name,
+            "settings": self.settings,
+            "figures": [f.to_json() for f in self.figures],
+            "targets": [t.to_json() for t in self.targets],
+            "checks": self.checks,
+            "notes": self.notes,
+            "skipped": self.skipped,
+            "peak_rss_mib": self.peak_rss_mib,
+            "peak_increase_mib": self.peak_increase_mib,
+            "memory_method": self.memory_method,
+            "load_average": self.load,
+            "seconds": self.seconds,
+            "cpu_seconds": self.cpu_seconds,
+        }
 
 
 def timed(fn, repeats: int, warmup: bool = True) -> tuple[list[float], list[float], object]:
@@ -178,6 +202,13 @@ def load_average() -> list[float] | None:
 
 
 def machine() -> dict:
-    return {"cpu": cpu_model(), "cores": cores(), "logical_cpus": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset (active)")}
+    return {
+        "cpu": cpu_model(),
+        "cores": cores(),
+        "logical_cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset (active)"),
+    }

@@ -13,6 +13,7 @@ Targets: `NetworkPolicy` within `target_policy_ratio` times the step, the rollou
 network within `target_rollout_ratio` times the heuristic's, the MLPs at least
 `target_gflops` GFLOP/s.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -35,9 +36,18 @@ def distilled(settings, states: torch.Tensor, problem, cfg):
     fresh = state.fresh(problem, cfg)
     features = policy_features(problem, states, fresh.policy.view, fresh.policy.heuristic_input)
     labels = problem.base_policy()(states)
-    distil(fresh.policy, fresh.policy_optimizer, features, problem.control_mask(states), labels, labels,
-           settings.distil_epochs, cfg.policy.batch_size, torch.Generator().manual_seed(settings.seed),
-           lambda iterable, **_: iterable)
+    distil(
+        fresh.policy,
+        fresh.policy_optimizer,
+        features,
+        problem.control_mask(states),
+        labels,
+        labels,
+        settings.distil_epochs,
+        cfg.policy.batch_size,
+        torch.Generator().manual_seed(settings.seed),
+        lambda iterable, **_: iterable,
+    )
     return fresh.policy, fresh.value
 
 
@@ -67,9 +77,13 @@ def run(settings, quick: bool) -> SuiteResult:
             return [policy_net(block) for block in features.split(BLOCK)]
 
     repeats = settings.repeats
-    calls = {"heuristic mu^0(x)": lambda: heuristic(x), "problem.step(x, mu^0(x), w)": lambda: problem.step(x, u, w),
-             "policy_features(x)": lambda: policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
-             "the agents' MLPs": mlps, "NetworkPolicy(x)": lambda: policy(x)}
+    calls = {
+        "heuristic mu^0(x)": lambda: heuristic(x),
+        "problem.step(x, mu^0(x), w)": lambda: problem.step(x, u, w),
+        "policy_features(x)": lambda: policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
+        "the agents' MLPs": mlps,
+        "NetworkPolicy(x)": lambda: policy(x),
+    }
     figures, ms = [], {}
     for name, call in calls.items():
         seconds, _, _ = timed(call, repeats)
@@ -85,8 +99,9 @@ def run(settings, quick: bool) -> SuiteResult:
     decision_states = x[: settings.rollout_states]
     rollout_ms, checks = {}, {}
     for name, base in (("heuristic", heuristic), ("network", policy)):
-        controller = MultiagentRollout(problem, base, samples=settings.samples, truncation=settings.truncation,
-                                       terminal_cost=terminal_cost)
+        controller = MultiagentRollout(
+            problem, base, samples=settings.samples, truncation=settings.truncation, terminal_cost=terminal_cost
+        )
 
         def decide(controller=controller):
             controller.work = Work()
@@ -94,20 +109,42 @@ def run(settings, quick: bool) -> SuiteResult:
             return controller.work
 
         seconds, _, work = timed(decide, repeats)
-        figure = Figure(f"multiagent rollout on the {name} base, {len(decision_states)} states: ms", "ms",
-                        [1000 * s for s in seconds], work={"q_factors": work.q_factors, "agent_steps": work.agent_steps})
+        figure = Figure(
+            f"multiagent rollout on the {name} base, {len(decision_states)} states: ms",
+            "ms",
+            [1000 * s for s in seconds],
+            work={"q_factors": work.q_factors, "agent_steps": work.agent_steps},
+        )
         figures.append(figure)
         rollout_ms[name] = figure.median
         checks[f"rollout on the {name} base: Q-factors = states m q"] = (
-            work.q_factors == len(decision_states) * problem.num_agents * problem.num_controls)
-    notes = [f"{problem!r}; policy network {'of ' + settings.checkpoint if settings.checkpoint else 'distilled from the heuristic'}"
-             f" ({sum(p.numel() for p in policy_net.parameters())} weights, view {policy_net.view!r}); "
-             f"the agents' MLPs: {gflops:.1f} GFLOP/s; rollout: {settings.samples} samples, truncation "
-             f"{settings.truncation}, terminal cost J~"]
-    targets = [] if quick else [
-        Target("network: NetworkPolicy / problem.step", ms["NetworkPolicy(x)"] / ms["problem.step(x, mu^0(x), w)"],
-               settings.target_policy_ratio, at_most=True, unit="x"),
-        Target("network: rollout batch, network base / heuristic base", rollout_ms["network"] / rollout_ms["heuristic"],
-               settings.target_rollout_ratio, at_most=True, unit="x"),
-        Target("network: the agents' MLPs", gflops, settings.target_gflops, at_most=False, unit="GFLOP/s")]
+            work.q_factors == len(decision_states) * problem.num_agents * problem.num_controls
+        )
+    notes = [
+        f"{problem!r}; policy network {'of ' + settings.checkpoint if settings.checkpoint else 'distilled from the heuristic'}"
+        f" ({sum(p.numel() for p in policy_net.parameters())} weights, view {policy_net.view!r}); "
+        f"the agents' MLPs: {gflops:.1f} GFLOP/s; rollout: {settings.samples} samples, truncation "
+        f"{settings.truncation}, terminal cost J~"
+    ]
+    targets = (
+        []
+        if quick
+        else [
+            Target(
+                "network: NetworkPolicy / problem.step",
+                ms["NetworkPolicy(x)"] / ms["problem.step(x, mu^0(x), w)"],
+                settings.target_policy_ratio,
+                at_most=True,
+                unit="x",
+            ),
+            Target(
+                "network: rollout batch, network base / heuristic base",
+                rollout_ms["network"] / rollout_ms["heuristic"],
+                settings.target_rollout_ratio,
+                at_most=True,
+                unit="x",
+            ),
+            Target("network: the agents' MLPs", gflops, settings.target_gflops, at_most=False, unit="GFLOP/s"),
+        ]
+    )
     return SuiteResult("network", asdict(settings), figures, targets, checks, notes)

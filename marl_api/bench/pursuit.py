@@ -17,14 +17,17 @@ n_pursuers`, and the same in every repeat (the same seed draws the same work).
 PettingZoo is an optional extra (`pip install 'marl_api[pettingzoo]'`): without it the suite is
 skipped, with a note that says so, and has no figures.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict
 
 from marl_api.bench.measure import Figure, SuiteResult, Target
 
-MISSING = ("skipped: PettingZoo's SISL environments are not installed (pip install 'marl_api[pettingzoo]'), "
-           "so there is no PettingZoo step to compare the model against")
+MISSING = (
+    "skipped: PettingZoo's SISL environments are not installed (pip install 'marl_api[pettingzoo]'), "
+    "so there is no PettingZoo step to compare the model against"
+)
 
 
 def _pettingzoo_missing() -> str | None:
@@ -43,13 +46,15 @@ def run(settings, quick: bool) -> SuiteResult:
     from marl_api.pettingzoo.throughput import pursuit_throughput
     from marl_api.problems.pursuit import Pursuit
 
-    problem = Pursuit(x_size=settings.x_size, y_size=settings.y_size, n_evaders=settings.n_evaders,
-                      n_pursuers=settings.n_pursuers)
+    problem = Pursuit(
+        x_size=settings.x_size, y_size=settings.y_size, n_evaders=settings.n_evaders, n_pursuers=settings.n_pursuers
+    )
     n = problem.n_pursuers
 
     def measure(model_steps: int, env_steps: int):
-        return pursuit_throughput(problem, batch=settings.batch, model_steps=model_steps, env_steps=env_steps,
-                                  seed=settings.seed)
+        return pursuit_throughput(
+            problem, batch=settings.batch, model_steps=model_steps, env_steps=env_steps, seed=settings.seed
+        )
 
     measure(min(settings.model_steps, 10), min(settings.env_steps, 20))  # warm-up: allocator, lookup tables
     runs = [measure(settings.model_steps, settings.env_steps) for _ in range(settings.repeats)]
@@ -59,30 +64,51 @@ def run(settings, quick: bool) -> SuiteResult:
     figures = [
         Figure("model: agent-steps/s", "agent-steps/s", [r.model_agent_steps_per_s for r in runs], work=model_work),
         Figure("model: agent-steps per CPU second", "agent-steps/s", [r.model_agent_steps_per_cpu_s for r in runs]),
-        Figure("PettingZoo step: agent-steps/s", "agent-steps/s", [r.pettingzoo_agent_steps_per_s for r in runs],
-               work=env_work),
-        Figure("PettingZoo step: agent-steps per CPU second", "agent-steps/s",
-               [r.pettingzoo_agent_steps_per_cpu_s for r in runs]),
+        Figure(
+            "PettingZoo step: agent-steps/s",
+            "agent-steps/s",
+            [r.pettingzoo_agent_steps_per_s for r in runs],
+            work=env_work,
+        ),
+        Figure(
+            "PettingZoo step: agent-steps per CPU second",
+            "agent-steps/s",
+            [r.pettingzoo_agent_steps_per_cpu_s for r in runs],
+        ),
         Figure("model / PettingZoo, per wall second", "x", [r.ratio for r in runs]),
         Figure("model / PettingZoo, per CPU second", "x", [r.cpu_ratio for r in runs]),
     ]
     most = settings.batch * settings.model_steps * n
     checks = {
-        f"PettingZoo agent-steps = env_steps x pursuers = {settings.env_steps * n} in every repeat":
-            all(r.pettingzoo_agent_steps == settings.env_steps * n for r in runs),
-        f"model agent-steps: a multiple of {n} pursuers, > 0 and <= batch x model_steps x pursuers = {most}":
-            all(r.model_agent_steps % n == 0 and 0 < r.model_agent_steps <= most for r in runs),
-        "model agent-steps are the same in every repeat (same seed)":
-            len({r.model_agent_steps for r in runs}) == 1,
+        f"PettingZoo agent-steps = env_steps x pursuers = {settings.env_steps * n} in every repeat": all(
+            r.pettingzoo_agent_steps == settings.env_steps * n for r in runs
+        ),
+        f"model agent-steps: a multiple of {n} pursuers, > 0 and <= batch x model_steps x pursuers = {most}": all(
+            r.model_agent_steps % n == 0 and 0 < r.model_agent_steps <= most for r in runs
+        ),
+        "model agent-steps are the same in every repeat (same seed)": len({r.model_agent_steps for r in runs}) == 1,
     }
     ratio, cpu_ratio = figures[4], figures[5]
-    notes = [f"Pursuit(x_size={problem.x_size}, y_size={problem.y_size}, n_evaders={problem.n_evaders}, "
-             f"n_pursuers={n}), PettingZoo's other defaults; random pursuer actions",
-             f"model: {settings.batch} states x {settings.model_steps} stages in one batch "
-             f"({last.model_agent_steps} agent-steps a repeat); PettingZoo: {settings.env_steps} parallel steps of "
-             f"one environment ({last.pettingzoo_agent_steps} agent-steps a repeat)",
-             f"ratio per agent-step: {ratio.median:.0f}x per wall second, {cpu_ratio.median:.0f}x per CPU second "
-             f"(medians over {settings.repeats} repeats)"]
-    targets = [] if quick else [Target("pursuit: model / PettingZoo agent-steps per wall second", ratio.median,
-                                       settings.target_ratio, at_most=False, unit="x")]
+    notes = [
+        f"Pursuit(x_size={problem.x_size}, y_size={problem.y_size}, n_evaders={problem.n_evaders}, "
+        f"n_pursuers={n}), PettingZoo's other defaults; random pursuer actions",
+        f"model: {settings.batch} states x {settings.model_steps} stages in one batch "
+        f"({last.model_agent_steps} agent-steps a repeat); PettingZoo: {settings.env_steps} parallel steps of "
+        f"one environment ({last.pettingzoo_agent_steps} agent-steps a repeat)",
+        f"ratio per agent-step: {ratio.median:.0f}x per wall second, {cpu_ratio.median:.0f}x per CPU second "
+        f"(medians over {settings.repeats} repeats)",
+    ]
+    targets = (
+        []
+        if quick
+        else [
+            Target(
+                "pursuit: model / PettingZoo agent-steps per wall second",
+                ratio.median,
+                settings.target_ratio,
+                at_most=False,
+                unit="x",
+            )
+        ]
+    )
     return SuiteResult("pursuit", asdict(settings), figures, targets, checks, notes)

@@ -8,12 +8,14 @@ first listed on a tie; along the farther axis, rows first on a tie) and the coun
 of `marl_api.streams` (the same hash, so the same trajectories). It is what a straightforward
 simulator would be, and a check: its costs must equal the batched engine's exactly.
 """
+
 from __future__ import annotations
 
 import struct
 
 from marl_api.problems.spiders_flies import DISTURBANCE_LEVELS, GRID_MOVES
 from marl_api.streams import combine_int, mix_int
+
 
 def state_key(state: list[int], seed: int) -> int:
     h = mix_int(seed)
@@ -67,7 +69,7 @@ class GridReference:
 
     def step(self, state: list[int], w: list[int]) -> tuple[list[int], float]:
         """One stage under the base policy."""
-        spiders, flies = state[: self.spiders], state[self.spiders:]
+        spiders, flies = state[: self.spiders], state[self.spiders :]
         if all(fly < 0 for fly in flies):
             return state, 0.0
         moved = [self.move(s, self.base_control(s, flies)) for s in spiders]
@@ -87,7 +89,7 @@ class GridReference:
         key = combine_int(state_key(state, seed), sample)
         flies = len(state) - self.spiders
         cost, stages = 0.0, 0
-        while any(fly >= 0 for fly in state[self.spiders:]):
+        while any(fly >= 0 for fly in state[self.spiders :]):
             state, g = self.step(state, disturbances(key, stages, flies))
             cost += g
             stages += 1

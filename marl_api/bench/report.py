@@ -6,6 +6,7 @@ the load average it ran under. A hand-written section that starts with `NOTES_HE
 profiles showed and what each fix gained) is kept from the existing file when the report is
 rewritten.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,15 +40,19 @@ def table(results) -> str:
     for suite in results:
         for f in suite.figures:
             low, high = f.spread
-            rows.append(f"{suite.name:<9} {f.name[:62]:<62} {value(f.median, f.unit):>12} {value(low, f.unit):>12} "
-                        f"{value(high, f.unit):>12} {f.unit}")
+            rows.append(
+                f"{suite.name:<9} {f.name[:62]:<62} {value(f.median, f.unit):>12} {value(low, f.unit):>12} "
+                f"{value(high, f.unit):>12} {f.unit}"
+            )
     for suite in results:
         if suite.skipped:
             rows.append(f"skipped {suite.name}: {suite.skipped}")
         for t in suite.targets:
             verdict = "met" if t.met else "NOT MET"
-            rows.append(f"target  {t.description}: {value(t.measured, t.unit)} {t.unit} "
-                        f"({'<=' if t.at_most else '>='} {value(t.limit, t.unit)}) {verdict}")
+            rows.append(
+                f"target  {t.description}: {value(t.measured, t.unit)} {t.unit} "
+                f"({'<=' if t.at_most else '>='} {value(t.limit, t.unit)}) {verdict}"
+            )
         for check, ok in suite.checks.items():
             if not ok:
                 rows.append(f"CHECK FAILED  {suite.name}: {check}")
@@ -55,41 +60,62 @@ def table(results) -> str:
 
 
 def markdown(results, machine: dict, command: str, date: str, quick: bool) -> str:
-    lines = ["# Benchmarks", "",
-             f"Written by `marl-bench` (`marl_api/cli/bench.py`, suites in `marl_api/bench/`) on {date}"
-             f"{' in quick mode (small sizes: no target is checked)' if quick else ''}.", "",
-             "Command:", "", "```bash", command, "```", "",
-             "## Machine", "",
-             "| CPU | cores | torch | torch threads | OMP_WAIT_POLICY | Python | platform |",
-             "|---|---|---|---|---|---|---|",
-             f"| {machine['cpu']} | {machine['cores']} | {machine['torch']} | {machine['torch_threads']} | "
-             f"{machine['omp_wait_policy']} | {machine['python']} | {machine['platform']} |", "",
-             "Each suite's load average (1 min, start -> end) is given with it: above the number of cores, "
-             "other processes shared the machine and the times are pessimistic.", ""]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Written by `marl-bench` (`marl_api/cli/bench.py`, suites in `marl_api/bench/`) on {date}"
+        f"{' in quick mode (small sizes: no target is checked)' if quick else ''}.",
+        "",
+        "Command:",
+        "",
+        "```bash",
+        command,
+        "```",
+        "",
+        "## Machine",
+        "",
+        "| CPU | cores | torch | torch threads | OMP_WAIT_POLICY | Python | platform |",
+        "|---|---|---|---|---|---|---|",
+        f"| {machine['cpu']} | {machine['cores']} | {machine['torch']} | {machine['torch_threads']} | "
+        f"{machine['omp_wait_policy']} | {machine['python']} | {machine['platform']} |",
+        "",
+        "Each suite's load average (1 min, start -> end) is given with it: above the number of cores, "
+        "other processes shared the machine and the times are pessimistic.",
+        "",
+    ]
     targets = [(s, t) for s in results for t in s.targets]
     if targets:
         lines += ["## Targets", "", "| target | measured | limit | met |", "|---|---|---|---|"]
         for _, t in targets:
-            lines.append(f"| {t.description} | {value(t.measured, t.unit)} {t.unit} | "
-                         f"{'<=' if t.at_most else '>='} {value(t.limit, t.unit)} {t.unit} | "
-                         f"{'yes' if t.met else '**no**'} |")
+            lines.append(
+                f"| {t.description} | {value(t.measured, t.unit)} {t.unit} | "
+                f"{'<=' if t.at_most else '>='} {value(t.limit, t.unit)} {t.unit} | "
+                f"{'yes' if t.met else '**no**'} |"
+            )
         lines.append("")
         if not all(t.met for _, t in targets):
-            lines += [f"A target not met is explained under `{NOTES_HEADING}` below: the profile, and what would "
-                      f"close it.", ""]
+            lines += [
+                f"A target not met is explained under `{NOTES_HEADING}` below: the profile, and what would close it.",
+                "",
+            ]
     for suite in results:
         lines += [f"## {suite.name}", ""]
         lines += [f"- {note}" for note in suite.notes]
-        lines += [f"- peak resident memory {suite.peak_rss_mib:.0f} MiB ({suite.peak_increase_mib:.0f} MiB above its "
-                  f"start; {suite.memory_method}); load average {_load(suite)}; {suite.seconds:.1f} s wall, "
-                  f"{suite.cpu_seconds:.1f} s CPU", ""]
+        lines += [
+            f"- peak resident memory {suite.peak_rss_mib:.0f} MiB ({suite.peak_increase_mib:.0f} MiB above its "
+            f"start; {suite.memory_method}); load average {_load(suite)}; {suite.seconds:.1f} s wall, "
+            f"{suite.cpu_seconds:.1f} s CPU",
+            "",
+        ]
         if suite.skipped:
             continue
         lines += ["| figure | median | min - max | repeats | work (one repeat) |", "|---|---|---|---|---|"]
         for f in suite.figures:
             low, high = f.spread
-            lines.append(f"| {f.name} | {value(f.median, f.unit)} {f.unit} | {value(low, f.unit)} - "
-                         f"{value(high, f.unit)} | {len(f.values)} | {_work(f.work)} |")
+            lines.append(
+                f"| {f.name} | {value(f.median, f.unit)} {f.unit} | {value(low, f.unit)} - "
+                f"{value(high, f.unit)} | {len(f.values)} | {_work(f.work)} |"
+            )
         if suite.checks:
             lines += ["", "Checks:", ""]
             lines += [f"- [{'x' if ok else ' '}] {check}" for check, ok in suite.checks.items()]
@@ -103,7 +129,7 @@ def kept_notes(path: Path) -> str:
         return ""
     text = path.read_text()
     at = text.find("\n" + NOTES_HEADING + "\n")  # the heading on a line of its own
-    return "" if at < 0 else text[at + 1:]
+    return "" if at < 0 else text[at + 1 :]
 
 
 def write(path: Path, results, machine: dict, command: str, date: str, quick: bool) -> Path:
@@ -112,8 +138,13 @@ def write(path: Path, results, machine: dict, command: str, date: str, quick: bo
     notes = kept_notes(path)
     text = markdown(results, machine, command, date, quick)
     path.write_text(text + ("\n" + notes if notes else ""))
-    data = {"date": date, "command": command, "quick": quick, "machine": machine,
-            "suites": {s.name: s.to_json() for s in results}}
+    data = {
+        "date": date,
+        "command": command,
+        "quick": quick,
+        "machine": machine,
+        "suites": {s.name: s.to_json() for s in results},
+    }
     json_path = path.with_suffix(".json")
     json_path.write_text(json.dumps(data, indent=2) + "\n")
     return json_path

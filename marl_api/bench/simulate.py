@@ -11,6 +11,7 @@ of batching and the target (at least `target_ratio`; a rate alone differs betwee
 reference's costs equal the engine's, and with the `time` cost (1 a stage) the engine's count of
 agent-steps equals spiders x samples x the total cost.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -32,14 +33,28 @@ def run(settings, quick: bool) -> SuiteResult:
 
     def engine():
         work = Work()
-        result = q_factors(problem, x, candidates, base, samples=settings.samples, seed=settings.seed,
-                           max_batch=settings.max_batch, work=work)
+        result = q_factors(
+            problem,
+            x,
+            candidates,
+            base,
+            samples=settings.samples,
+            seed=settings.seed,
+            max_batch=settings.max_batch,
+            work=work,
+        )
         return result.mean[:, 0], work
 
     seconds, cpu_seconds, (costs, work) = timed(engine, settings.repeats)
-    engine_rate = Figure("engine: agent-steps/s", "agent-steps/s", [work.agent_steps / s for s in seconds],
-                         work={"trajectories": settings.states * settings.samples, "agent_steps": work.agent_steps})
-    engine_cpu = Figure("engine: agent-steps per CPU second", "agent-steps/s", [work.agent_steps / s for s in cpu_seconds])
+    engine_rate = Figure(
+        "engine: agent-steps/s",
+        "agent-steps/s",
+        [work.agent_steps / s for s in seconds],
+        work={"trajectories": settings.states * settings.samples, "agent_steps": work.agent_steps},
+    )
+    engine_cpu = Figure(
+        "engine: agent-steps per CPU second", "agent-steps/s", [work.agent_steps / s for s in cpu_seconds]
+    )
     engine_time = Figure("engine: time of the batch", "ms", [1000 * s for s in seconds])
 
     reference = GridReference(rows, cols, settings.spiders)
@@ -55,20 +70,38 @@ def run(settings, quick: bool) -> SuiteResult:
 
     ref_seconds, _, (ref_means, ref_stages) = timed(plain_python, settings.reference_repeats, warmup=False)
     ref_steps = ref_stages * settings.spiders
-    ref_rate = Figure("plain-Python reference: agent-steps/s", "agent-steps/s", [ref_steps / s for s in ref_seconds],
-                      work={"trajectories": len(subset) * settings.samples, "agent_steps": ref_steps})
+    ref_rate = Figure(
+        "plain-Python reference: agent-steps/s",
+        "agent-steps/s",
+        [ref_steps / s for s in ref_seconds],
+        work={"trajectories": len(subset) * settings.samples, "agent_steps": ref_steps},
+    )
     ratio = Figure("engine / reference", "x", [rate / ref_rate.median for rate in engine_rate.values])
 
     total_cost = float(costs.sum()) * settings.samples
     checks = {
-        f"reference costs equal the engine's on its {len(subset)} states":
-            ref_means == costs[: len(subset)].tolist(),
+        f"reference costs equal the engine's on its {len(subset)} states": ref_means == costs[: len(subset)].tolist(),
         "engine agent-steps = spiders x samples x total cost": work.agent_steps == round(total_cost) * settings.spiders,
     }
     if len(subset) == len(x):
         checks["engine agent-steps = reference agent-steps"] = work.agent_steps == ref_steps
-    targets = [] if quick else [Target("simulate: engine / plain-Python reference, agent-steps/s", ratio.median,
-                                       settings.target_ratio, at_most=False, unit="x")]
-    notes = [f"{problem!r}; {len(x)} states x {settings.samples} samples = {len(x) * settings.samples} "
-             f"trajectories in one batch, simulated until termination ({work.agent_steps} agent-steps)"]
-    return SuiteResult("simulate", asdict(settings), [engine_rate, engine_cpu, engine_time, ref_rate, ratio], targets, checks, notes)
+    targets = (
+        []
+        if quick
+        else [
+            Target(
+                "simulate: engine / plain-Python reference, agent-steps/s",
+                ratio.median,
+                settings.target_ratio,
+                at_most=False,
+                unit="x",
+            )
+        ]
+    )
+    notes = [
+        f"{problem!r}; {len(x)} states x {settings.samples} samples = {len(x) * settings.samples} "
+        f"trajectories in one batch, simulated until termination ({work.agent_steps} agent-steps)"
+    ]
+    return SuiteResult(
+        "simulate", asdict(settings), [engine_rate, engine_cpu, engine_time, ref_rate, ratio], targets, checks, notes
+    )

@@ -8,6 +8,7 @@ bars. Figures: the iteration's total time and the time of each of its phases (sa
 targets and fit, improvement, distillation, evaluation), as the trainer measures them. The
 target is the total under `target_seconds`.
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -21,6 +22,7 @@ from marl_api.training import outputs, state
 from marl_api.training.assess import evaluation_states
 from marl_api.training.loop import run_iteration
 
+
 def run(settings, quick: bool) -> SuiteResult:
     cfg = compose_training(settings.config, list(settings.overrides))
     problem = prepare(cfg)
@@ -30,18 +32,32 @@ def run(settings, quick: bool) -> SuiteResult:
         eval_states = evaluation_states(problem, cfg.eval)
         with tempfile.TemporaryDirectory() as run_dir:
             start = time.perf_counter()
-            entry = run_iteration(0, problem, cfg, trainer_state, eval_states, Path(run_dir),
-                                  outputs.progress_bars(False))
+            entry = run_iteration(
+                0, problem, cfg, trainer_state, eval_states, Path(run_dir), outputs.progress_bars(False)
+            )
             totals.append(time.perf_counter() - start)
         for phase, seconds in entry["time"].items():
             phases.setdefault(phase, []).append(seconds)
         work = dict(entry["work"], states=entry["states"])
     figures = [Figure("one iteration", "s", totals, work=work)]
     figures += [Figure(f"phase {phase}", "s", seconds) for phase, seconds in phases.items()]
-    notes = [f"config `{settings.config}` with overrides {list(settings.overrides)}: {problem!r}, "
-             f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, improvement "
-             f"{cfg.trainer.improve_samples[0]} samples, evaluation rollouts {cfg.rollout.samples} samples, truncation "
-             f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"]
-    targets = [] if quick else [Target("train: one iteration of the default config", figures[0].median,
-                                       settings.target_seconds, at_most=True, unit="s")]
+    notes = [
+        f"config `{settings.config}` with overrides {list(settings.overrides)}: {problem!r}, "
+        f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, improvement "
+        f"{cfg.trainer.improve_samples[0]} samples, evaluation rollouts {cfg.rollout.samples} samples, truncation "
+        f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"
+    ]
+    targets = (
+        []
+        if quick
+        else [
+            Target(
+                "train: one iteration of the default config",
+                figures[0].median,
+                settings.target_seconds,
+                at_most=True,
+                unit="s",
+            )
+        ]
+    )
     return SuiteResult("train", asdict(settings), figures, targets, notes=notes)

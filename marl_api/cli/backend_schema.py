@@ -1,5 +1,6 @@
 """The `backend` config group of `marl-train` (`marl_api.backends`), registered in Hydra's
 ConfigStore: where the improvement step, the value targets and the evaluation run."""
+
 from __future__ import annotations
 
 import numbers

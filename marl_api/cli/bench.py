@@ -15,6 +15,7 @@ environment sets it; it takes effect only when this module is imported before to
 console script): on a machine shared with other processes, spinning threads that wait for a
 descheduled peer made 2-thread runs 10 to 50 times slower than 1-thread runs (BENCHMARKS.md).
 """
+
 from __future__ import annotations
 
 import os

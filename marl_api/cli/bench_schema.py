@@ -6,6 +6,7 @@ One schema a suite, typing its sizes, repeats and target, whose values are in
 the YAML is FULL, or QUICK when `quick=true` (the `pick` resolver registered here), so that one
 file shows both and a command-line override of either kind still wins.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

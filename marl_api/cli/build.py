@@ -4,6 +4,7 @@
 what cannot work with a `ConfigError` that names the key, before any evaluation work. Problems
 come from `marl_api.problems.registry` (`build_problem`, re-exported here for the command line).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -30,10 +31,12 @@ def _base(problem, rollout, initial_states, seed):
 def _rollout(kind: str, **overrides):
     """The `kind` rollout of the problem's base policy (`marl_api.rollout.factory`), after the
     checks of the `rollout` settings against the problem."""
+
     def build(problem, rollout, initial_states, seed):
         check_rollout(rollout)
         check_rollout_for(problem, rollout)
         return rollout_controller(kind, problem, problem.base_policy(), rollout, **overrides)
+
     return build
 
 
@@ -42,17 +45,21 @@ def _optimal(problem, rollout, initial_states, seed):
     return optimal_policy(problem, initial_states)
 
 
-CONTROLLERS = {"random": _random, "base": _base,
-               "standard": _rollout("standard"),                           # eq. 5
-               "multiagent": _rollout("multiagent"),                       # eq. 8, rollout.order and passes
-               "multiagent_ordered": _rollout("multiagent", order="optimized"),  # Section II-E
-               "autonomous": _rollout("autonomous"),                       # eq. 10: the base as signaling policy
-               "optimal": _optimal}
+CONTROLLERS = {
+    "random": _random,
+    "base": _base,
+    "standard": _rollout("standard"),  # eq. 5
+    "multiagent": _rollout("multiagent"),  # eq. 8, rollout.order and passes
+    "multiagent_ordered": _rollout("multiagent", order="optimized"),  # Section II-E
+    "autonomous": _rollout("autonomous"),  # eq. 10: the base as signaling policy
+    "optimal": _optimal,
+}
 CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 
-def build_controllers(problem: Problem, names: Sequence[str], rollout, initial_states: torch.Tensor,
-                      seed: int = 0) -> dict:
+def build_controllers(
+    problem: Problem, names: Sequence[str], rollout, initial_states: torch.Tensor, seed: int = 0
+) -> dict:
     """`{name: controller}` in the order of `names` (any of `CONTROLLER_NAMES`), with the settings
     of `rollout` (a `RolloutConfig` or its node). `initial_states` are the states the controllers
     will be evaluated from: `optimal` solves the problem on the states reachable from them, and is

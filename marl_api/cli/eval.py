@@ -17,6 +17,7 @@ plays the episodes in PettingZoo's `pursuit_v5` itself (`marl_api.pettingzoo.eva
 the controllers decide from the model's copy of each state and act in the environment; the table
 gives PettingZoo's episode reward, the evaders caught and the steps to catch all.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -32,8 +33,16 @@ from omegaconf import DictConfig, OmegaConf
 from marl_api.cli import refused, schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
 from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
-from marl_api.cli.validate import (ConfigError, check_controllers, check_env, check_eval, check_keys, check_problem,
-                                   check_rollout, check_rollout_for)
+from marl_api.cli.validate import (
+    ConfigError,
+    check_controllers,
+    check_env,
+    check_eval,
+    check_keys,
+    check_problem,
+    check_rollout,
+    check_rollout_for,
+)
 from marl_api.evaluation import evaluate
 from marl_api.problems import Pursuit
 from marl_api.training.checkpoint import CheckpointError
@@ -62,8 +71,9 @@ def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
     try:
         load = importlib.import_module("marl_api.training.load")
     except ModuleNotFoundError as err:
-        raise ConfigError(f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), "
-                          f"which is not installed: {err}") from err
+        raise ConfigError(
+            f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), which is not installed: {err}"
+        ) from err
     return load.checkpoint_controllers(checkpoint, names, rollout)
 
 
@@ -86,8 +96,9 @@ def pettingzoo_evaluator(problem):
     try:
         module = importlib.import_module("marl_api.pettingzoo.evaluate")
     except ModuleNotFoundError as err:
-        raise ConfigError(f"env=pettingzoo needs PettingZoo's SISL environments: pip install 'marl_api[pettingzoo]' "
-                          f"({err})") from err
+        raise ConfigError(
+            f"env=pettingzoo needs PettingZoo's SISL environments: pip install 'marl_api[pettingzoo]' ({err})"
+        ) from err
     return module.evaluate_in_env
 
 
@@ -124,18 +135,40 @@ def run(cfg: DictConfig, out_dir: Path):
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     problem, controllers, initial_states, source = prepare(cfg)
-    log.info("evaluating %s on %r (env=%s), %d episodes, seed %d", list(controllers), problem, cfg.env,
-             cfg.eval.episodes, cfg.eval.seed)
+    log.info(
+        "evaluating %s on %r (env=%s), %d episodes, seed %d",
+        list(controllers),
+        problem,
+        cfg.env,
+        cfg.eval.episodes,
+        cfg.eval.seed,
+    )
     if cfg.env == "pettingzoo":
         if cfg.eval.max_steps < problem.max_cycles:
-            log.warning("episodes stop after eval.max_steps=%d steps, before PettingZoo's max_cycles=%d; "
-                        "set eval.max_steps=%d to play them to the end", cfg.eval.max_steps, problem.max_cycles,
-                        problem.max_cycles)
-        report = pettingzoo_evaluator(problem)(problem, controllers, cfg.eval.episodes, seed=cfg.eval.seed,
-                                               max_steps=cfg.eval.max_steps, reference=cfg.eval.reference)
+            log.warning(
+                "episodes stop after eval.max_steps=%d steps, before PettingZoo's max_cycles=%d; "
+                "set eval.max_steps=%d to play them to the end",
+                cfg.eval.max_steps,
+                problem.max_cycles,
+                problem.max_cycles,
+            )
+        report = pettingzoo_evaluator(problem)(
+            problem,
+            controllers,
+            cfg.eval.episodes,
+            seed=cfg.eval.seed,
+            max_steps=cfg.eval.max_steps,
+            reference=cfg.eval.reference,
+        )
     else:
-        report = evaluate(problem, controllers, initial_states, max_steps=cfg.eval.max_steps, seed=cfg.eval.seed,
-                          reference=cfg.eval.reference)
+        report = evaluate(
+            problem,
+            controllers,
+            initial_states,
+            max_steps=cfg.eval.max_steps,
+            seed=cfg.eval.seed,
+            reference=cfg.eval.reference,
+        )
     print(report.table(), flush=True)
     path = out_dir / "eval.json"
     data = report.to_json(problem.config())

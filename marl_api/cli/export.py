@@ -2,6 +2,7 @@
 `python -m marl_api.cli.export`): a trained run as `torch.export` programs and `metadata.json`
 (`marl_api.training.export`), loadable with plain torch; `scripts/deploy_autonomous.py` uses them.
 """
+
 from __future__ import annotations
 
 import logging
@@ -39,8 +40,10 @@ ConfigStore.instance().store(group="schema", name="marl_export", node=ExportConf
 
 def run(cfg: DictConfig) -> dict:
     metadata = export(cfg.checkpoint, cfg.out, cfg.format, cfg.replace)
-    print(f"exported iteration {metadata['iteration']} of {metadata['checkpoint']} to {cfg.out}: "
-          f"{', '.join(metadata['programs'])}")
+    print(
+        f"exported iteration {metadata['iteration']} of {metadata['checkpoint']} to {cfg.out}: "
+        f"{', '.join(metadata['programs'])}"
+    )
     return metadata
 
 

@@ -7,6 +7,7 @@ Under alpha = 1 a greedy policy can also tie with a cost-free cycle that never t
 the `moves` stage cost, every spider staying put costs 0); policy iteration from a proper policy
 then gives an optimal policy that terminates.
 """
+
 from __future__ import annotations
 
 import torch

@@ -1,6 +1,7 @@
 """What a refused command leaves: nothing. Hydra makes a command's run folder (and its parents)
 before the command checks its config; when the command is refused before any work, the folder
 goes again, so that a typo never litters `checkpoints/` or `outputs/` nor touches a run."""
+
 from __future__ import annotations
 
 import os

@@ -12,6 +12,7 @@ family `name` and nested schemas): every value lives in one place, the YAML file
 Schemas are stored under the group `schema/<group>`, outside the groups users select from:
 `problem/spiders_flies_grid.yaml` begins with `defaults: [/schema/problem/spiders_flies@_here_, _self_]`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -146,8 +147,12 @@ class EvalConfig:
     threads: int = MISSING
 
 
-PROBLEM_SCHEMAS = {"spiders_flies": SpidersFliesConfig, "team_game": TeamGameConfig, "repair": RepairConfig,
-                   "pursuit": PursuitConfig}
+PROBLEM_SCHEMAS = {
+    "spiders_flies": SpidersFliesConfig,
+    "team_game": TeamGameConfig,
+    "repair": RepairConfig,
+    "pursuit": PursuitConfig,
+}
 
 
 def register() -> None:

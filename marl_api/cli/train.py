@@ -14,6 +14,7 @@ and trains in the run folder `checkpoints/<name or date_time>`. `resume=` takes 
 config from its newest good checkpoint (or from `config.yaml` before the first one); overrides
 given with it apply on top, except those that change the problem or the networks' shapes.
 """
+
 from __future__ import annotations
 
 import logging
@@ -42,8 +43,15 @@ schema.register()
 train_schema.register()
 backend_schema.register()
 # Keys a resumed run may not change: its problem, and the shapes of its networks.
-FIXED_ON_RESUME = ("problem", "policy.hidden", "policy.sharing", "policy.reformulated", "policy.view",
-                   "policy.heuristic_input", "value.hidden")
+FIXED_ON_RESUME = (
+    "problem",
+    "policy.hidden",
+    "policy.sharing",
+    "policy.reformulated",
+    "policy.view",
+    "policy.heuristic_input",
+    "value.hidden",
+)
 GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
 # Keys a resumed run keeps so that every iteration is evaluated on the same episodes and the run
 # stays the run of its seed.
@@ -114,16 +122,22 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
         if key in ("resume", "discard_newer"):  # how to resume, not part of the run's config
             continue
         if key in GROUPS:
-            raise ConfigError(f"resume: {key}={override.value()} chooses a config group; a resumed run keeps its "
-                              f"own config: override single keys (e.g. trainer.iterations=4)")
+            raise ConfigError(
+                f"resume: {key}={override.value()} chooses a config group; a resumed run keeps its "
+                f"own config: override single keys (e.g. trainer.iterations=4)"
+            )
         if any(key == fixed or key.startswith(fixed + ".") for fixed in FIXED_ON_RESUME):
-            raise ConfigError(f"resume: {key} cannot change on resume (it changes the problem or the networks' "
-                              f"shapes); start a new run instead")
+            raise ConfigError(
+                f"resume: {key} cannot change on resume (it changes the problem or the networks' "
+                f"shapes); start a new run instead"
+            )
         before, after = OmegaConf.select(saved, key), OmegaConf.select(composed, key)
         if key in SAME_RUN_ON_RESUME and after != before:
-            raise ConfigError(f"resume: {key}={after} changes the run's {key}={before}: its learning curve would mix "
-                              f"evaluation episodes or seeds; evaluate a checkpoint elsewhere with marl-eval "
-                              f"checkpoint=, or start a new run")
+            raise ConfigError(
+                f"resume: {key}={after} changes the run's {key}={before}: its learning curve would mix "
+                f"evaluation episodes or seeds; evaluate a checkpoint elsewhere with marl-eval "
+                f"checkpoint=, or start a new run"
+            )
         OmegaConf.update(cfg, key, after, force_add=False)
     cfg.resume = None
     return cfg
@@ -134,8 +148,9 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
     if cfg.resume is None:
         problem = prepare(cfg)
         if checkpoint.checkpoints(out_dir):
-            raise ConfigError(f"{out_dir} already holds a run: continue it with resume={out_dir}, or choose another "
-                              f"name=")
+            raise ConfigError(
+                f"{out_dir} already holds a run: continue it with resume={out_dir}, or choose another name="
+            )
         checkpoint.write_atomic(out_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
         return cfg, problem, out_dir, state.fresh(problem, cfg)
     check_keys(cfg)
@@ -148,9 +163,11 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
     else:
         later = checkpoint.newer(path) if Path(cfg.resume).is_file() else []  # a folder's newer ones are unreadable
         if later and not cfg.discard_newer:
-            raise ConfigError(f"resume={cfg.resume}: the run has newer checkpoints ({', '.join(p.name for p in later)}) "
-                              f"that going on from {path.name} would overwrite; resume the folder, or add "
-                              f"discard_newer=true to start again from {path.name}")
+            raise ConfigError(
+                f"resume={cfg.resume}: the run has newer checkpoints ({', '.join(p.name for p in later)}) "
+                f"that going on from {path.name} would overwrite; resume the folder, or add "
+                f"discard_newer=true to start again from {path.name}"
+            )
         log.info("resume: from %s (iteration %d done)", path, saved["iteration"])
         run_cfg = typed_config(saved["config"])
     run_cfg = resumed_config(run_cfg, cfg, overrides)

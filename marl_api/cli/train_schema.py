@@ -6,6 +6,7 @@ schema here, they give types and docs only (each field is MISSING): the values l
 the YAML files of `configs/` (the default run: `configs/trainer/default.yaml` and its siblings).
 Ranges and choices that types cannot express are checked by `check_training`.
 """
+
 from __future__ import annotations
 
 import numbers
@@ -163,11 +164,15 @@ def check_training(cfg) -> None:
         _integer(f"{group}.batch_size", node.batch_size, 1)
     _unit("policy.prefix_exploration", p.prefix_exploration)
     if p.prefix_exploration > 0 and not p.reformulated:
-        raise ConfigError("policy.prefix_exploration > 0 needs policy.reformulated=true (it explores the "
-                          "prefixes u^1..u^{l-1} that only the reformulated input sees)")
+        raise ConfigError(
+            "policy.prefix_exploration > 0 needs policy.reformulated=true (it explores the "
+            "prefixes u^1..u^{l-1} that only the reformulated input sees)"
+        )
     if p.reformulated and cfg.rollout.order is not None:
-        raise ConfigError(f"rollout.order={cfg.rollout.order!r} with policy.reformulated=true: the reformulated "
-                          f"problem (Section IV-E) takes the agents in their order 0..m-1; set rollout.order=null")
+        raise ConfigError(
+            f"rollout.order={cfg.rollout.order!r} with policy.reformulated=true: the reformulated "
+            f"problem (Section IV-E) takes the agents in their order 0..m-1; set rollout.order=null"
+        )
     if p.reformulated and cfg.rollout.passes != 1:
         raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
     _integer("value.samples", v.samples, 1)
@@ -184,12 +189,16 @@ def check_training(cfg) -> None:
     for i, samples in enumerate(t.improve_samples):
         _integer(f"trainer.improve_samples[{i}]", samples, 1)
     if len(t.improve_significance) == 0:
-        raise ConfigError("trainer.improve_significance is empty: give the significance of iteration 0 (and later ones)")
+        raise ConfigError(
+            "trainer.improve_significance is empty: give the significance of iteration 0 (and later ones)"
+        )
     for i, z in enumerate(t.improve_significance):
         if not 0.0 <= z < float("inf"):
             raise ConfigError(f"trainer.improve_significance[{i}] must be a finite number >= 0, got {z!r}")
     if not 0.0 < t.holdout < 0.5:
         raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
     if cfg.eval.reference not in (None, "base"):
-        raise ConfigError(f"eval.reference must be null or 'base' in marl-train (differences are paired against "
-                          f"mu^k), got {cfg.eval.reference!r}")
+        raise ConfigError(
+            f"eval.reference must be null or 'base' in marl-train (differences are paired against "
+            f"mu^k), got {cfg.eval.reference!r}"
+        )

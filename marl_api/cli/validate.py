@@ -4,6 +4,7 @@ with a `ConfigError` that names its key (`eval.episodes must be an integer >= 1,
 Composition already refuses unknown keys and wrong types (the schemas of `marl_api.cli.schema`);
 `check_keys` also refuses keys that `+key=value` appended outside any schema.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,19 +36,24 @@ def check_problem(problem: DictConfig, key: str = "problem") -> None:
     config was checked against."""
     if "_target_" in problem:
         if "name" in problem:
-            raise ConfigError(f"{key} has both _target_={problem._target_!r} and name={problem.name!r}: a shipped "
-                              f"family is chosen by name (problem=<config>), a problem of your own by _target_")
+            raise ConfigError(
+                f"{key} has both _target_={problem._target_!r} and name={problem.name!r}: a shipped "
+                f"family is chosen by name (problem=<config>), a problem of your own by _target_"
+            )
         if not isinstance(problem._target_, str) or "." not in problem._target_:
-            raise ConfigError(f"{key}._target_ must be the dotted path of a Problem subclass (module.Class), got "
-                              f"{problem._target_!r}")
+            raise ConfigError(
+                f"{key}._target_ must be the dotted path of a Problem subclass (module.Class), got {problem._target_!r}"
+            )
         return
     name = problem.get("name")
     if name not in PROBLEM_SCHEMAS:
         raise ConfigError(f"{key}.name must be one of {sorted(PROBLEM_SCHEMAS)}, got {name!r}")
     schema = OmegaConf.get_type(problem)
     if schema is not PROBLEM_SCHEMAS[name]:
-        raise ConfigError(f"{key}.name={name!r} does not match the config's schema {schema.__name__}; "
-                          f"choose the problem with problem=<config>, not by overriding {key}.name")
+        raise ConfigError(
+            f"{key}.name={name!r} does not match the config's schema {schema.__name__}; "
+            f"choose the problem with problem=<config>, not by overriding {key}.name"
+        )
 
 
 def check_seed(key: str, value) -> None:
@@ -74,5 +80,7 @@ def check_env(env, controllers, key: str = "env") -> None:
     if env not in ENVS:
         raise ConfigError(f"{key} must be one of {list(ENVS)}, got {env!r}")
     if env == "pettingzoo" and "optimal" in controllers:
-        raise ConfigError(f"{key}=pettingzoo cannot evaluate the controller 'optimal' (exact DP needs the model's "
-                          f"initial states); leave it out or use {key}=model")
+        raise ConfigError(
+            f"{key}=pettingzoo cannot evaluate the controller 'optimal' (exact DP needs the model's "
+            f"initial states); leave it out or use {key}=model"
+        )

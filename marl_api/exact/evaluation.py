@@ -5,6 +5,7 @@ for mu, `T_mu J_mu = J_mu` of Section IV-C) with `scipy.sparse`; under alpha = 1
 the states where mu is improper and gives them infinite cost. `q_factors` is
 `Q(x, u) = E{ g(x, u, w) + alpha J(f(x, u, w)) }` for every state and joint control.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,8 +39,7 @@ def evaluate_policy(model, policy) -> torch.Tensor:
     i, w = (solve[:, None] & (model.prob > 0)).nonzero(as_tuple=True)
     y = nxt[i, w]
     inner = ~model.terminal[y]
-    P = sp.csr_matrix((model.prob[w[inner]].numpy(), (local[i[inner]].numpy(), local[y[inner]].numpy())),
-                      shape=(n, n))
+    P = sp.csr_matrix((model.prob[w[inner]].numpy(), (local[i[inner]].numpy(), local[y[inner]].numpy())), shape=(n, n))
     A = (sp.identity(n, format="csr") - model.discount * P).tocsc()
     J[solve] = torch.from_numpy(np.atleast_1d(spla.spsolve(A, g[solve].numpy())))
     return J

@@ -5,6 +5,7 @@ Ties go to the current policy's control (the rule of Proposition 2 and of the ro
 controllers); Q-factors within `TIE_TOLERANCE` (relative) of the minimum count as ties, so that
 rounding in the linear solves does not break them.
 """
+
 from __future__ import annotations
 
 import torch

@@ -10,6 +10,7 @@ indices through a dictionary keyed by the bytes of each state.
 The result is the finite MDP of Section IV: transition `x -> next_state[x, u, w]` with probability
 `prob[w]` at cost `cost[x, u, w]`, discount alpha. Terminal states are absorbing and cost-free.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -43,8 +44,9 @@ class TabularModel:
         return len(self.states)
 
     @classmethod
-    def from_problem(cls, problem, initial_states: torch.Tensor, max_states: int = 200_000,
-                     max_batch: int = 1 << 18) -> "TabularModel":
+    def from_problem(
+        cls, problem, initial_states: torch.Tensor, max_states: int = 200_000, max_batch: int = 1 << 18
+    ) -> "TabularModel":
         """Explore the states reachable from `initial_states[n, *state_shape]` under every joint
         control and every disturbance of `problem.disturbance_support()`."""
         max_states = validation.positive_int("max_states", max_states)
@@ -54,13 +56,14 @@ class TabularModel:
             raise ValueError(f"{problem!r} has no finite disturbance support: exact DP needs one")
         values, prob = support
         m, q = problem.num_agents, problem.num_controls
-        joint = torch.tensor(list(itertools.product(range(q), repeat=m)), dtype=torch.long).reshape(q ** m, m)
+        joint = torch.tensor(list(itertools.product(range(q), repeat=m)), dtype=torch.long).reshape(q**m, m)
         U, W = len(joint), len(prob)
         state_ndim = len(problem.state_shape)
         x0 = torch.as_tensor(initial_states).to(problem.state_dtype)
         if x0.dim() != state_ndim + 1 or tuple(x0.shape[1:]) != tuple(problem.state_shape):
-            raise ValueError(f"initial_states must have shape [n, {', '.join(map(str, problem.state_shape))}], "
-                             f"got {tuple(x0.shape)}")
+            raise ValueError(
+                f"initial_states must have shape [n, {', '.join(map(str, problem.state_shape))}], got {tuple(x0.shape)}"
+            )
 
         index: dict[bytes, int] = {}
         frontier, _ = _register(index, x0, max_states)
@@ -71,8 +74,10 @@ class TabularModel:
             layers.append(frontier)
             found = []
             for start in range(0, len(frontier), chunk):
-                x = frontier[start:start + chunk]
-                nxt, cost, valid, terminal, new = _expand(problem, x, joint, values, index, layer_start + start, max_states)
+                x = frontier[start : start + chunk]
+                nxt, cost, valid, terminal, new = _expand(
+                    problem, x, joint, values, index, layer_start + start, max_states
+                )
                 next_rows.append(nxt)
                 cost_rows.append(cost)
                 valid_rows.append(valid)
@@ -80,8 +85,18 @@ class TabularModel:
                 found.append(new)
             layer_start += len(frontier)
             frontier = torch.cat(found)
-        return cls(torch.cat(layers), torch.cat(next_rows), torch.cat(cost_rows), prob.to(torch.float64),
-                   torch.cat(valid_rows), torch.cat(terminal_rows), problem.discount, joint, q, index)
+        return cls(
+            torch.cat(layers),
+            torch.cat(next_rows),
+            torch.cat(cost_rows),
+            prob.to(torch.float64),
+            torch.cat(valid_rows),
+            torch.cat(terminal_rows),
+            problem.discount,
+            joint,
+            q,
+            index,
+        )
 
     def index_of(self, x: torch.Tensor) -> torch.Tensor:
         """`long[*batch]`: the model index of each state of `x[*batch, *state_shape]`."""
@@ -92,8 +107,9 @@ class TabularModel:
         found = [self._index.get(k, -1) for k in keys]
         missing = [i for i, f in enumerate(found) if f < 0]
         if missing:
-            raise KeyError(f"state {flat[missing[0]].tolist()} is not in the model "
-                           f"(not reachable from its initial states)")
+            raise KeyError(
+                f"state {flat[missing[0]].tolist()} is not in the model (not reachable from its initial states)"
+            )
         return torch.tensor(found, dtype=torch.long).reshape(batch)
 
     def joint_index(self, u: torch.Tensor) -> torch.Tensor:
@@ -104,8 +120,10 @@ class TabularModel:
         return (u.long() * q ** torch.arange(m - 1, -1, -1)).sum(-1)
 
     def __repr__(self) -> str:
-        return (f"TabularModel(states={self.num_states}, joint_controls={len(self.joint)}, "
-                f"disturbances={len(self.prob)}, discount={self.discount})")
+        return (
+            f"TabularModel(states={self.num_states}, joint_controls={len(self.joint)}, "
+            f"disturbances={len(self.prob)}, discount={self.discount})"
+        )
 
 
 def _keys(x: torch.Tensor) -> list[bytes]:
@@ -124,8 +142,10 @@ def _register(index: dict, x: torch.Tensor, max_states: int) -> tuple[torch.Tens
             new.append(i)
         ids.append(j)
     if len(index) > max_states:
-        raise ValueError(f"more than max_states={max_states} states are reachable: the problem is too large "
-                         f"for exact DP (raise max_states if memory allows)")
+        raise ValueError(
+            f"more than max_states={max_states} states are reachable: the problem is too large "
+            f"for exact DP (raise max_states if memory allows)"
+        )
     return x[new], torch.tensor(ids, dtype=torch.long)
 
 
@@ -137,7 +157,9 @@ def _expand(problem, x, joint, values, index, first, max_states):
     valid = problem.control_mask(x)[:, torch.arange(m), joint].all(-1)  # [n, U]
     lost = ~terminal & ~valid.any(-1)
     if lost.any():
-        raise ValueError(f"state {x[lost.nonzero()[0, 0]].tolist()} is not terminal and has no admissible joint control")
+        raise ValueError(
+            f"state {x[lost.nonzero()[0, 0]].tolist()} is not terminal and has no admissible joint control"
+        )
     nxt = torch.arange(first, first + n)[:, None, None].expand(n, U, W).clone()  # terminal, invalid: stay
     cost = torch.zeros(n, U, W, dtype=torch.float64)
     pairs = (valid & ~terminal[:, None]).nonzero()

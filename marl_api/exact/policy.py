@@ -6,6 +6,7 @@ model state in one batch and so evaluated exactly as the policy it defines). `Ta
 indices back into a callable, so that an exact result (an optimal policy, say) can serve as a base
 or signaling policy.
 """
+
 from __future__ import annotations
 
 import torch
@@ -19,14 +20,18 @@ def policy_indices(model, policy) -> torch.Tensor:
     else:
         indices = torch.as_tensor(policy, dtype=torch.long)
         if indices.shape != (model.num_states,):
-            raise ValueError(f"a policy given as indices must have shape [{model.num_states}], got {tuple(indices.shape)}")
+            raise ValueError(
+                f"a policy given as indices must have shape [{model.num_states}], got {tuple(indices.shape)}"
+            )
         if ((indices < 0) | (indices >= len(model.joint))).any():
             raise ValueError(f"joint-control indices must lie in [0, {len(model.joint)})")
     bad = ~model.valid[torch.arange(model.num_states), indices] & ~model.terminal
     if bad.any():
         s = int(bad.nonzero()[0, 0])
-        raise ValueError(f"the policy applies {model.joint[indices[s]].tolist()} at state {model.states[s].tolist()}, "
-                         f"outside its control set U(x)")
+        raise ValueError(
+            f"the policy applies {model.joint[indices[s]].tolist()} at state {model.states[s].tolist()}, "
+            f"outside its control set U(x)"
+        )
     return indices
 
 

@@ -10,6 +10,7 @@ optimal policy.
 Under alpha = 1 the starting policy must be proper wherever some policy is (with improper
 policies of infinite cost, improvement cannot repair an improper policy in general).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -25,14 +26,14 @@ from marl_api.exact.reachability import proper_policy
 @dataclass
 class Iterate:
     policy: torch.Tensor  # long[S] joint-control indices
-    J: torch.Tensor       # float64[S] its cost
+    J: torch.Tensor  # float64[S] its cost
 
 
 @dataclass
 class PolicyIterationResult:
     policy: torch.Tensor  # long[S]: the final policy
-    J: torch.Tensor       # float64[S]: its cost
-    iterations: int       # policy improvements that changed the policy
+    J: torch.Tensor  # float64[S]: its cost
+    iterations: int  # policy improvements that changed the policy
     history: list[Iterate] = field(default_factory=list)  # the starting policy, then each new one
 
 
@@ -45,8 +46,10 @@ def starting_policy(model, policy) -> tuple[torch.Tensor, torch.Tensor]:
     if has_proper is not None:
         stuck = has_proper & ~torch.isfinite(J)
         if stuck.any():
-            raise ValueError(f"the starting policy is improper at state {model.states[stuck.nonzero()[0, 0]].tolist()}, "
-                             f"where a proper policy exists: start policy iteration from a proper policy")
+            raise ValueError(
+                f"the starting policy is improper at state {model.states[stuck.nonzero()[0, 0]].tolist()}, "
+                f"where a proper policy exists: start policy iteration from a proper policy"
+            )
     return indices, J
 
 

@@ -7,6 +7,7 @@ avoids termination costs something), so exact evaluation must first find the pro
 Both questions are graph searches in the transition graph (edges of positive probability),
 done with `scipy.sparse.csgraph` breadth-first search from a virtual node.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -9,6 +9,7 @@ Here component l (0-based) is a table `long[S, q^l]` indexed by the state and th
 improvement on the reformulated problem, one control component at a time, so this PI converges
 to an optimal policy; the original problem's policy is recovered by successive substitution.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -24,9 +25,9 @@ from marl_api.exact.policy_iteration import Iterate, starting_policy
 @dataclass
 class ReformulatedPolicyIterationResult:
     components: list[torch.Tensor]  # component l: long[S, q^l], the control of agent l+1 given the prefix
-    policy: torch.Tensor            # long[S]: the joint control they choose (successive substitution)
-    J: torch.Tensor                 # float64[S]: its cost at the original states
-    iterations: int                 # improvements that changed some component
+    policy: torch.Tensor  # long[S]: the joint control they choose (successive substitution)
+    J: torch.Tensor  # float64[S]: its cost at the original states
+    iterations: int  # improvements that changed some component
     history: list[Iterate] = field(default_factory=list)  # substituted policy and cost of each iterate
 
 
@@ -44,7 +45,7 @@ def prefix_costs(model, components: list[torch.Tensor], J: torch.Tensor) -> list
     q = model.num_controls
     costs = [q_factors(model, J)]
     for l in range(model.num_agents - 1, 0, -1):
-        choice = torch.arange(q ** l) * q + components[l]
+        choice = torch.arange(q**l) * q + components[l]
         costs.insert(0, costs[0].gather(1, choice))
     return costs
 
@@ -55,12 +56,14 @@ def reformulated_policy_iteration(model, policy=None, max_iterations: int = 1000
     q, m = model.num_controls, model.num_agents
     indices, J = starting_policy(model, policy)
     u = model.joint[indices]
-    components = [u[:, l, None].expand(-1, q ** l).clone() for l in range(m)]
+    components = [u[:, l, None].expand(-1, q**l).clone() for l in range(m)]
     history = [Iterate(indices, J)]
     for _ in range(max_iterations):
         costs = prefix_costs(model, components, J)
-        new = [argmin_prefer(costs[l].reshape(-1, q), table.reshape(-1), TIE_TOLERANCE).reshape(table.shape)
-               for l, table in enumerate(components)]
+        new = [
+            argmin_prefer(costs[l].reshape(-1, q), table.reshape(-1), TIE_TOLERANCE).reshape(table.shape)
+            for l, table in enumerate(components)
+        ]
         if all(torch.equal(a, b) for a, b in zip(new, components)):
             return ReformulatedPolicyIterationResult(components, history[-1].policy, J, len(history) - 1, history)
         components = new

@@ -5,6 +5,7 @@ Under alpha = 1 (stochastic shortest path) the iteration starts from 0 at the st
 policy is proper and +inf elsewhere (no policy terminates from those: J* is infinite there), and
 converges under the SSP assumption that every improper policy has infinite cost.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from marl_api.exact.reachability import proper_policy
 @dataclass
 class ValueIterationResult:
     policy: torch.Tensor  # long[S]: greedy with respect to J (an optimal policy)
-    J: torch.Tensor       # float64[S]: the optimal cost J*
+    J: torch.Tensor  # float64[S]: the optimal cost J*
     iterations: int
     residuals: list[float] = field(default_factory=list)  # max |J_{k+1} - J_k| of each sweep
 
@@ -44,5 +45,6 @@ def value_iteration(model, tolerance: float = 1e-10, max_iterations: int = 100_0
         if change <= tolerance * scale:
             lowest = torch.zeros(model.num_states, dtype=torch.long)
             return ValueIterationResult(argmin_prefer(q_factors(model, J), lowest, TIE_TOLERANCE), J, k, residuals)
-    raise RuntimeError(f"value iteration did not converge within max_iterations={max_iterations} "
-                       f"(last change {residuals[-1]:.3g})")
+    raise RuntimeError(
+        f"value iteration did not converge within max_iterations={max_iterations} (last change {residuals[-1]:.3g})"
+    )

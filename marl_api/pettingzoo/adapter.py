@@ -36,6 +36,7 @@ thousands of times faster; this shows what an environment needs):
     problem = ParallelEnvProblem(bridge.make_env(model), save, restore, lambda x: base(x[..., :-1]))
     controller = MultiagentRollout(problem, problem.base_policy(), samples=2, truncation=3)
 """
+
 from __future__ import annotations
 
 from typing import Callable
@@ -56,8 +57,7 @@ class ParallelEnvProblem(Problem):
     discount = 1.0
     disturbance_shape = ()
 
-    def __init__(self, env, save: Callable, restore: Callable, base_policy: Callable,
-                 features: Callable | None = None):
+    def __init__(self, env, save: Callable, restore: Callable, base_policy: Callable, features: Callable | None = None):
         for name, f in (("save", save), ("restore", restore), ("base_policy", base_policy)):
             if not callable(f):
                 raise TypeError(f"{name} must be callable, got {f!r}")
@@ -79,8 +79,10 @@ class ParallelEnvProblem(Problem):
             raise ValueError(f"save(env) must return a 1-D tensor, got {saved!r}")
         shape_known = hasattr(self, "state_shape")
         if shape_known and (saved.shape[0] + 1, saved.dtype) != (self.state_shape[0], self.state_dtype):
-            raise ValueError(f"save(env) must always return shape ({self.state_shape[0] - 1},) and dtype "
-                             f"{self.state_dtype}, got {tuple(saved.shape)} and {saved.dtype}")
+            raise ValueError(
+                f"save(env) must always return shape ({self.state_shape[0] - 1},) and dtype "
+                f"{self.state_dtype}, got {tuple(saved.shape)} and {saved.dtype}"
+            )
         return saved
 
     def _with_flag(self, done: bool) -> torch.Tensor:
@@ -118,8 +120,7 @@ class ParallelEnvProblem(Problem):
             done = not self.env.agents or any(terminations.values()) or any(truncations.values())
             states.append(self._with_flag(done))
             costs.append(-sum(rewards.values()) / max(len(rewards), 1))
-        return (torch.stack(states).reshape(*batch, -1),
-                torch.tensor(costs, dtype=torch.float64).reshape(batch))
+        return (torch.stack(states).reshape(*batch, -1), torch.tensor(costs, dtype=torch.float64).reshape(batch))
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """`features(x)` when given, else the saved state as floats."""
@@ -130,8 +131,12 @@ class ParallelEnvProblem(Problem):
 
     def config(self) -> dict:
         """A description (the adapter wraps functions, so no config rebuilds it)."""
-        return {"name": "pettingzoo_adapter", "env": self.env.metadata.get("name"), "agents": self.agents,
-                "num_controls": self.num_controls}
+        return {
+            "name": "pettingzoo_adapter",
+            "env": self.env.metadata.get("name"),
+            "agents": self.agents,
+            "num_controls": self.num_controls,
+        }
 
     def __repr__(self) -> str:
         return f"ParallelEnvProblem({self.env.metadata.get('name')!r}, agents={self.num_agents}, q={self.num_controls})"

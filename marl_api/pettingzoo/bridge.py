@@ -15,6 +15,7 @@ Copying: `copy.deepcopy` or pickling of the parallel (or AEC) environment goes t
 freshly reset environment, not the one that was running. `copy.deepcopy(pursuit_of(env))` copies the
 inner simulator with its positions, frame count and random generator.
 """
+
 from __future__ import annotations
 
 import copy
@@ -31,10 +32,24 @@ from marl_api.problems.pursuit import Pursuit
 
 ENV_ID = next((name for name in ("sisl/pursuit-v6", "sisl/pursuit-v5") if name in parallel_registry), None)
 if ENV_ID is None:
-    raise ImportError(f"PettingZoo {pettingzoo.__version__} registers neither sisl/pursuit-v5 nor sisl/pursuit-v6; "
-                      f"install a supported one: pip install '.[pettingzoo]' (PettingZoo 1.27 or 1.28)")
-CONSTRUCTOR_ARGUMENTS = ("x_size", "y_size", "n_evaders", "n_pursuers", "n_catch", "surround", "freeze_evaders",
-                         "tag_reward", "catch_reward", "urgency_reward", "max_cycles", "constraint_window")
+    raise ImportError(
+        f"PettingZoo {pettingzoo.__version__} registers neither sisl/pursuit-v5 nor sisl/pursuit-v6; "
+        f"install a supported one: pip install '.[pettingzoo]' (PettingZoo 1.27 or 1.28)"
+    )
+CONSTRUCTOR_ARGUMENTS = (
+    "x_size",
+    "y_size",
+    "n_evaders",
+    "n_pursuers",
+    "n_catch",
+    "surround",
+    "freeze_evaders",
+    "tag_reward",
+    "catch_reward",
+    "urgency_reward",
+    "max_cycles",
+    "constraint_window",
+)
 
 
 def pursuit_of(env) -> PettingZooPursuit:
@@ -110,8 +125,9 @@ def write_state(env, problem: Pursuit, x: torch.Tensor) -> None:
     inner.evaders = []
     for ex, ey in evaders.tolist():
         if ex >= 0:
-            agent = DiscreteAgent(inner.x_size, inner.y_size, inner.map_matrix, inner.np_random,
-                                  obs_range=inner.obs_range)
+            agent = DiscreteAgent(
+                inner.x_size, inner.y_size, inner.map_matrix, inner.np_random, obs_range=inner.obs_range
+            )
             agent.set_position(ex, ey)
             inner.evaders.append(agent)
     inner.evader_layer = AgentLayer(inner.x_size, inner.y_size, inner.evaders)

@@ -13,6 +13,7 @@ the episode reward as PettingZoo pays it (the sum over steps of the mean over pu
 `step`'s rewards), the evaders caught, and the steps to catch all (the episode length, which is
 `max_cycles` or `max_steps` where some evader survives; `all_caught` gives how often none does).
 """
+
 from __future__ import annotations
 
 import time
@@ -29,17 +30,20 @@ METRICS = ("reward", "caught", "steps")
 
 @dataclass
 class EnvResult:
-    reward: torch.Tensor   # float64[N]: PettingZoo's episode reward, mean over pursuers
-    caught: torch.Tensor   # float64[N]: evaders caught
-    steps: torch.Tensor    # float64[N]: steps until every evader was caught (the episode length)
-    all_caught: float      # fraction of episodes that caught every evader
+    reward: torch.Tensor  # float64[N]: PettingZoo's episode reward, mean over pursuers
+    caught: torch.Tensor  # float64[N]: evaders caught
+    steps: torch.Tensor  # float64[N]: steps until every evader was caught (the episode length)
+    all_caught: float  # fraction of episodes that caught every evader
     q_factors_per_decision: float
     ms_per_decision: float
     paired_diff: dict = field(default_factory=dict)  # metric -> PairedDifference
 
     def to_json(self) -> dict:
-        out = {"all_caught": self.all_caught, "q_factors_per_decision": self.q_factors_per_decision,
-               "ms_per_decision": self.ms_per_decision}
+        out = {
+            "all_caught": self.all_caught,
+            "q_factors_per_decision": self.q_factors_per_decision,
+            "ms_per_decision": self.ms_per_decision,
+        }
         for name in METRICS:
             values = getattr(self, name)
             out[name] = {"mean": float(values.mean()), "ci95": _finite(interval95(values))}
@@ -57,15 +61,23 @@ class EnvReport(dict):
         self.seeds, self.seed, self.max_steps, self.reference = seeds, seed, max_steps, reference
 
     def to_json(self, problem_config: dict | None = None) -> dict:
-        return {"env": "pettingzoo", "problem": problem_config or {}, "episodes": len(self.seeds), "seed": self.seed,
-                "pettingzoo_seeds": self.seeds, "max_steps": self.max_steps,
-                "controllers": {k: v.to_json() for k, v in self.items()}}
+        return {
+            "env": "pettingzoo",
+            "problem": problem_config or {},
+            "episodes": len(self.seeds),
+            "seed": self.seed,
+            "pettingzoo_seeds": self.seeds,
+            "max_steps": self.max_steps,
+            "controllers": {k: v.to_json() for k, v in self.items()},
+        }
 
     def table(self) -> str:
         vs = f"vs {self.reference}"
         width = max(12, *(len(name) for name in self))
-        head = (f"{'controller':<{width}} {'reward':>8} {'95% interval':>18} {vs:>26} {'caught':>7} {'95% interval':>16} "
-                f"{vs:>24} {'steps':>7} {'95% interval':>18} {vs:>28} {'all caught':>10} {'ms/decision':>11}")
+        head = (
+            f"{'controller':<{width}} {'reward':>8} {'95% interval':>18} {vs:>26} {'caught':>7} {'95% interval':>16} "
+            f"{vs:>24} {'steps':>7} {'95% interval':>18} {vs:>28} {'all caught':>10} {'ms/decision':>11}"
+        )
         rows = [head, "-" * len(head)]
         for name, r in self.items():
             cells = [f"{name:<{width}}"]
@@ -73,10 +85,16 @@ class EnvReport(dict):
                 values = getattr(r, metric)
                 lo, hi = interval95(values)
                 d = r.paired_diff.get(metric)
-                diff = "" if d is None or name == self.reference else \
-                    f"{d.mean:+.{digits}f} [{d.ci95[0]:+.{digits}f}, {d.ci95[1]:+.{digits}f}]"
-                cells += [f"{float(values.mean()):>{width}.{digits}f}",
-                          f"{f'[{lo:.{digits}f}, {hi:.{digits}f}]':>{2 * width + 2}}", f"{diff:>{3 * width + 4}}"]
+                diff = (
+                    ""
+                    if d is None or name == self.reference
+                    else f"{d.mean:+.{digits}f} [{d.ci95[0]:+.{digits}f}, {d.ci95[1]:+.{digits}f}]"
+                )
+                cells += [
+                    f"{float(values.mean()):>{width}.{digits}f}",
+                    f"{f'[{lo:.{digits}f}, {hi:.{digits}f}]':>{2 * width + 2}}",
+                    f"{diff:>{3 * width + 4}}",
+                ]
             cells += [f"{r.all_caught:>10.2f}", f"{r.ms_per_decision:>11.2f}"]
             rows.append(" ".join(cells))
         return "\n".join(rows)
@@ -114,13 +132,19 @@ def run_in_env(problem, controller, seeds: list[int], max_steps: int, seed: int)
     steps = torch.tensor([float(i.frames) for i in inners], dtype=torch.float64)
     q_work = controller.work.q_factors - q_before if is_rollout else 0
     per = max(decisions, 1)
-    return EnvResult(reward=reward, caught=caught, steps=steps,
-                     all_caught=float((caught == problem.n_evaders).double().mean()),
-                     q_factors_per_decision=q_work / per, ms_per_decision=1000.0 * seconds / per)
+    return EnvResult(
+        reward=reward,
+        caught=caught,
+        steps=steps,
+        all_caught=float((caught == problem.n_evaders).double().mean()),
+        q_factors_per_decision=q_work / per,
+        ms_per_decision=1000.0 * seconds / per,
+    )
 
 
-def evaluate_in_env(problem, controllers: dict, episodes: int, seed: int = 0, max_steps: int = 500,
-                    reference: str | None = None) -> EnvReport:
+def evaluate_in_env(
+    problem, controllers: dict, episodes: int, seed: int = 0, max_steps: int = 500, reference: str | None = None
+) -> EnvReport:
     """Run each controller on the same `episodes` PettingZoo episodes; paired differences of every
     metric to `reference` (default: "base" when present, else the first controller)."""
     if not controllers:

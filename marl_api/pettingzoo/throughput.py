@@ -8,6 +8,7 @@ non-terminal state. PettingZoo steps one `parallel_env`, reset (outside the cloc
 episode ends. Rates are given per second of wall time and per second of the process's CPU time
 (which a loaded machine inflates less); one call is one repeat.
 """
+
 from __future__ import annotations
 
 import time
@@ -26,7 +27,7 @@ class Throughput:
     model_agent_steps_per_cpu_s: float
     pettingzoo_agent_steps_per_cpu_s: float
     batch: int
-    model_agent_steps: int = 0       # of this repeat, counted as described above
+    model_agent_steps: int = 0  # of this repeat, counted as described above
     pettingzoo_agent_steps: int = 0  # pursuers alive in the environment before each of its steps
 
     @property
@@ -53,8 +54,9 @@ class _Clock:
         self.cpu += time.process_time() - self._start[1]
 
 
-def pursuit_throughput(problem: Pursuit | None = None, batch: int = 4096, model_steps: int = 100,
-                       env_steps: int = 300, seed: int = 0) -> Throughput:
+def pursuit_throughput(
+    problem: Pursuit | None = None, batch: int = 4096, model_steps: int = 100, env_steps: int = 300, seed: int = 0
+) -> Throughput:
     """Measure both rates on this machine for `problem` (default: PettingZoo's defaults)."""
     problem = problem or Pursuit()
     generator = torch.Generator().manual_seed(seed)
@@ -77,6 +79,12 @@ def pursuit_throughput(problem: Pursuit | None = None, batch: int = 4096, model_
         env_steps_done += len(env.agents)
         with env_clock:
             env.step(dict(zip(env.possible_agents, a)))
-    return Throughput(model_steps_done / model_clock.wall, env_steps_done / env_clock.wall,
-                      model_steps_done / model_clock.cpu, env_steps_done / env_clock.cpu, batch,
-                      model_steps_done, env_steps_done)
+    return Throughput(
+        model_steps_done / model_clock.wall,
+        env_steps_done / env_clock.wall,
+        model_steps_done / model_clock.cpu,
+        env_steps_done / env_clock.cpu,
+        batch,
+        model_steps_done,
+        env_steps_done,
+    )

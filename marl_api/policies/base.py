@@ -1,4 +1,5 @@
 """Policies: deterministic maps from states `x[*batch]` to joint controls `long[*batch, m]`."""
+
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable

@@ -7,6 +7,7 @@ lowest index, and among the first moves of equally short paths the lowest contro
 grid +row, -row, +col, -col: rows first; on an edge list the lowest-numbered neighbour). The
 robots do not coordinate: several may head for the same site, which is what rollout improves on.
 """
+
 from __future__ import annotations
 
 import torch

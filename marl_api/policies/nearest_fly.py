@@ -10,6 +10,7 @@ names the nearest fly, the first on a tie; `toward` the control toward a cell.
 The batch is the last dimension of every intermediate tensor (`[agents, n]`, `[flies, spiders,
 n]`), so that each operation runs along long contiguous rows.
 """
+
 from __future__ import annotations
 
 import torch
@@ -36,14 +37,14 @@ class NearestFlyPolicy:
         batch, x = x.shape[:-1], x.reshape(-1, x.shape[-1])
         n = len(x)
         cells = torch.empty(m + f, n, dtype=torch.int32).copy_(x.t())  # [m + f, n]
-        rows = cells[:m].mul_(p.row_length).add_(1)                      # a spider's row, at its cell -1
+        rows = cells[:m].mul_(p.row_length).add_(1)  # a spider's row, at its cell -1
         flies = cells[m:]
         index = rows.unsqueeze(0) + (flies.unsqueeze(1) + p.slot_offsets.view(f, 1, 1))  # [f, m, n]
         keys = p.nearest_key.index_select(0, index.view(-1)).view(f, m, n)
         key = keys[0].clone()
         for j in range(1, f):
             torch.minimum(key, keys[j], out=key)
-        slot = key.bitwise_and_(p.fly_slots - 1)                         # [m, n]: the nearest fly's slot
+        slot = key.bitwise_and_(p.fly_slots - 1)  # [m, n]: the nearest fly's slot
         target = flies.reshape(-1).index_select(0, slot.mul_(n).add_(self._arange(n)).view(-1)).view(m, n)
         toward = torch.empty(n, m, dtype=torch.int32).copy_(rows.add_(target).t())
         return p.toward.index_select(0, toward.view(-1)).view(*batch, m)

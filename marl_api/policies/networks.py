@@ -17,6 +17,7 @@
   logits with the invalid controls (`problem.control_mask`) removed. It serves as a base policy
   and as the signaling policy of autonomous rollout (Section V).
 """
+
 from __future__ import annotations
 
 import torch
@@ -73,8 +74,11 @@ class TerminalCost:
         with torch.no_grad():
             h = self.problem.features(x.reshape(-1, *self.problem.state_shape)).double()
             for layer in self.network.body:
-                h = nn.functional.linear(h, layer.weight.double(), layer.bias.double()) \
-                    if isinstance(layer, nn.Linear) else layer(h)
+                h = (
+                    nn.functional.linear(h, layer.weight.double(), layer.bias.double())
+                    if isinstance(layer, nn.Linear)
+                    else layer(h)
+                )
             value = h.squeeze(-1).float()
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
@@ -83,8 +87,13 @@ def policy_features(problem, x: torch.Tensor, view: str = "agent", heuristic_inp
     """`float[B, m, F]`: each agent's policy input. `view="agent"`: `problem.agent_features(x)`,
     agent l's own view; `"state"`: `problem.features(x)` for every agent. With `heuristic_input`,
     one-hots of every agent's mu^0(x) follow."""
-    features = problem.agent_features(x) if view == "agent" else problem.features(x).unsqueeze(-2).expand(
-        *x.shape[: x.dim() - len(problem.state_shape)], problem.num_agents, -1)
+    features = (
+        problem.agent_features(x)
+        if view == "agent"
+        else problem.features(x)
+        .unsqueeze(-2)
+        .expand(*x.shape[: x.dim() - len(problem.state_shape)], problem.num_agents, -1)
+    )
     if not heuristic_input:
         return features
     hint = nn.functional.one_hot(problem.base_policy()(x), problem.num_controls).to(features.dtype).flatten(-2)
@@ -128,9 +137,17 @@ class PolicyNetwork(nn.Module):
     """Logits `[B, m, q]` of the m agents' controls from their inputs `features[B, m, F]`
     (`policy_features`)."""
 
-    def __init__(self, num_features: int, num_agents: int, num_controls: int, hidden: list[int],
-                 sharing: str = "separate", reformulated: bool = False, view: str = "agent",
-                 heuristic_input: bool = False):
+    def __init__(
+        self,
+        num_features: int,
+        num_agents: int,
+        num_controls: int,
+        hidden: list[int],
+        sharing: str = "separate",
+        reformulated: bool = False,
+        view: str = "agent",
+        heuristic_input: bool = False,
+    ):
         super().__init__()
         self.sharing = validation.choice("sharing", sharing, {"separate", "shared"})
         self.view = validation.choice("view", view, {"agent", "state"})
@@ -211,11 +228,11 @@ class NetworkPolicy:
             mask = self.problem.control_mask(x)
             if self.network.reformulated:
                 for a in range(0, len(x), BLOCK):
-                    self._complete_in_turn(features[a:a + BLOCK], mask[a:a + BLOCK], u[a:a + BLOCK], start)
+                    self._complete_in_turn(features[a : a + BLOCK], mask[a : a + BLOCK], u[a : a + BLOCK], start)
                 return u
             logits = torch.empty(self.problem.num_controls, len(x), self.problem.num_agents - start)
             for a in range(0, len(x), BLOCK):
-                logits[:, a:a + BLOCK] = self.network(features[a:a + BLOCK])[:, start:].permute(2, 0, 1)
+                logits[:, a : a + BLOCK] = self.network(features[a : a + BLOCK])[:, start:].permute(2, 0, 1)
             if not bool(mask.all()):
                 logits.masked_fill_(~mask[:, start:].permute(2, 0, 1), float("-inf"))
             u[:, start:] = first_argmax(logits)
@@ -228,5 +245,7 @@ class NetworkPolicy:
 
     def __repr__(self) -> str:
         net = self.network
-        return (f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, view={net.view!r}, "
-                f"heuristic_input={net.heuristic_input})")
+        return (
+            f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, view={net.view!r}, "
+            f"heuristic_input={net.heuristic_input})"
+        )

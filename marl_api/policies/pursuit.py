@@ -15,6 +15,7 @@ PettingZoo action wins (0: x-1, 1: x+1, 2: y+1, 3: y-1), and a pursuer with nowh
 
 Neither coordinates which evader to surround; rollout improves on that.
 """
+
 from __future__ import annotations
 
 import torch
@@ -75,7 +76,9 @@ class SurroundPursuitPolicy:
         claimed = torch.zeros(len(x), N + 1, dtype=torch.bool)
         u = torch.empty_like(pursuers)
         for j in range(n):
-            gap = lookup(self.distance, pursuers[:, j:j + 1], slots).masked_fill(claimed.gather(1, slots), self.unreachable)
+            gap = lookup(self.distance, pursuers[:, j : j + 1], slots).masked_fill(
+                claimed.gather(1, slots), self.unreachable
+            )
             low, k = gap.min(-1)
             target = torch.where(low < self.unreachable, slots.gather(1, k[:, None]).squeeze(1), N)
             claimed[torch.arange(len(x)), target] = True

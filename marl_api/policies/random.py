@@ -4,6 +4,7 @@ For pursuit that is PettingZoo's `action_space(agent).sample()` law (all 5 actio
 come from its own generator, seeded at construction, so a run is reproducible; being stochastic,
 it serves for comparison and not as a base policy (the Q-factor engine needs deterministic ones).
 """
+
 from __future__ import annotations
 
 import torch

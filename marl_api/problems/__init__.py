@@ -1,4 +1,5 @@
 """Batched problems behind the `Problem` contract."""
+
 from marl_api.problems.base import Problem
 from marl_api.problems.pursuit import Pursuit
 from marl_api.problems.repair import Repair

@@ -5,6 +5,7 @@ the caller from uniform numbers (`disturbance_from_uniform`). This is what lets 
 use common random numbers across candidate controls, reproduce any stream from a seed, and
 compute exact expectations over a finite support (`disturbance_support`).
 """
+
 from __future__ import annotations
 
 import abc
@@ -80,7 +81,9 @@ class Problem(abc.ABC):
         """`(values[W, *disturbance_shape], probabilities[W])` when the support is finite, else None."""
         return None
 
-    def sample_disturbance(self, batch_shape: tuple[int, ...], generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample_disturbance(
+        self, batch_shape: tuple[int, ...], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Disturbances for `batch_shape` independent stages."""
         shape = tuple(batch_shape) + tuple(self.disturbance_shape)
         return self.disturbance_from_uniform(torch.rand(shape, generator=generator))

@@ -23,6 +23,7 @@ problem keeps the contract. The rules:
 - `base_policy()`: `long[n, m]` controls allowed by `control_mask`;
 - `config()`: a dict.
 """
+
 from __future__ import annotations
 
 import math
@@ -96,8 +97,9 @@ def _check_attributes(problem, failures: list[str]) -> None:
         failures.append(f"state_dtype: must be a torch.dtype, got {getattr(problem, 'state_dtype', None)!r}")
 
 
-def _tensor(failures: list[str], method: str, value, shape: tuple, dtype=None, floating: bool = False,
-            what: str = "") -> bool:
+def _tensor(
+    failures: list[str], method: str, value, shape: tuple, dtype=None, floating: bool = False, what: str = ""
+) -> bool:
     """Whether `value` is a tensor of `shape` (and `dtype`, or a floating dtype); else a failure."""
     label = f"{method}: {what + ' ' if what else ''}"
     if not isinstance(value, torch.Tensor):
@@ -165,8 +167,9 @@ class _Checks:
             empty &= ~terminal.unsqueeze(-1)
         if empty.any():
             state, agent = empty.nonzero()[0].tolist()
-            failures.append(f"control_mask: agent {agent} has no allowed control at the non-terminal state "
-                            f"{x[state].tolist()}")
+            failures.append(
+                f"control_mask: agent {agent} has no allowed control at the non-terminal state {x[state].tolist()}"
+            )
 
     def step(self, x: torch.Tensor, seed: int) -> None:
         p, failures, n = self.p, self.failures, len(x)
@@ -191,25 +194,35 @@ class _Checks:
         if not ok:
             return
         if not torch.isfinite(g).all():
-            failures.append(f"step: costs must be finite, got {g[~torch.isfinite(g)][0].item()} at the state "
-                            f"{x[~torch.isfinite(g)][0].tolist()}")
+            failures.append(
+                f"step: costs must be finite, got {g[~torch.isfinite(g)][0].item()} at the state "
+                f"{x[~torch.isfinite(g)][0].tolist()}"
+            )
         again = p.step(x, u, w)
         if not (torch.equal(again[0], y) and torch.equal(again[1], g)):
-            failures.append("step: two calls with the same (x, u, w) gave different results (a step must draw "
-                            "no randomness of its own: all of it comes from w)")
+            failures.append(
+                "step: two calls with the same (x, u, w) gave different results (a step must draw "
+                "no randomness of its own: all of it comes from w)"
+            )
         order = torch.randperm(n, generator=generator)
         shuffled = p.step(x[order], u[order], w[order])
         single = p.step(x[:1], u[:1], w[:1])
-        if not (torch.equal(shuffled[0], y[order]) and torch.equal(shuffled[1], g[order])
-                and torch.equal(single[0], y[:1]) and torch.equal(single[1], g[:1])):
+        if not (
+            torch.equal(shuffled[0], y[order])
+            and torch.equal(shuffled[1], g[order])
+            and torch.equal(single[0], y[:1])
+            and torch.equal(single[1], g[:1])
+        ):
             failures.append("step: a state's result depends on the other states of the batch or on their order")
         terminal = p.is_terminal(x)
         if isinstance(terminal, torch.Tensor) and terminal.shape == (n,) and terminal.any():
             moved = (y[terminal] != x[terminal]).flatten(1).any(-1) | (g[terminal] != 0)
             if moved.any():
                 state = x[terminal][moved][0].tolist()
-                failures.append(f"step: a terminal state must stay put at cost 0; {state} moved or cost "
-                                f"{g[terminal][moved][0].item()}")
+                failures.append(
+                    f"step: a terminal state must stay put at cost 0; {state} moved or cost "
+                    f"{g[terminal][moved][0].item()}"
+                )
 
     def features(self, x: torch.Tensor) -> None:
         p, failures, n = self.p, self.failures, len(x)
@@ -217,8 +230,13 @@ class _Checks:
             value = _call(failures, method, getattr(p, method), x)
             if value is None:
                 continue
-            if not isinstance(value, torch.Tensor) or value.dim() != expected_rank or not value.is_floating_point() \
-                    or value.shape[0] != n or (expected_rank == 3 and value.shape[1] != self.m):
+            if (
+                not isinstance(value, torch.Tensor)
+                or value.dim() != expected_rank
+                or not value.is_floating_point()
+                or value.shape[0] != n
+                or (expected_rank == 3 and value.shape[1] != self.m)
+            ):
                 shape = "[n, F]" if expected_rank == 2 else f"[n, m={self.m}, F]"
                 got = f"{tuple(value.shape)} {value.dtype}" if isinstance(value, torch.Tensor) else type(value).__name__
                 failures.append(f"{method}: must return floats {shape} for {n} states, got {got}")
@@ -236,7 +254,9 @@ class _Checks:
         if u is None or not _tensor(failures, "base_policy", u, (n, self.m), torch.long, what="controls"):
             return
         if ((u < 0) | (u >= self.q)).any():
-            failures.append(f"base_policy: controls must lie in [0, {self.q}), got {u[(u < 0) | (u >= self.q)][0].item()}")
+            failures.append(
+                f"base_policy: controls must lie in [0, {self.q}), got {u[(u < 0) | (u >= self.q)][0].item()}"
+            )
             return
         try:
             allowed = p.control_mask(x).gather(-1, u.unsqueeze(-1)).squeeze(-1) | p.is_terminal(x).unsqueeze(-1)
@@ -244,8 +264,10 @@ class _Checks:
             return
         if not allowed.all():
             state, agent = (~allowed).nonzero()[0].tolist()
-            failures.append(f"base_policy: agent {agent}'s control {u[state, agent].item()} is not in U^{agent}(x) "
-                            f"at the state {x[state].tolist()}")
+            failures.append(
+                f"base_policy: agent {agent}'s control {u[state, agent].item()} is not in U^{agent}(x) "
+                f"at the state {x[state].tolist()}"
+            )
 
     def support(self, seed: int, samples: int) -> None:
         p, failures = self.p, self.failures
@@ -262,19 +284,29 @@ class _Checks:
                 failures.append("is_deterministic: True, but disturbance_support() is None (give the one value)")
             return
         if not isinstance(support, tuple) or len(support) != 2:
-            failures.append("disturbance_support: must return (values[W, *disturbance_shape], probabilities[W]) or None")
+            failures.append(
+                "disturbance_support: must return (values[W, *disturbance_shape], probabilities[W]) or None"
+            )
             return
         values, probabilities = support
-        if not isinstance(values, torch.Tensor) or not isinstance(probabilities, torch.Tensor) \
-                or probabilities.dim() != 1 or tuple(values.shape) != (len(probabilities), *p.disturbance_shape):
+        if (
+            not isinstance(values, torch.Tensor)
+            or not isinstance(probabilities, torch.Tensor)
+            or probabilities.dim() != 1
+            or tuple(values.shape) != (len(probabilities), *p.disturbance_shape)
+        ):
             shapes = [tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in support]
-            failures.append(f"disturbance_support: values must be [W, *{p.disturbance_shape}] and probabilities [W], "
-                            f"got {shapes[0]} and {shapes[1]}")
+            failures.append(
+                f"disturbance_support: values must be [W, *{p.disturbance_shape}] and probabilities [W], "
+                f"got {shapes[0]} and {shapes[1]}"
+            )
             return
         total = float(probabilities.double().sum())
         if (probabilities < 0).any() or not math.isclose(total, 1.0, abs_tol=1e-6):
-            failures.append(f"disturbance_support: probabilities must be >= 0 and sum to 1, got sum {total:.6g} "
-                            f"and least {float(probabilities.min()):.6g}")
+            failures.append(
+                f"disturbance_support: probabilities must be >= 0 and sum to 1, got sum {total:.6g} "
+                f"and least {float(probabilities.min()):.6g}"
+            )
         if deterministic != (len(probabilities) == 1):
             failures.append(f"is_deterministic: {deterministic}, but the support has {len(probabilities)} values")
         uniform = torch.rand((samples, *p.disturbance_shape), generator=torch.Generator().manual_seed(seed + 3))
@@ -282,8 +314,10 @@ class _Checks:
         index = {tuple(row): i for i, row in enumerate(values.reshape(len(values), -1).tolist())}
         found = [index.get(tuple(row)) for row in w.reshape(samples, -1).to(values.dtype).tolist()]
         if None in found:
-            failures.append(f"disturbance_support: disturbance_from_uniform gave {w[found.index(None)].tolist()}, "
-                            f"which is not among the support's values")
+            failures.append(
+                f"disturbance_support: disturbance_from_uniform gave {w[found.index(None)].tolist()}, "
+                f"which is not among the support's values"
+            )
             return
         if len(probabilities) <= 64:
             frequency = torch.bincount(torch.tensor(found), minlength=len(values)).double() / samples
@@ -291,6 +325,8 @@ class _Checks:
             off = (frequency - probabilities.double()).abs() > tolerance
             if off.any():
                 i = int(off.nonzero()[0])
-                failures.append(f"disturbance_support: value {values[i].tolist()} has probability "
-                                f"{float(probabilities[i]):.4g}, but disturbance_from_uniform gives it "
-                                f"{float(frequency[i]):.4g} of {samples} times")
+                failures.append(
+                    f"disturbance_support: value {values[i].tolist()} has probability "
+                    f"{float(probabilities[i]):.4g}, but disturbance_from_uniform gives it "
+                    f"{float(frequency[i]):.4g} of {samples} times"
+                )

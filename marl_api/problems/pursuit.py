@@ -41,6 +41,7 @@ nothing is drawn. Initial states: PettingZoo's law (a window of relative size
 on or next to an earlier agent of its own kind), drawn with torch; PettingZoo's own initial
 states come through the bridge (`read_state` after `reset(seed)`).
 """
+
 from __future__ import annotations
 
 import functools
@@ -56,15 +57,19 @@ from marl_api.tables import lookup
 
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (0, 0)]  # PettingZoo's DiscreteAgent.motion_range
 STAY = 4
-SURROUND = MOVES[:4]                                  # Pursuit.surround_mask
-MAX_CELLS = 4096                                      # path tables hold cells^2 entries
+SURROUND = MOVES[:4]  # Pursuit.surround_mask
+MAX_CELLS = 4096  # path tables hold cells^2 entries
 BASE_POLICIES = {"greedy": GreedyPursuitPolicy, "surround": SurroundPursuitPolicy}
 
 
 def rectangle_map(x_size: int, y_size: int, xb: float = 0.3, yb: float = 0.2) -> list[list[int]]:
     """The obstacle cells `[x, y]` of PettingZoo's default map (`two_d_maps.rectangle_map`)."""
-    return [[i, j] for i in range(x_size) for j in range(y_size)
-            if xb < float(i) / x_size < 1.0 - xb and yb < float(j) / y_size < 1.0 - yb]
+    return [
+        [i, j]
+        for i in range(x_size)
+        for j in range(y_size)
+        if xb < float(i) / x_size < 1.0 - xb and yb < float(j) / y_size < 1.0 - yb
+    ]
 
 
 def _real(name: str, value) -> float:
@@ -80,10 +85,23 @@ class Pursuit(Problem):
     num_controls = len(MOVES)
     state_dtype = torch.int16
 
-    def __init__(self, x_size: int = 16, y_size: int = 16, n_evaders: int = 30, n_pursuers: int = 8,
-                 n_catch: int = 2, surround: bool = True, freeze_evaders: bool = False, tag_reward: float = 0.01,
-                 catch_reward: float = 5.0, urgency_reward: float = -0.1, max_cycles: int = 500,
-                 constraint_window: float = 1.0, obstacles=None, base: str = "surround"):
+    def __init__(
+        self,
+        x_size: int = 16,
+        y_size: int = 16,
+        n_evaders: int = 30,
+        n_pursuers: int = 8,
+        n_catch: int = 2,
+        surround: bool = True,
+        freeze_evaders: bool = False,
+        tag_reward: float = 0.01,
+        catch_reward: float = 5.0,
+        urgency_reward: float = -0.1,
+        max_cycles: int = 500,
+        constraint_window: float = 1.0,
+        obstacles=None,
+        base: str = "surround",
+    ):
         self.x_size = validation.positive_int("x_size", x_size)
         self.y_size = validation.positive_int("y_size", y_size)
         self.num_cells = self.x_size * self.y_size
@@ -117,12 +135,18 @@ class Pursuit(Problem):
             return rectangle_map(self.x_size, self.y_size)
         cells = obstacles.tolist() if isinstance(obstacles, torch.Tensor) else obstacles
         ok = isinstance(cells, (list, tuple)) and all(
-            isinstance(c, (list, tuple)) and len(c) == 2 and all(
-                isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in c)
-            and 0 <= c[0] < self.x_size and 0 <= c[1] < self.y_size for c in cells)
+            isinstance(c, (list, tuple))
+            and len(c) == 2
+            and all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in c)
+            and 0 <= c[0] < self.x_size
+            and 0 <= c[1] < self.y_size
+            for c in cells
+        )
         if not ok:
-            raise ValueError(f"obstacles must be null (PettingZoo's default map) or a list of cells [x, y] inside "
-                             f"the {self.x_size} x {self.y_size} grid, got {obstacles!r}")
+            raise ValueError(
+                f"obstacles must be null (PettingZoo's default map) or a list of cells [x, y] inside "
+                f"the {self.x_size} x {self.y_size} grid, got {obstacles!r}"
+            )
         return [[a, b] for a, b in sorted({(int(a), int(b)) for a, b in cells})]
 
     def _build_tables(self) -> None:
@@ -141,9 +165,10 @@ class Pursuit(Problem):
         here = torch.arange(N)[:, None]
         self.move_table = torch.cat([torch.where(free, tx * Y + ty, here), torch.full((1, len(MOVES)), -1)])
         cx, cy = (xs[:, None] + surround[:, 0]).clamp(0, X - 1), (ys[:, None] + surround[:, 1]).clamp(0, Y - 1)
-        self.tag_cells = cx * Y + cy                                              # [N, 4], clipped
-        self.surround_cells = torch.cat([torch.where(free[:, :4], tx[:, :4] * Y + ty[:, :4], N),
-                                         torch.full((1, 4), N)])                 # [N + 1, 4], N: nowhere
+        self.tag_cells = cx * Y + cy  # [N, 4], clipped
+        self.surround_cells = torch.cat(
+            [torch.where(free[:, :4], tx[:, :4] * Y + ty[:, :4], N), torch.full((1, 4), N)]
+        )  # [N + 1, 4], N: nowhere
         self.need = torch.tensor([self._need_to_surround(x, y) for x in range(X) for y in range(Y)] + [0])
         self.coords = torch.cat([torch.stack([xs, ys], 1), torch.full((1, 2), -1)])
         self.position_weights = torch.arange(self.n_pursuers)  # sub-steps before pursuer j moves
@@ -163,15 +188,27 @@ class Pursuit(Problem):
         return grid_paths(self.move_table[:-1], STAY)
 
     def config(self) -> dict:
-        return {"name": "pursuit", "x_size": self.x_size, "y_size": self.y_size, "n_evaders": self.n_evaders,
-                "n_pursuers": self.n_pursuers, "n_catch": self.n_catch, "surround": self.surround,
-                "freeze_evaders": self.freeze_evaders, "tag_reward": self.tag_reward,
-                "catch_reward": self.catch_reward, "urgency_reward": self.urgency_reward,
-                "max_cycles": self.max_cycles, "constraint_window": self.constraint_window,
-                "obstacles": [list(c) for c in self.obstacles], "base": self.base}
+        return {
+            "name": "pursuit",
+            "x_size": self.x_size,
+            "y_size": self.y_size,
+            "n_evaders": self.n_evaders,
+            "n_pursuers": self.n_pursuers,
+            "n_catch": self.n_catch,
+            "surround": self.surround,
+            "freeze_evaders": self.freeze_evaders,
+            "tag_reward": self.tag_reward,
+            "catch_reward": self.catch_reward,
+            "urgency_reward": self.urgency_reward,
+            "max_cycles": self.max_cycles,
+            "constraint_window": self.constraint_window,
+            "obstacles": [list(c) for c in self.obstacles],
+            "base": self.base,
+        }
 
     def make_state(self, pursuers, evaders, frames: int = 0) -> torch.Tensor:
         """One state from cells `[x, y]`: pursuers, then evaders (None for a caught one), and the frame count."""
+
         def cell(name, c):
             ok = isinstance(c, (list, tuple)) and len(c) == 2 and 0 <= c[0] < self.x_size and 0 <= c[1] < self.y_size
             if not ok or bool(self.wall[c[0], c[1]]):
@@ -179,8 +216,9 @@ class Pursuit(Problem):
             return c[0] * self.y_size + c[1]
 
         if len(pursuers) != self.n_pursuers or len(evaders) != self.n_evaders:
-            raise ValueError(f"give {self.n_pursuers} pursuers and {self.n_evaders} evaders, "
-                             f"got {len(pursuers)} and {len(evaders)}")
+            raise ValueError(
+                f"give {self.n_pursuers} pursuers and {self.n_evaders} evaders, got {len(pursuers)} and {len(evaders)}"
+            )
         frames = validation.nonnegative_int("frames", frames)
         if frames > self.max_cycles:
             raise ValueError(f"frames must be at most max_cycles={self.max_cycles}, got {frames}")
@@ -190,7 +228,7 @@ class Pursuit(Problem):
     def positions(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """`(pursuers long[*, n, 2], evaders long[*, E, 2])` coordinates `[x, y]`; a caught evader's are -1."""
         c = self.coords[x[..., :-1].long()]
-        return c[..., : self.n_pursuers, :], c[..., self.n_pursuers:, :]
+        return c[..., : self.n_pursuers, :], c[..., self.n_pursuers :, :]
 
     def scene(self, x: torch.Tensor) -> Scene:
         """Pursuers, the surviving evaders and the obstacles; grid row x, column y."""
@@ -206,8 +244,9 @@ class Pursuit(Problem):
         size = torch.tensor([X, Y], dtype=torch.float64)
         low, high = (size * start).long(), (size * (start + self.constraint_window)).long()
         xs, ys = self.coords[:-1, 0], self.coords[:-1, 1]
-        window = ((xs >= low[:, :1]) & (xs < high[:, :1]) & (ys >= low[:, 1:]) & (ys < high[:, 1:])
-                  & ~self.wall.reshape(-1))
+        window = (
+            (xs >= low[:, :1]) & (xs < high[:, :1]) & (ys >= low[:, 1:]) & (ys < high[:, 1:]) & ~self.wall.reshape(-1)
+        )
         pursuers = self._place(self.n_pursuers, window, generator, "pursuers")
         evaders = self._place(self.n_evaders, window, generator, "evaders")
         return torch.cat([pursuers, evaders, torch.zeros(n, 1, dtype=torch.long)], 1).to(self.state_dtype)
@@ -221,8 +260,10 @@ class Pursuit(Problem):
             keys = torch.rand(allowed.shape, generator=generator).masked_fill_(~allowed, 2.0)
             low, cell = keys.min(-1)
             if bool((low >= 2.0).any()):
-                raise ValueError(f"no free cell is left for the {kind} (n_{kind}, the obstacles and constraint_window "
-                                 f"leave too little room; PettingZoo would search forever)")
+                raise ValueError(
+                    f"no free cell is left for the {kind} (n_{kind}, the obstacles and constraint_window "
+                    f"leave too little room; PettingZoo would search forever)"
+                )
             cells.append(cell)
             allowed[rows, cell] = False
             around = self.surround_cells[cell]  # the 4 neighbours, N where off the grid or an obstacle
@@ -245,7 +286,7 @@ class Pursuit(Problem):
         return None
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return (x[..., self.n_pursuers:-1] < 0).all(-1) | (x[..., -1] >= self.max_cycles)
+        return (x[..., self.n_pursuers : -1] < 0).all(-1) | (x[..., -1] >= self.max_cycles)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
         validation.step_controls(self, x, u)
@@ -269,8 +310,11 @@ class Pursuit(Problem):
         else:
             draw = w.gather(1, (survivors.long().cumsum(1) - 1).clamp_(min=0))
             evaders = torch.where(survivors, lookup(self.move_table, on, draw), -1)
-        reward = (self.tag_reward * tags / (n * n) + self.catch_reward * credited.sum(-1).to(torch.float64) / n
-                  + self.urgency_reward)
+        reward = (
+            self.tag_reward * tags / (n * n)
+            + self.catch_reward * credited.sum(-1).to(torch.float64) / n
+            + self.urgency_reward
+        )
         cost = torch.where(live, -reward, 0.0)
         evaders = torch.where(live[:, None], evaders, x[:, n:-1].long())
         frames = frames + live[:, None].long()
@@ -283,7 +327,8 @@ class Pursuit(Problem):
         where something was caught, rare in a step."""
         B, N = len(pursuers), self.num_cells
         occupied = torch.zeros(B, N + 1, dtype=torch.int32).scatter_add_(
-            1, pursuers, torch.ones(pursuers.shape, dtype=torch.int32))
+            1, pursuers, torch.ones(pursuers.shape, dtype=torch.int32)
+        )
         if self.surround:
             around = lookup(self.surround_cells, on)  # [B, E, 4]
             held = occupied.gather(1, around.reshape(B, -1)).reshape(around.shape) > 0
@@ -307,8 +352,15 @@ class Pursuit(Problem):
         alive = (evaders[..., :1] >= 0).to(torch.float32)
         batch = x.shape[:-1]
         left = 1.0 - x[..., -1:].to(torch.float32) / self.max_cycles
-        return torch.cat([(pursuers / scale).reshape(*batch, -1), (evaders / scale * alive).reshape(*batch, -1),
-                          alive.reshape(*batch, -1), left], -1)
+        return torch.cat(
+            [
+                (pursuers / scale).reshape(*batch, -1),
+                (evaders / scale * alive).reshape(*batch, -1),
+                alive.reshape(*batch, -1),
+                left,
+            ],
+            -1,
+        )
 
     def base_policy(self):
         """`base="surround"` (the default): toward distinct cells next to evaders, the greedy policy that
@@ -317,5 +369,7 @@ class Pursuit(Problem):
         return BASE_POLICIES[self.base](self)
 
     def __repr__(self) -> str:
-        return (f"Pursuit({self.x_size}x{self.y_size}, n_pursuers={self.n_pursuers}, n_evaders={self.n_evaders}, "
-                f"surround={self.surround}, n_catch={self.n_catch}, max_cycles={self.max_cycles}, base={self.base!r})")
+        return (
+            f"Pursuit({self.x_size}x{self.y_size}, n_pursuers={self.n_pursuers}, n_evaders={self.n_evaders}, "
+            f"surround={self.surround}, n_catch={self.n_catch}, max_cycles={self.max_cycles}, base={self.base!r})"
+        )

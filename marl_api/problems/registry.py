@@ -6,6 +6,7 @@ by `name`, or of the class a config of your own names by `_target_`, with the ot
 `problem_record` is the config that rebuilds a problem. The config store (`marl_api.cli.schema`),
 the command line, checkpoint and export loading read the families from here.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -46,8 +47,9 @@ def _user_problem(args: dict) -> Problem:
     except Exception as err:  # Hydra wraps the import or constructor error; its message names the cause
         raise ConfigError(f"problem._target_={target!r}: {err}") from err
     if not isinstance(problem, Problem):
-        raise ConfigError(f"problem._target_={target!r} built a {type(problem).__name__}, not a "
-                          f"marl_api.problems.Problem subclass")
+        raise ConfigError(
+            f"problem._target_={target!r} built a {type(problem).__name__}, not a marl_api.problems.Problem subclass"
+        )
     return problem
 
 
@@ -66,6 +68,8 @@ def problem_record(problem: Problem) -> dict:
     except Exception:  # not importable by its path
         found = None
     if found is not cls:
-        raise ConfigError(f"the problem class {cls.__qualname__} cannot be imported as {target!r}: define it in a "
-                          f"module of its own, so that checkpoints and marl-eval can rebuild it")
+        raise ConfigError(
+            f"the problem class {cls.__qualname__} cannot be imported as {target!r}: define it in a "
+            f"module of its own, so that checkpoints and marl-eval can rebuild it"
+        )
     return {"_target_": target, **config}

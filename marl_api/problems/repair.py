@@ -17,6 +17,7 @@ every other site i rises by `w_i`, capped at D. Stage cost: the total damage at 
 stage, `g(x_k, u_k, w_k) = sum_i level_i(x_{k+1})`, discounted by alpha in (0, 1): the problem
 never terminates, so rollout on it needs a truncation (Section II-F).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -31,7 +32,7 @@ from marl_api.problems.base import Problem
 from marl_api.problems.scene import Scene
 
 GRID_MOVES = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]
-MAX_SITES = 1024      # the base policy's shortest-path tables hold N^2 entries
+MAX_SITES = 1024  # the base policy's shortest-path tables hold N^2 entries
 MAX_SUPPORT = 1 << 20
 
 
@@ -42,8 +43,11 @@ def _sequence(value) -> bool:
 def _int_list(name: str, value, count: int, low: int, high: int, what: str) -> torch.Tensor:
     """`value` as `int16[count]`, every entry an integer in [low, high], or a ValueError naming it."""
     items = value.tolist() if isinstance(value, torch.Tensor) else value
-    ok = _sequence(items) and len(items) == count and all(
-        isinstance(v, numbers.Integral) and not isinstance(v, bool) and low <= v <= high for v in items)
+    ok = (
+        _sequence(items)
+        and len(items) == count
+        and all(isinstance(v, numbers.Integral) and not isinstance(v, bool) and low <= v <= high for v in items)
+    )
     if not ok:
         raise ValueError(f"{name} must hold {count} {what} in [{low}, {high}], got {value!r}")
     return torch.tensor([int(v) for v in items], dtype=torch.int16)
@@ -54,11 +58,23 @@ class Repair(Problem):
 
     state_dtype = torch.int16
 
-    def __init__(self, layout=None, sites=None, edges=None, robots: int = 2, levels: int = 3,
-                 deterioration=0.1, discount: float = 0.9, robot_start=None, damage_start=None):
+    def __init__(
+        self,
+        layout=None,
+        sites=None,
+        edges=None,
+        robots: int = 2,
+        levels: int = 3,
+        deterioration=0.1,
+        discount: float = 0.9,
+        robot_start=None,
+        damage_start=None,
+    ):
         if (layout is None) == (sites is None and edges is None):
-            raise ValueError(f"give layout=(rows, cols) or sites=N with edges=[[a, b], ...], not both or neither; "
-                             f"got layout={layout!r}, sites={sites!r}, edges={edges!r}")
+            raise ValueError(
+                f"give layout=(rows, cols) or sites=N with edges=[[a, b], ...], not both or neither; "
+                f"got layout={layout!r}, sites={sites!r}, edges={edges!r}"
+            )
         if layout is not None:
             self.layout = self._layout(layout)
             self.num_sites = self.layout[0] * self.layout[1]
@@ -110,8 +126,11 @@ class Repair(Problem):
             raise ValueError(f"edges must be a list of pairs [a, b] of sites in [0, {n - 1}], got {edges!r}")
         seen = set()
         for edge in edges:
-            ok = _sequence(edge) and len(edge) == 2 and all(
-                isinstance(v, numbers.Integral) and not isinstance(v, bool) and 0 <= v < n for v in edge)
+            ok = (
+                _sequence(edge)
+                and len(edge) == 2
+                and all(isinstance(v, numbers.Integral) and not isinstance(v, bool) and 0 <= v < n for v in edge)
+            )
             if not ok:
                 raise ValueError(f"edges must be pairs [a, b] of sites in [0, {n - 1}], got the edge {edge!r}")
             a, b = int(edge[0]), int(edge[1])
@@ -138,8 +157,10 @@ class Repair(Problem):
         if isinstance(deterioration, numbers.Real) and not isinstance(deterioration, bool):
             return validation.probability("deterioration", deterioration)
         if not _sequence(deterioration) or len(deterioration) != self.num_sites:
-            raise ValueError(f"deterioration must be a probability or a list of {self.num_sites} probabilities "
-                             f"(one a site), got {deterioration!r}")
+            raise ValueError(
+                f"deterioration must be a probability or a list of {self.num_sites} probabilities "
+                f"(one a site), got {deterioration!r}"
+            )
         return [validation.probability(f"deterioration[{i}]", p) for i, p in enumerate(deterioration)]
 
     def _robots(self, name: str, robots) -> torch.Tensor:
@@ -149,12 +170,18 @@ class Repair(Problem):
         return _int_list(name, damage, self.num_sites, 0, self.levels, "damage levels")
 
     def config(self) -> dict:
-        return {"name": "repair", "layout": None if self.layout is None else list(self.layout),
-                "sites": None if self.layout is not None else self.num_sites, "edges": self.edges,
-                "robots": self.num_robots, "levels": self.levels, "deterioration": self.deterioration,
-                "discount": self.discount,
-                "robot_start": None if self.robot_start is None else self.robot_start.tolist(),
-                "damage_start": None if self.damage_start is None else self.damage_start.tolist()}
+        return {
+            "name": "repair",
+            "layout": None if self.layout is None else list(self.layout),
+            "sites": None if self.layout is not None else self.num_sites,
+            "edges": self.edges,
+            "robots": self.num_robots,
+            "levels": self.levels,
+            "deterioration": self.deterioration,
+            "discount": self.discount,
+            "robot_start": None if self.robot_start is None else self.robot_start.tolist(),
+            "damage_start": None if self.damage_start is None else self.damage_start.tolist(),
+        }
 
     def make_state(self, robots, damage) -> torch.Tensor:
         """One state from the robots' sites and the sites' damage levels."""
@@ -165,10 +192,13 @@ class Repair(Problem):
         if self.layout is None:
             return None
         cols = self.layout[1]
-        robots, damage = x[: self.num_robots].long(), x[self.num_robots:]
+        robots, damage = x[: self.num_robots].long(), x[self.num_robots :]
         damaged = damage.nonzero().squeeze(1)
-        return Scene.of(self.layout, torch.stack([robots // cols, robots % cols], 1),
-                        torch.stack([damaged // cols, damaged % cols], 1))
+        return Scene.of(
+            self.layout,
+            torch.stack([robots // cols, robots % cols], 1),
+            torch.stack([damaged // cols, damaged % cols], 1),
+        )
 
     # -- the Problem contract --------------------------------------------------------------
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -200,8 +230,10 @@ class Repair(Problem):
         others always or never rise), with its probability."""
         random = ((self.rise > 0) & (self.rise < 1)).nonzero().squeeze(1)
         if 2 ** len(random) > MAX_SUPPORT:
-            raise ValueError(f"the disturbance support of {len(random)} sites with deterioration in (0, 1) has "
-                             f"2^{len(random)} elements, more than {MAX_SUPPORT}: too large for exact DP")
+            raise ValueError(
+                f"the disturbance support of {len(random)} sites with deterioration in (0, 1) has "
+                f"2^{len(random)} elements, more than {MAX_SUPPORT}: too large for exact DP"
+            )
         bits = torch.tensor(list(itertools.product((0, 1), repeat=len(random))), dtype=torch.long)  # [2^k, k]
         values = (self.rise == 1).long().repeat(len(bits), 1)
         values[:, random] = bits
@@ -232,5 +264,7 @@ class Repair(Problem):
 
     def __repr__(self) -> str:
         graph = f"layout={self.layout}" if self.layout is not None else f"sites={self.num_sites}, edges={self.edges}"
-        return (f"Repair({graph}, robots={self.num_robots}, levels={self.levels}, "
-                f"deterioration={self.deterioration}, discount={self.discount})")
+        return (
+            f"Repair({graph}, robots={self.num_robots}, levels={self.levels}, "
+            f"deterioration={self.deterioration}, discount={self.discount})"
+        )

@@ -3,6 +3,7 @@
 A problem that can be pictured on a grid returns a `Scene` from `Problem.scene(x)`; the trainer's
 episode GIF (`marl_api.training.animation`) draws any problem that does, a user's included.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple

@@ -19,6 +19,7 @@ tables of the hot path (`spider_moves`, `fly_moves`, `nearest_key`, `toward`) ar
 one extra last row (and column) for the caught cell -1, which indexing with -1 reaches. A stage's
 captures are read from a board of the cells that the spiders occupy, one row a state.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -40,7 +41,6 @@ MAX_SUPPORT = 1_000_000
 FAR = 1 << 14  # the distance to a caught fly
 
 
-
 def sorted_columns(columns: list[torch.Tensor]) -> list[torch.Tensor]:
     """The element-wise sorted order of equally shaped tensors: `out[0] <= out[1] <= ...` at every
     position. Up to 8 columns by odd-even transposition (compare-exchange rounds of `minimum` and
@@ -54,14 +54,24 @@ def sorted_columns(columns: list[torch.Tensor]) -> list[torch.Tensor]:
             columns[i], columns[i + 1] = torch.minimum(low, high), torch.maximum(low, high)
     return columns
 
+
 class SpidersAndFlies(Problem):
     """m spiders catch f flies on a line (`size=n` or `(n,)`) or a grid (`size=(rows, cols)`)."""
 
     discount = 1.0
     state_dtype = torch.int16
 
-    def __init__(self, size=(10, 10), spiders: int = 3, flies: int = 6, fly_motion: str = "random",
-                 stage_cost: str = "time", stay: bool | None = None, spider_start=None, fly_start=None):
+    def __init__(
+        self,
+        size=(10, 10),
+        spiders: int = 3,
+        flies: int = 6,
+        fly_motion: str = "random",
+        stage_cost: str = "time",
+        stay: bool | None = None,
+        spider_start=None,
+        fly_start=None,
+    ):
         size = (size,) if isinstance(size, int) else tuple(size)
         if len(size) not in (1, 2):
             raise ValueError(f"size must be an int (a line) or a pair (a grid), got {size!r}")
@@ -106,7 +116,7 @@ class SpidersAndFlies(Problem):
             return torch.cat([self._index(to), torch.full((1, len(table)), -1)]).to(self.state_dtype)
 
         self.spider_moves = moved(moves)[:-1].flatten()  # at s q + u: the cell of spider s after u
-        self.fly_move_table = moved(fly_moves)           # [cells + 1, fly moves], for evasive flies
+        self.fly_move_table = moved(fly_moves)  # [cells + 1, fly moves], for evasive flies
         # at (c + 1) 60 + w: the cell of a fly at c after the random move of disturbance w
         levels = torch.arange(DISTURBANCE_LEVELS) % len(fly_moves)
         self.fly_moves = self.fly_move_table.roll(1, 0)[:, levels].flatten()
@@ -185,9 +195,17 @@ class SpidersAndFlies(Problem):
         def positions(cells):
             return None if cells is None else self.coords[cells.long()].tolist()
 
-        return {"name": "spiders_flies", "size": list(self.size), "spiders": self.num_spiders,
-                "flies": self.num_flies, "fly_motion": self.fly_motion, "stage_cost": self.stage_cost,
-                "stay": self.stay, "spider_start": positions(self.spider_start), "fly_start": positions(self.fly_start)}
+        return {
+            "name": "spiders_flies",
+            "size": list(self.size),
+            "spiders": self.num_spiders,
+            "flies": self.num_flies,
+            "fly_motion": self.fly_motion,
+            "stage_cost": self.stage_cost,
+            "stay": self.stay,
+            "spider_start": positions(self.spider_start),
+            "fly_start": positions(self.fly_start),
+        }
 
     def make_state(self, spiders, flies) -> torch.Tensor:
         """One state from positions (coordinates, or plain ints on a line); a fly given as None is
@@ -206,7 +224,7 @@ class SpidersAndFlies(Problem):
     def positions(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """`(spiders long[*, m, d], flies long[*, f, d])` coordinates; a caught fly's are -1."""
         c = self.coords[x.long()]
-        return c[..., : self.num_spiders, :], c[..., self.num_spiders:, :]
+        return c[..., : self.num_spiders, :], c[..., self.num_spiders :, :]
 
     def scene(self, x: torch.Tensor) -> Scene:
         """Spiders and the surviving flies; a line is drawn as one row."""
@@ -256,14 +274,16 @@ class SpidersAndFlies(Problem):
         if self.fly_motion == "stationary":
             return torch.zeros(1, self.num_flies, dtype=torch.long), torch.ones(1, dtype=torch.float64)
         levels = self.fly_move_table.shape[1] if self.fly_motion == "random" else DISTURBANCE_LEVELS
-        if levels ** self.num_flies > MAX_SUPPORT:
-            raise ValueError(f"the disturbance support of {self.num_flies} {self.fly_motion} flies has "
-                             f"{levels ** self.num_flies} elements, more than {MAX_SUPPORT}: too large for exact DP")
+        if levels**self.num_flies > MAX_SUPPORT:
+            raise ValueError(
+                f"the disturbance support of {self.num_flies} {self.fly_motion} flies has "
+                f"{levels**self.num_flies} elements, more than {MAX_SUPPORT}: too large for exact DP"
+            )
         values = torch.tensor(list(itertools.product(range(levels), repeat=self.num_flies)), dtype=torch.long)
         return values, torch.full((len(values),), 1.0 / len(values), dtype=torch.float64)
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return x[..., self.num_spiders:].amax(-1) < 0  # every fly caught
+        return x[..., self.num_spiders :].amax(-1) < 0  # every fly caught
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
         """One stage (module docstring); controls must be `long[*batch, m]` in [0, q) (they index
@@ -305,9 +325,11 @@ class SpidersAndFlies(Problem):
     def _offsets(self, n: int, per_state: int) -> torch.Tensor:
         """`[n * per_state]`: where the board row of the state of each entry of a flattened
         `[n, per_state]` tensor of cells starts, plus 1 (the caught cell -1 is at the row's start)."""
+
         def make(size):
             offsets = torch.arange(size) // per_state * self.row_length + 1
             return offsets.to(torch.int32) if size * self.row_length < 1 << 31 else offsets
+
         return self._scratch(f"offsets{per_state}", n * per_state, make)
 
     def _board(self, spiders: torch.Tensor):
@@ -344,8 +366,15 @@ class SpidersAndFlies(Problem):
         flies = flies.to(torch.float32) / scale * alive
         offsets = (flies.unsqueeze(-3) - spiders.unsqueeze(-2)) * alive.unsqueeze(-3)
         batch = x.shape[:-1]
-        return torch.cat([spiders.reshape(*batch, -1), flies.reshape(*batch, -1),
-                          alive.reshape(*batch, -1), offsets.reshape(*batch, -1)], dim=-1)
+        return torch.cat(
+            [
+                spiders.reshape(*batch, -1),
+                flies.reshape(*batch, -1),
+                alive.reshape(*batch, -1),
+                offsets.reshape(*batch, -1),
+            ],
+            dim=-1,
+        )
 
     def agent_features(self, x: torch.Tensor) -> torch.Tensor:
         """Spider l's egocentric view, scaled to [-1, 1]: its own cell; the flies sorted by their
@@ -364,10 +393,10 @@ class SpidersAndFlies(Problem):
         batch = x.shape[:-1]
         cells = torch.empty(m + f, x[..., 0].numel(), dtype=torch.int64).copy_(x.reshape(-1, m + f).t())
         spiders = cells[:m]
-        rows = spiders * self.row_length                                        # [m, n]
+        rows = spiders * self.row_length  # [m, n]
         keys = []
         for j in range(f):
-            cell = cells[m + j] + 1                                              # [n]: 0 when caught
+            cell = cells[m + j] + 1  # [n]: 0 when caught
             distance = self.view_key.index_select(0, (rows + cell).view(-1)).view(rows.shape)
             key = (distance << self.key_shift[0]).bitwise_or_((cell << self.key_shift[2]) | (j << self.key_shift[1]))
             if m > 1:  # a caught fly's FAR has no bit in the mask
@@ -382,7 +411,7 @@ class SpidersAndFlies(Problem):
             alive.append((key < FAR << self.key_shift[0]).to(torch.float32))
             nearest.append((key & self.key_mask[1]).to(torch.float32) / self.reach)
         columns += alive + nearest
-        mates = (rows.unsqueeze(1) + spiders[self.mate_index] + 1).view(-1)       # [m, m - 1, n]
+        mates = (rows.unsqueeze(1) + spiders[self.mate_index] + 1).view(-1)  # [m, m - 1, n]
         mate_view = [table.index_select(0, mates).view(m, m - 1, rows.shape[1]) for table in self.view_columns[:d]]
         columns += [mate_view[c][:, k] for k in range(m - 1) for c in range(d)]
         return torch.stack(columns, dim=1).permute(2, 0, 1).reshape(*batch, m, len(columns))
@@ -397,12 +426,13 @@ class SpidersAndFlies(Problem):
             before[l] = distance[0] if l == 1 else torch.minimum(before[l - 1], distance[l - 1])
         for l in range(m - 2, -1, -1):
             after[l] = distance[m - 1] if l == m - 2 else torch.minimum(after[l + 1], distance[l + 1])
-        return torch.stack([a if b is None else b if a is None else torch.minimum(a, b)
-                            for a, b in zip(after, before)])
+        return torch.stack([a if b is None else b if a is None else torch.minimum(a, b) for a, b in zip(after, before)])
 
     def base_policy(self) -> NearestFlyPolicy:
         return NearestFlyPolicy(self)
 
     def __repr__(self) -> str:
-        return (f"SpidersAndFlies(size={self.size}, spiders={self.num_spiders}, flies={self.num_flies}, "
-                f"fly_motion={self.fly_motion!r}, stage_cost={self.stage_cost!r})")
+        return (
+            f"SpidersAndFlies(size={self.size}, spiders={self.num_spiders}, flies={self.num_flies}, "
+            f"fly_motion={self.fly_motion!r}, stage_cost={self.stage_cost!r})"
+        )

@@ -3,6 +3,7 @@
 The state is `long[1]`: 0 before the agents act, 1 (terminal) after. Applying `u` at state 0 costs
 `costs[u^1, ..., u^m]`, so the cost of a policy is the table entry of its joint control.
 """
+
 from __future__ import annotations
 
 import numbers
@@ -31,8 +32,9 @@ class TeamGame(Problem):
         if base is None:
             base = [0] * self.num_agents
         base = base.tolist() if isinstance(base, torch.Tensor) else list(base)
-        if len(base) != self.num_agents or any(isinstance(b, bool) or not isinstance(b, numbers.Integral)
-                                               or not 0 <= b < self.num_controls for b in base):
+        if len(base) != self.num_agents or any(
+            isinstance(b, bool) or not isinstance(b, numbers.Integral) or not 0 <= b < self.num_controls for b in base
+        ):
             raise ValueError(f"base must hold {self.num_agents} controls in [0, {self.num_controls}), got {base!r}")
         self.base = [int(b) for b in base]
 

@@ -1,4 +1,5 @@
 """Argument checks shared by the problems: each refuses a bad value with a message naming it."""
+
 from __future__ import annotations
 
 import numbers
@@ -65,8 +66,10 @@ def step_controls(problem, x, u, values=None) -> None:
     batch = tuple(x.shape[: x.dim() - len(problem.state_shape)])
     m, q = problem.num_agents, problem.num_controls
     if tuple(u.shape) != (*batch, m) or u.dtype != torch.long:
-        raise ValueError(f"step: controls must be long{[*batch, m]} for states of shape {tuple(x.shape)}, got "
-                         f"{u.dtype} of shape {tuple(u.shape)}")
+        raise ValueError(
+            f"step: controls must be long{[*batch, m]} for states of shape {tuple(x.shape)}, got "
+            f"{u.dtype} of shape {tuple(u.shape)}"
+        )
     values = u if values is None else values
     if values.numel():
         low, high = torch.aminmax(values)
@@ -89,8 +92,10 @@ def allowed_controls(problem, x, u, source: str) -> None:
         bad = ~allowed & ~problem.is_terminal(x).unsqueeze(-1)
         if bool(bad.any()):
             state, agent = bad.nonzero()[0].tolist()
-            raise ValueError(f"{source} chose control {u[state, agent].item()} for agent {agent}, which is not in "
-                             f"U^{agent}(x) at the state {x[state].tolist()}")
+            raise ValueError(
+                f"{source} chose control {u[state, agent].item()} for agent {agent}, which is not in "
+                f"U^{agent}(x) at the state {x[state].tolist()}"
+            )
 
 
 def nonempty_controls(x, mask, terminal) -> None:
@@ -99,8 +104,10 @@ def nonempty_controls(x, mask, terminal) -> None:
     empty = ~mask.any(-1) & ~terminal.unsqueeze(-1)
     if bool(empty.any()):
         state, agent = empty.nonzero()[0].tolist()
-        raise ValueError(f"control_mask: agent {agent} has no allowed control at the non-terminal state "
-                         f"{x[state].tolist()} (U^{agent}(x) is empty)")
+        raise ValueError(
+            f"control_mask: agent {agent} has no allowed control at the non-terminal state "
+            f"{x[state].tolist()} (U^{agent}(x) is empty)"
+        )
 
 
 def step_result(problem, x, result) -> tuple:

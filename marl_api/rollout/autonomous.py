@@ -4,6 +4,7 @@ Agent l minimises `Q_mu(x, (mu^^1(x), ..., mu^^{l-1}(x), u^l, mu^{l+1}(x), ..., 
 signaling policy mu^ stands in for the rollout controls of the agents before it. With the base
 policy as signaling policy it may be worse than the base policy (Examples 3, 4).
 """
+
 from __future__ import annotations
 
 import torch
@@ -35,8 +36,9 @@ class AutonomousRollout(RolloutController):
         mask = self.problem.control_mask(x)
         # agent l's minimisation at state b as the row b m + l (its Q-factors do not depend on the row)
         kept = signal if self.fallback == "signal" else base
-        chosen = self.minimise(x.repeat_interleave(m, dim=0), candidates, mask.reshape(len(x) * m, q), seed,
-                               kept.reshape(-1))
+        chosen = self.minimise(
+            x.repeat_interleave(m, dim=0), candidates, mask.reshape(len(x) * m, q), seed, kept.reshape(-1)
+        )
         return chosen.reshape(len(x), m)
 
     def agent_decide(self, x: torch.Tensor, agent: int, seed: int) -> torch.Tensor:

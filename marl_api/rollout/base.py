@@ -1,5 +1,6 @@
 """What every rollout controller shares: the base policy, the Q-factor settings, the work counter,
 and the tie rule (ties go to the base policy's control)."""
+
 from __future__ import annotations
 
 from typing import Callable
@@ -48,9 +49,17 @@ class RolloutController:
     problem) the standard error is 0 and the rule is the plain argmin.
     """
 
-    def __init__(self, problem, base_policy: Callable, samples: int = 16, truncation: int | None = None,
-                 terminal_cost: Callable | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000,
-                 significance: float = 0.0):
+    def __init__(
+        self,
+        problem,
+        base_policy: Callable,
+        samples: int = 16,
+        truncation: int | None = None,
+        terminal_cost: Callable | None = None,
+        max_batch: int = 1 << 16,
+        max_steps: int = 10_000,
+        significance: float = 0.0,
+    ):
         if not callable(base_policy):
             raise TypeError(f"base_policy must be a policy (a callable x -> u), got {base_policy!r}")
         if terminal_cost is not None and not callable(terminal_cost):
@@ -60,7 +69,9 @@ class RolloutController:
         self.samples = validation.positive_int("samples", samples)
         self.truncation = None if truncation is None else validation.nonnegative_int("truncation", truncation)
         if self.truncation is None and problem.discount < 1.0:
-            raise ValueError(f"truncation=None needs a problem that terminates; discount={problem.discount} < 1: give a truncation")
+            raise ValueError(
+                f"truncation=None needs a problem that terminates; discount={problem.discount} < 1: give a truncation"
+            )
         self.terminal_cost = terminal_cost
         self.max_batch = validation.positive_int("max_batch", max_batch)
         self.max_steps = validation.positive_int("max_steps", max_steps)
@@ -82,15 +93,34 @@ class RolloutController:
     def q(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int) -> torch.Tensor:
         return self.q_factors(x, candidates, valid, seed).mean
 
-    def q_factors(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int,
-                  reference: torch.Tensor | None = None):
+    def q_factors(
+        self,
+        x: torch.Tensor,
+        candidates: torch.Tensor,
+        valid: torch.Tensor,
+        seed: int,
+        reference: torch.Tensor | None = None,
+    ):
         """`QFactors` of `candidates[B, C, m]` with this controller's settings (`q_factors`)."""
-        return q_factors(self.problem, x, candidates, self.base_policy, samples=self.samples,
-                         truncation=self.truncation, terminal_cost=self.terminal_cost, seed=seed, valid=valid,
-                         max_batch=self.max_batch, max_steps=self.max_steps, work=self.work, reference=reference)
+        return q_factors(
+            self.problem,
+            x,
+            candidates,
+            self.base_policy,
+            samples=self.samples,
+            truncation=self.truncation,
+            terminal_cost=self.terminal_cost,
+            seed=seed,
+            valid=valid,
+            max_batch=self.max_batch,
+            max_steps=self.max_steps,
+            work=self.work,
+            reference=reference,
+        )
 
-    def minimise(self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int,
-                 base: torch.Tensor) -> torch.Tensor:
+    def minimise(
+        self, x: torch.Tensor, candidates: torch.Tensor, valid: torch.Tensor, seed: int, base: torch.Tensor
+    ) -> torch.Tensor:
         """`long[B]`: the argmin over one agent's q candidates `candidates[B, q, m]` (candidate u is
         that agent's control u), ties to the base policy's control `base[B]`, under the
         `significance` rule; tallied in `work`."""

@@ -10,6 +10,7 @@ all build their rollouts here, so that a setting means the same thing everywhere
 multiagent rollout, `fallback` for autonomous rollout); a setting it lacks takes the controller's
 default, and keyword `overrides` replace its values.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -19,9 +20,11 @@ from marl_api.rollout.multiagent import MultiagentRollout
 from marl_api.rollout.standard import StandardRollout
 
 # kind -> (class, the settings of that kind read beside SHARED)
-KINDS = {"standard": (StandardRollout, ("max_candidates",)),   # eq. 5
-         "multiagent": (MultiagentRollout, ("order", "passes")),  # eq. 8, Section IV-B
-         "autonomous": (AutonomousRollout, ("fallback",))}       # eqs. 10, 24
+KINDS = {
+    "standard": (StandardRollout, ("max_candidates",)),  # eq. 5
+    "multiagent": (MultiagentRollout, ("order", "passes")),  # eq. 8, Section IV-B
+    "autonomous": (AutonomousRollout, ("fallback",)),  # eqs. 10, 24
+}
 SHARED = ("samples", "truncation", "max_batch", "significance")
 
 
@@ -36,8 +39,9 @@ def _settings(rollout, keys) -> dict:
     return found
 
 
-def rollout_controller(kind: str, problem, base_policy, rollout, *, terminal_cost=None, signaling_policy=None,
-                       **overrides):
+def rollout_controller(
+    kind: str, problem, base_policy, rollout, *, terminal_cost=None, signaling_policy=None, **overrides
+):
     """The `kind` rollout (`standard`, `multiagent` or `autonomous`) of `base_policy` on `problem`
     with the settings of `rollout`; `terminal_cost` J~ ends truncated trajectories;
     `signaling_policy` (autonomous only; None: the base policy itself, eq. 10)."""

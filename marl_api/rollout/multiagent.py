@@ -4,6 +4,7 @@ and multipass (Section IV-B).
 Agent l minimises `Q_mu(x, (u~^1, ..., u~^{l-1}, u^l, mu^{l+1}(x), ..., mu^m(x)))`: `m q` Q-factors
 a decision where standard rollout needs `q^m`, and the cost improvement of Proposition 1 holds.
 """
+
 from __future__ import annotations
 
 import numbers
@@ -27,9 +28,12 @@ class MultiagentRollout(RolloutController):
             order = list(range(m))
         if order != "optimized":
             agents = order.tolist() if isinstance(order, torch.Tensor) else order
-            is_permutation = isinstance(agents, Sequence) and not isinstance(agents, str) and all(
-                isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in agents
-            ) and sorted(agents) == list(range(m))
+            is_permutation = (
+                isinstance(agents, Sequence)
+                and not isinstance(agents, str)
+                and all(isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in agents)
+                and sorted(agents) == list(range(m))
+            )
             if not is_permutation:
                 raise ValueError(f"order must be None, 'optimized' or a permutation of 0..{m - 1}, got {order!r}")
             order = [int(a) for a in agents]

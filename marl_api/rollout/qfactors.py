@@ -9,6 +9,7 @@ Disturbances come from counter-based streams keyed by (seed, state content, samp
 the candidates of a state share them (common random numbers), and results do not depend on the
 batching, the chunking or the position of a state in the batch.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -51,15 +52,26 @@ class Work:
 
 
 class QFactors(NamedTuple):
-    mean: torch.Tensor    # float64[B, C]; +inf where a candidate is not valid
+    mean: torch.Tensor  # float64[B, C]; +inf where a candidate is not valid
     stderr: torch.Tensor  # float64[B, C]; 0 with one sample
     diff_stderr: torch.Tensor | None = None  # float64[B, C]: of the paired difference to `reference`
 
 
-def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: Callable, samples: int = 1,
-              truncation: int | None = None, terminal_cost: Callable | None = None, seed: int = 0,
-              valid: torch.Tensor | None = None, max_batch: int = 1 << 16, max_steps: int = 10_000,
-              work: Work | None = None, reference: torch.Tensor | None = None) -> QFactors:
+def q_factors(
+    problem,
+    x: torch.Tensor,
+    candidates: torch.Tensor,
+    base_policy: Callable,
+    samples: int = 1,
+    truncation: int | None = None,
+    terminal_cost: Callable | None = None,
+    seed: int = 0,
+    valid: torch.Tensor | None = None,
+    max_batch: int = 1 << 16,
+    max_steps: int = 10_000,
+    work: Work | None = None,
+    reference: torch.Tensor | None = None,
+) -> QFactors:
     """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
 
     `truncation=T` simulates T base-policy stages after the first and adds `alpha^(T+1) J~`
@@ -71,13 +83,17 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
     numbers make it far smaller than the two standard errors together; 0 with one sample).
     """
     if candidates.dim() != 3 or candidates.shape[0] != x.shape[0] or candidates.shape[2] != problem.num_agents:
-        raise ValueError(f"candidates must have shape [B, C, m] = [{x.shape[0]}, C, {problem.num_agents}] "
-                         f"for {x.shape[0]} states of {problem.num_agents} agents, got {tuple(candidates.shape)}")
+        raise ValueError(
+            f"candidates must have shape [B, C, m] = [{x.shape[0]}, C, {problem.num_agents}] "
+            f"for {x.shape[0]} states of {problem.num_agents} agents, got {tuple(candidates.shape)}"
+        )
     B, C, m = candidates.shape
     q = problem.num_controls
     if candidates.numel() and (int(candidates.min()) < 0 or int(candidates.max()) >= q):
-        raise ValueError(f"candidates must hold controls in [0, {q}), got values in "
-                         f"[{int(candidates.min())}, {int(candidates.max())}]")
+        raise ValueError(
+            f"candidates must hold controls in [0, {q}), got values in "
+            f"[{int(candidates.min())}, {int(candidates.max())}]"
+        )
     if valid is not None and tuple(valid.shape) != (B, C):
         raise ValueError(f"valid must have the shape [B, C] = [{B}, {C}] of the candidates, got {tuple(valid.shape)}")
     samples = validation.positive_int("samples", samples)
@@ -98,8 +114,16 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
         pair, sample = pairs[rows // n], rows % n
         state = pair[:, 0]
         chunk_keys = streams.combine(keys.index_select(0, state), sample)
-        costs, chunk_steps = _simulate(problem, x.index_select(0, state), candidates[state, pair[:, 1]], base_policy,
-                                       chunk_keys, truncation, terminal_cost, max_steps)
+        costs, chunk_steps = _simulate(
+            problem,
+            x.index_select(0, state),
+            candidates[state, pair[:, 1]],
+            base_policy,
+            chunk_keys,
+            truncation,
+            terminal_cost,
+            max_steps,
+        )
         total[start:stop] = costs
         steps += chunk_steps
     per_pair = total.reshape(len(pairs), n)
@@ -107,7 +131,7 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
     stderr = torch.zeros(B, C, dtype=torch.float64)
     mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
     if n > 1:
-        stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n ** 0.5
+        stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n**0.5
     diff_stderr = None
     if reference is not None:
         diff_stderr = torch.zeros(B, C, dtype=torch.float64)
@@ -115,7 +139,7 @@ def q_factors(problem, x: torch.Tensor, candidates: torch.Tensor, base_policy: C
             per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64)
             per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
             diff = per_sample - per_sample[torch.arange(B), reference].unsqueeze(1)
-            diff_stderr = (diff.std(-1) / n ** 0.5).nan_to_num(nan=float("inf"))
+            diff_stderr = (diff.std(-1) / n**0.5).nan_to_num(nan=float("inf"))
     if work is not None:
         work.q_factors += len(pairs)
         work.agent_steps += steps * m
@@ -144,7 +168,7 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
             w = problem.disturbance_from_uniform(streams.uniforms(keys, t, problem.disturbance_shape))
         x, g = problem.step(x, u, w) if t > 0 else validation.step_result(problem, x, problem.step(x, u, w))
         steps += len(x)
-        g = g.to(torch.float64) if alpha == 1.0 else g.to(torch.float64) * alpha ** t
+        g = g.to(torch.float64) if alpha == 1.0 else g.to(torch.float64) * alpha**t
         cost.index_add_(0, index, g)
         terminal = problem.is_terminal(x)
         if terminal.any():  # drop the finished trajectories
@@ -159,5 +183,5 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
         if not bool(torch.isfinite(value).all()):
             state = x[~torch.isfinite(value)][0].tolist()
             raise ValueError(f"terminal_cost returned {value[~torch.isfinite(value)][0].item()} at the state {state}")
-        cost.index_add_(0, index, value * alpha ** horizon)
+        cost.index_add_(0, index, value * alpha**horizon)
     return cost, steps

@@ -2,6 +2,7 @@
 a `ConfigError` that names its key (`rollout.samples must be an integer >= 1, got 0`). Used by
 `marl-eval`, `marl-train`, checkpoint loading and the Python API alike.
 """
+
 from __future__ import annotations
 
 import numbers
@@ -23,8 +24,11 @@ def check_rollout(rollout, key: str = "rollout") -> None:
     if rollout.fallback not in ("base", "signal"):
         raise ConfigError(f"{key}.fallback must be 'base' or 'signal', got {rollout.fallback!r}")
     order = rollout.order
-    is_list = isinstance(order, Sequence) and not isinstance(order, str) and all(
-        isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in order)
+    is_list = (
+        isinstance(order, Sequence)
+        and not isinstance(order, str)
+        and all(isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in order)
+    )
     if not (order is None or order == "optimized" or is_list):
         raise ConfigError(f"{key}.order must be null, 'optimized' or a list of agent indices, got {order!r}")
 
@@ -33,13 +37,17 @@ def check_rollout_for(problem, rollout, key: str = "rollout") -> None:
     """Rollout settings that depend on the problem: a truncation for a discounted problem, and an
     agent order that is a permutation of its agents."""
     if rollout.truncation is None and problem.discount < 1.0:
-        raise ConfigError(f"{key}.truncation is null (simulate until termination), but the problem is discounted "
-                          f"(discount={problem.discount}) and never terminates: set {key}.truncation, "
-                          f"e.g. {key}.truncation=20")
+        raise ConfigError(
+            f"{key}.truncation is null (simulate until termination), but the problem is discounted "
+            f"(discount={problem.discount}) and never terminates: set {key}.truncation, "
+            f"e.g. {key}.truncation=20"
+        )
     order = rollout.order
     if order is not None and order != "optimized" and sorted(order) != list(range(problem.num_agents)):
-        raise ConfigError(f"{key}.order must be a permutation of 0..{problem.num_agents - 1} "
-                          f"({problem.num_agents} agents), got {list(order)!r}")
+        raise ConfigError(
+            f"{key}.order must be a permutation of 0..{problem.num_agents - 1} "
+            f"({problem.num_agents} agents), got {list(order)!r}"
+        )
 
 
 def check_controllers(names, known, key: str = "controllers") -> None:

@@ -1,4 +1,5 @@
 """Standard rollout (eq. 5): minimise the Q-factor over all joint controls, up to q^m of them."""
+
 from __future__ import annotations
 
 import itertools
@@ -15,10 +16,12 @@ class StandardRollout(RolloutController):
     def __init__(self, problem, base_policy, max_candidates: int = 4096, **settings):
         super().__init__(problem, base_policy, **settings)
         self.max_candidates = validation.positive_int("max_candidates", max_candidates)
-        count = problem.num_controls ** problem.num_agents
+        count = problem.num_controls**problem.num_agents
         if count > self.max_candidates:
-            raise ValueError(f"standard rollout needs q^m = {problem.num_controls}^{problem.num_agents} = {count} "
-                             f"candidates, more than max_candidates={self.max_candidates}; use MultiagentRollout")
+            raise ValueError(
+                f"standard rollout needs q^m = {problem.num_controls}^{problem.num_agents} = {count} "
+                f"candidates, more than max_candidates={self.max_candidates}; use MultiagentRollout"
+            )
         self.joint = torch.tensor(list(itertools.product(range(problem.num_controls), repeat=problem.num_agents)))
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:

@@ -5,6 +5,7 @@ The episode is evaluation episode 0: its initial state and disturbance stream ar
 `marl_api.evaluation.run_episodes` with the run's evaluation seed, and a rollout controller gets
 the same generator, so the frames replay what the evaluation scored.
 """
+
 from __future__ import annotations
 
 import os
@@ -44,8 +45,7 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
     k-th stage). Written to a temporary file, then renamed."""
     scenes = {name: [problem.scene(x) for x in states] for name, states in episodes.items()}
     rows, cols = next(iter(scenes.values()))[0].shape
-    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.4 * max(rows / cols, 0.3)),
-                                squeeze=False)
+    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.4 * max(rows / cols, 0.3)), squeeze=False)
     stages = max(len(states) for states in scenes.values())
     stride = -(-stages // MAX_FRAMES)  # long episodes (pursuit's 500 stages) show every stride-th stage
 
@@ -63,8 +63,9 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
             axis.set_aspect("equal")
             axis.scatter(scene.obstacles[:, 1], scene.obstacles[:, 0], marker="s", color="0.7", s=60)
             axis.scatter(scene.targets[:, 1], scene.targets[:, 0], marker="x", color="black", s=50)
-            axis.scatter(scene.agents[:, 1], scene.agents[:, 0], c=range(len(scene.agents)), cmap="tab10", vmin=0,
-                         vmax=9, s=120)
+            axis.scatter(
+                scene.agents[:, 1], scene.agents[:, 0], c=range(len(scene.agents)), cmap="tab10", vmin=0, vmax=9, s=120
+            )
             axis.set_title(f"{name}: stage {min(t, len(states) - 1)}", fontsize=9)
 
     animation = FuncAnimation(figure, draw, frames=-(-stages // stride) + 2)

@@ -8,6 +8,7 @@ when none is clearly better) and with the base policy as signaling policy (`auto
 eq. 10); from iteration 1 on also the problem's heuristic mu^0 (`heuristic`). Rollouts use the
 samples, truncation and significance rule of `rollout`, and the terminal cost J~_k.
 """
+
 from __future__ import annotations
 
 import torch
@@ -21,10 +22,17 @@ COMPARISONS = [("autonomous", "autonomous_base"), ("autonomous", "multiagent")]
 
 def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, heuristic=None) -> dict:
     """The controllers evaluated at iteration k, in table order."""
+
     def build(kind, **extra):
         return rollout_controller(kind, problem, base_policy, rollout, terminal_cost=terminal_cost, **extra)
-    controllers = {"base": base_policy, "multiagent": build("multiagent"), "policy": policy,
-                   "autonomous": build("autonomous", signaling_policy=policy), "autonomous_base": build("autonomous")}
+
+    controllers = {
+        "base": base_policy,
+        "multiagent": build("multiagent"),
+        "policy": policy,
+        "autonomous": build("autonomous", signaling_policy=policy),
+        "autonomous_base": build("autonomous"),
+    }
     if heuristic is not None:
         controllers["heuristic"] = heuristic
     return controllers
@@ -37,8 +45,16 @@ def evaluation_states(problem, settings) -> torch.Tensor:
 
 def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
     """`(report, metrics)`: the paired evaluation report and its JSON-ready summary."""
-    report = evaluate(problem, controllers, initial_states, max_steps=settings.max_steps, seed=settings.seed,
-                      reference="base", backend=backend, progress=progress)
+    report = evaluate(
+        problem,
+        controllers,
+        initial_states,
+        max_steps=settings.max_steps,
+        seed=settings.seed,
+        reference="base",
+        backend=backend,
+        progress=progress,
+    )
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
         diff = report[name].costs - report[reference].costs

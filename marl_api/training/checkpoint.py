@@ -18,6 +18,7 @@ naming it) is replaced the same way, and only then are checkpoints beyond `keep_
 the last good checkpoint never goes before the new one is complete. Everything loads with
 `torch.load(weights_only=True)`.
 """
+
 from __future__ import annotations
 
 import errno
@@ -141,8 +142,7 @@ def load(path: Path) -> dict:
     if state["format"] == UNCHECKED:
         log.warning("checkpoint %s has no checksum (format %s): its contents cannot be verified", path, UNCHECKED)
     elif state.get("checksum") != digest(state):
-        raise CheckpointError(f"checkpoint {path} is corrupt: its contents do not match the checksum written with "
-                              f"it")
+        raise CheckpointError(f"checkpoint {path} is corrupt: its contents do not match the checksum written with it")
     return state
 
 

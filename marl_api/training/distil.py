@@ -13,6 +13,7 @@ mu^k's.
 On the reformulated input agent l reads the prefix controls its target was computed after. The
 trained network is mu^{k+1}, and the signaling policy of autonomous rollout with base mu^k.
 """
+
 from __future__ import annotations
 
 import torch
@@ -42,9 +43,21 @@ def soft_q_loss(logits: torch.Tensor, q_table: torch.Tensor, mask: torch.Tensor,
     return -(target * log_p).sum(-1).mean()
 
 
-def distil(network, optimizer, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor,
-           previous: torch.Tensor, epochs: int, batch_size: int, generator: torch.Generator, progress,
-           loss: str = "cross_entropy", q_table: torch.Tensor | None = None, temperature: float = 0.25) -> float:
+def distil(
+    network,
+    optimizer,
+    features: torch.Tensor,
+    mask: torch.Tensor,
+    targets: torch.Tensor,
+    previous: torch.Tensor,
+    epochs: int,
+    batch_size: int,
+    generator: torch.Generator,
+    progress,
+    loss: str = "cross_entropy",
+    q_table: torch.Tensor | None = None,
+    temperature: float = 0.25,
+) -> float:
     """Train `network` on (features, rollout controls or their Q-factors `q_table[B, m, q]`); the
     last epoch's mean loss."""
     loss_sum = torch.zeros(())
@@ -58,8 +71,9 @@ def distil(network, optimizer, features: torch.Tensor, mask: torch.Tensor, targe
             elif loss == "soft_q":
                 value = soft_q_loss(logits, q_table[rows], mask[rows], temperature)
             else:
-                value = torch.nn.functional.cross_entropy(masked(logits, mask[rows]).flatten(0, 1),
-                                                          targets[rows].flatten())
+                value = torch.nn.functional.cross_entropy(
+                    masked(logits, mask[rows]).flatten(0, 1), targets[rows].flatten()
+                )
             optimizer.zero_grad()
             value.backward()
             optimizer.step()
@@ -67,8 +81,9 @@ def distil(network, optimizer, features: torch.Tensor, mask: torch.Tensor, targe
     return float(loss_sum) / len(features)
 
 
-def accuracy(network, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor,
-             previous: torch.Tensor) -> list[float]:
+def accuracy(
+    network, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor, previous: torch.Tensor
+) -> list[float]:
     """Per agent, the fraction of states at which the masked argmax is the rollout control."""
     with torch.no_grad():
         chosen = masked(network(features, previous), mask).argmax(-1)

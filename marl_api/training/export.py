@@ -26,6 +26,7 @@ to bring (`scripts/deploy_autonomous.py` carries spiders and flies'). `format=on
 `<name>.onnx` files through `torch.onnx.export`, when the `onnx` and `onnxscript` packages are
 installed.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -68,7 +69,7 @@ class PolicyProgram(nn.Module):
         u = torch.zeros(features.shape[0], self.network.num_agents, dtype=torch.long)
         for agent in range(self.network.num_agents):
             logits = masked(self.network.agent_logits(features[:, agent], agent, u), valid[:, agent])
-            u = torch.cat([u[:, :agent], logits.argmax(-1, keepdim=True), u[:, agent + 1:]], dim=1)
+            u = torch.cat([u[:, :agent], logits.argmax(-1, keepdim=True), u[:, agent + 1 :]], dim=1)
         return u
 
 
@@ -76,8 +77,10 @@ def control_names(problem) -> list[str]:
     """What each control index means."""
     if isinstance(problem, SpidersAndFlies):
         if problem.dim == 2:
-            return [{(0, 0): "stay", (1, 0): "+row", (-1, 0): "-row", (0, 1): "+col", (0, -1): "-col"}[m]
-                    for m in GRID_MOVES]
+            return [
+                {(0, 0): "stay", (1, 0): "+row", (-1, 0): "-row", (0, 1): "+col", (0, -1): "-col"}[m]
+                for m in GRID_MOVES
+            ]
         return [{(0,): "stay", (-1,): "left", (1,): "right"}[m] for m in LINE_MOVES[problem.stay]]
     return [str(u) for u in range(problem.num_controls)]
 
@@ -87,8 +90,10 @@ def programs(problem, policy_net, base, value_net, x: torch.Tensor) -> dict:
     features = policy_features(problem, x, policy_net.view, policy_net.heuristic_input)
     valid = problem.control_mask(x)
     previous = (problem.base_policy()(x),) if policy_net.reformulated else ()
-    out = {f"signaling_agent_{l}": (SignalingAgent(policy_net, l), (features[:, l], valid[:, l], *previous))
-           for l in range(problem.num_agents)}
+    out = {
+        f"signaling_agent_{l}": (SignalingAgent(policy_net, l), (features[:, l], valid[:, l], *previous))
+        for l in range(problem.num_agents)
+    }
     out["policy"] = (PolicyProgram(policy_net), (features, valid))
     if isinstance(base, NetworkPolicy):
         out["base_policy"] = (PolicyProgram(base.network), (features, valid))
@@ -107,9 +112,15 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
     out.mkdir(parents=True, exist_ok=True)
     cfg = saved["config"]
     x = problem.initial_states(64, torch.Generator().manual_seed(cfg["eval"]["seed"]))
-    torch.save({"states": x, "value_features": problem.features(x), "valid": problem.control_mask(x),
-                "policy_features": policy_features(problem, x, policy_net.view, policy_net.heuristic_input)},
-               out / "example.pt")
+    torch.save(
+        {
+            "states": x,
+            "value_features": problem.features(x),
+            "valid": problem.control_mask(x),
+            "policy_features": policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
+        },
+        out / "example.pt",
+    )
     signatures = {}
     for name, (module, inputs) in programs(problem, policy_net, base, value_net, x).items():
         program = export_program(module, inputs)
@@ -119,29 +130,42 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
         signatures[name] = {"file": f"{name}.pt2", "inputs": [f"{t.dtype} {list(t.shape[1:])}" for t in inputs]}
     features = problem.features(x).shape[-1]
     view = problem.agent_features if policy_net.view == "agent" else problem.features
-    policy_inputs = (problem.num_agent_features if policy_net.view == "agent" else features)
+    policy_inputs = problem.num_agent_features if policy_net.view == "agent" else features
     layout = " ".join((view.__doc__ or "").split())
     metadata = {
-        "format": FORMAT, "iteration": saved["iteration"], "problem": saved["config"]["problem"],
-        "num_agents": problem.num_agents, "num_controls": problem.num_controls, "discount": problem.discount,
-        "state": {"shape": list(problem.state_shape), "dtype": str(problem.state_dtype),
-                  "layout": " ".join((inspect.getmodule(problem).__doc__ or "").split())},
+        "format": FORMAT,
+        "iteration": saved["iteration"],
+        "problem": saved["config"]["problem"],
+        "num_agents": problem.num_agents,
+        "num_controls": problem.num_controls,
+        "discount": problem.discount,
+        "state": {
+            "shape": list(problem.state_shape),
+            "dtype": str(problem.state_dtype),
+            "layout": " ".join((inspect.getmodule(problem).__doc__ or "").split()),
+        },
         "disturbance": {"shape": list(problem.disturbance_shape)},
-        "features": {"value": features, "layout": " ".join((problem.features.__doc__ or "").split()),
-                     "view": policy_net.view, "heuristic_input": policy_net.heuristic_input,
-                     "policy": policy_inputs + (problem.num_agents * problem.num_controls
-                                                if policy_net.heuristic_input else 0),
-                     "policy_layout": f"a row an agent: {layout}"
-                     + (" Then for each agent a one-hot of the heuristic's control." if policy_net.heuristic_input
-                        else "")},
+        "features": {
+            "value": features,
+            "layout": " ".join((problem.features.__doc__ or "").split()),
+            "view": policy_net.view,
+            "heuristic_input": policy_net.heuristic_input,
+            "policy": policy_inputs + (problem.num_agents * problem.num_controls if policy_net.heuristic_input else 0),
+            "policy_layout": f"a row an agent: {layout}"
+            + (" Then for each agent a one-hot of the heuristic's control." if policy_net.heuristic_input else ""),
+        },
         "controls": {"encoding": control_names(problem), "reformulated": policy_net.reformulated},
         "base_policy": "heuristic" if saved["networks"]["base"] is None else "network",
         "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation", "significance", "fallback")},
         "terminal_cost": cfg["trainer"]["terminal_cost"],
-        "programs": signatures, "metrics": saved["metrics"], "versions": saved["versions"],
+        "programs": signatures,
+        "metrics": saved["metrics"],
+        "versions": saved["versions"],
     }
-    metadata["checksums"] = {**{spec["file"]: sha256((out / spec["file"]).read_bytes()) for spec in signatures.values()},
-                             "example.pt": sha256((out / "example.pt").read_bytes()),
-                             "metadata.json": metadata_digest(metadata)}
+    metadata["checksums"] = {
+        **{spec["file"]: sha256((out / spec["file"]).read_bytes()) for spec in signatures.values()},
+        "example.pt": sha256((out / "example.pt").read_bytes()),
+        "metadata.json": metadata_digest(metadata),
+    }
     (out / "metadata.json").write_text(json.dumps(metadata, indent=2) + "\n")
     return metadata

@@ -15,6 +15,7 @@ reformulated problem cannot leave an agent-by-agent optimum (Example 5). The exp
 i-th state of the phase draws from the counter-based stream of (the phase's exploration seed, i)
 (`marl_api.streams`), so it too goes through a backend with the same result for any chunking.
 """
+
 from __future__ import annotations
 
 import torch
@@ -32,8 +33,9 @@ def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torc
     return torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
 
 
-def map_states(task, shared: dict, x: torch.Tensor, seeds: torch.Tensor, chunk: int, progress, work: Work,
-               backend) -> list:
+def map_states(
+    task, shared: dict, x: torch.Tensor, seeds: torch.Tensor, chunk: int, progress, work: Work, backend
+) -> list:
     """`task(shared, (x[a:b], seeds[a:b], arange(a, b)))` over chunks of `backend.chunk_size` (default
     `chunk`) states; each result is a tuple whose last element, a `Work`, is added to `work`."""
     backend = backend or LocalBackend()
@@ -50,15 +52,31 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
     return counts.tolist(), values.tolist()
 
 
-def multiagent_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, chunk: int,
-                        generator: torch.Generator, progress, work: Work, backend=None):
+def multiagent_controls(
+    problem,
+    base_policy,
+    x: torch.Tensor,
+    rollout,
+    terminal_cost,
+    chunk: int,
+    generator: torch.Generator,
+    progress,
+    work: Work,
+    backend=None,
+):
     """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of `base_policy` at `x`, the
     minimisations under the significance rule of `rollout.significance` (`RolloutController`), and
     each agent's Q-factors (`MultiagentRollout.decide_with_q_factors`)."""
     seeds = state_seeds(x, chunk, generator)
-    settings = {"order": rollout.order, "passes": rollout.passes, "samples": rollout.samples,
-                "truncation": rollout.truncation, "terminal_cost": terminal_cost, "max_batch": rollout.max_batch,
-                "significance": rollout.significance}
+    settings = {
+        "order": rollout.order,
+        "passes": rollout.passes,
+        "samples": rollout.samples,
+        "truncation": rollout.truncation,
+        "terminal_cost": terminal_cost,
+        "max_batch": rollout.max_batch,
+        "significance": rollout.significance,
+    }
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
     return torch.cat([u for u, _, _ in results]), torch.cat([table for _, table, _ in results])
@@ -84,15 +102,32 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
     return u
 
 
-def reformulated_controls(problem, base_policy, x: torch.Tensor, rollout, terminal_cost, prefix_exploration: float,
-                          chunk: int, generator: torch.Generator, progress, work: Work, backend=None):
+def reformulated_controls(
+    problem,
+    base_policy,
+    x: torch.Tensor,
+    rollout,
+    terminal_cost,
+    prefix_exploration: float,
+    chunk: int,
+    generator: torch.Generator,
+    progress,
+    work: Work,
+    backend=None,
+):
     """`(targets[B, m], prefixes[B, m], Q[B, m, q])`: agent l's rollout control after the prefix
     `prefixes[:, :l]`, and the Q-factors it minimised."""
     seeds = state_seeds(x, chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
-    settings = {"samples": rollout.samples, "truncation": rollout.truncation, "terminal_cost": terminal_cost,
-                "max_batch": rollout.max_batch, "prefix_exploration": prefix_exploration,
-                "exploration_seed": exploration_seed, "significance": rollout.significance}
+    settings = {
+        "samples": rollout.samples,
+        "truncation": rollout.truncation,
+        "terminal_cost": terminal_cost,
+        "max_batch": rollout.max_batch,
+        "prefix_exploration": prefix_exploration,
+        "exploration_seed": exploration_seed,
+        "significance": rollout.significance,
+    }
     shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
     results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
     return tuple(torch.cat([result[i] for result in results]) for i in range(3))
@@ -105,13 +140,16 @@ def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor,
     settings, work = shared["settings"], Work()
     keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"])), index)
     lengths, values = seed_runs(seeds)
-    blocks = [reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
-              for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values)]
+    blocks = [
+        reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
+        for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values)
+    ]
     return (*(torch.cat([block[i] for block in blocks]) for i in range(3)), work)
 
 
-def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor, seed: int, settings: dict,
-                       work: Work) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def reformulated_block(
+    problem, base_policy, x: torch.Tensor, keys: torch.Tensor, seed: int, settings: dict, work: Work
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """`(targets[b, m], prefixes[b, m], Q[b, m, q])` at the states `x[b]` of one Q-factor seed. Agent l's
     exploration at state i reads `1 + q` uniforms at stage l of the stream `keys[i]`: the first
     decides whether to explore; the random valid control is the valid one of least uniform."""
@@ -127,9 +165,20 @@ def reformulated_block(problem, base_policy, x: torch.Tensor, keys: torch.Tensor
             trial = prefix.clone()
             trial[:, agent] = control
             candidates.append(complete(base_policy, x, trial, agent + 1))
-        estimate = q_factors(problem, x, torch.stack(candidates, dim=1), base_policy, samples=settings["samples"],
-                             truncation=settings["truncation"], terminal_cost=settings["terminal_cost"], seed=seed,
-                             valid=mask[:, agent], max_batch=settings["max_batch"], work=work, reference=preferred)
+        estimate = q_factors(
+            problem,
+            x,
+            torch.stack(candidates, dim=1),
+            base_policy,
+            samples=settings["samples"],
+            truncation=settings["truncation"],
+            terminal_cost=settings["terminal_cost"],
+            seed=seed,
+            valid=mask[:, agent],
+            max_batch=settings["max_batch"],
+            work=work,
+            reference=preferred,
+        )
         target[:, agent] = significant_argmin(estimate, preferred, settings["significance"])
         table[:, agent] = estimate.mean
         work.tally(estimate, target[:, agent], preferred)

@@ -13,6 +13,7 @@ The rollouts take `rollout`'s samples, truncation, order and passes. J~_k, fitte
 mu^k, is the terminal cost of the rollouts whose base policy is mu^k (when the run used one);
 the others have none.
 """
+
 from __future__ import annotations
 
 import logging
@@ -29,8 +30,16 @@ from marl_api.training import checkpoint
 from marl_api.training.state import policy_network, value_network
 
 log = logging.getLogger(__name__)
-NAMES = ("base", "multiagent", "trained_base", "trained_base_multiagent", "policy", "policy_multiagent", "autonomous",
-         "autonomous_base")
+NAMES = (
+    "base",
+    "multiagent",
+    "trained_base",
+    "trained_base_multiagent",
+    "policy",
+    "policy_multiagent",
+    "autonomous",
+    "autonomous_base",
+)
 
 
 class Trained(NamedTuple):
@@ -64,8 +73,9 @@ def trained(saved: dict) -> Trained:
         base_net.load_state_dict(saved["networks"]["base"])
         base = NetworkPolicy(problem, base_net)
     terminal_cost = TerminalCost(problem, value_net) if cfg["trainer"]["terminal_cost"] else None
-    return Trained(problem, cfg, heuristic, base, NetworkPolicy(problem, policy_net), policy_net, value_net,
-                   terminal_cost)
+    return Trained(
+        problem, cfg, heuristic, base, NetworkPolicy(problem, policy_net), policy_net, value_net, terminal_cost
+    )
 
 
 def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
@@ -88,15 +98,18 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
     check_rollout_for(problem, rollout_cfg)
     build = {
         "base": lambda: run.heuristic,
-        "multiagent": lambda: rollout_controller("multiagent", problem, run.heuristic, rollout_cfg,
-                                                 terminal_cost=value if base is run.heuristic else None),
+        "multiagent": lambda: rollout_controller(
+            "multiagent", problem, run.heuristic, rollout_cfg, terminal_cost=value if base is run.heuristic else None
+        ),
         "trained_base": lambda: base,
-        "trained_base_multiagent": lambda: rollout_controller("multiagent", problem, base, rollout_cfg,
-                                                              terminal_cost=value),
+        "trained_base_multiagent": lambda: rollout_controller(
+            "multiagent", problem, base, rollout_cfg, terminal_cost=value
+        ),
         "policy": lambda: policy,
         "policy_multiagent": lambda: rollout_controller("multiagent", problem, policy, rollout_cfg),
-        "autonomous": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value,
-                                                 signaling_policy=policy),
+        "autonomous": lambda: rollout_controller(
+            "autonomous", problem, base, rollout_cfg, terminal_cost=value, signaling_policy=policy
+        ),
         "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value),
     }
     log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])

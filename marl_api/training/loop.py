@@ -17,6 +17,7 @@ result on either (the reformulated improvement too: its prefix exploration draws
 keyed by the state's index in the phase); a backend that fails mid-iteration stops the run before
 its checkpoint, so the last good checkpoint stays.
 """
+
 from __future__ import annotations
 
 import copy
@@ -45,6 +46,7 @@ from marl_api.training.value import cost_to_go, fit_value, held_out_error
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the run stops and its last good checkpoint stays."""
 
+
 log = logging.getLogger(__name__)
 
 
@@ -61,8 +63,9 @@ def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
         raise TrainingDiverged(f"{name} became {loss} at iteration {iteration}; stopping ({kept_checkpoint(run_dir)})")
 
 
-def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar,
-                  backend=None):
+def run_iteration(
+    k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar, backend=None
+):
     """One iteration; returns its metrics entry (`backend` None: in-process)."""
     seed, heuristic = cfg.trainer.seed, problem.base_policy()
     seconds, work = {}, Work()
@@ -76,17 +79,44 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
 
     state.base = None if k == 0 else copy.deepcopy(state.policy)
     base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
-    x = sample_states(problem, base, cfg.trainer.states, cfg.trainer.trajectories, cfg.trainer.horizon,
-                      cfg.trainer.exploration, phase_generator(seed, k, "sample"), bar)
+    x = sample_states(
+        problem,
+        base,
+        cfg.trainer.states,
+        cfg.trainer.trajectories,
+        cfg.trainer.horizon,
+        cfg.trainer.exploration,
+        phase_generator(seed, k, "sample"),
+        bar,
+    )
     fit, held = held_out(len(x), cfg.trainer.holdout)
     lap("sample")
 
     generator = phase_generator(seed, k, "value")
-    targets = cost_to_go(problem, base, x, cfg.value.samples, cfg.value.truncation, generator,
-                         cfg.rollout.max_batch, work, backend, cfg.trainer.chunk, bar)
+    targets = cost_to_go(
+        problem,
+        base,
+        x,
+        cfg.value.samples,
+        cfg.value.truncation,
+        generator,
+        cfg.rollout.max_batch,
+        work,
+        backend,
+        cfg.trainer.chunk,
+        bar,
+    )
     value_features = problem.features(x)
-    value_loss = fit_value(state.value, state.value_optimizer, value_features[fit], targets[fit], cfg.value.epochs,
-                           cfg.value.batch_size, generator, bar)
+    value_loss = fit_value(
+        state.value,
+        state.value_optimizer,
+        value_features[fit],
+        targets[fit],
+        cfg.value.epochs,
+        cfg.value.batch_size,
+        generator,
+        bar,
+    )
     check_finite("the value loss", value_loss, k, run_dir)
     value_held_out = held_out_error(state.value, value_features[held], targets[held])
     terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
@@ -96,35 +126,68 @@ def run_iteration(k: int, problem, cfg, state: TrainerState, eval_states: torch.
     improve_work = Work()
     rollout = improvement_settings(cfg, k)
     if cfg.policy.reformulated:
-        controls, previous, q_table = reformulated_controls(problem, base, x, rollout, terminal_cost,
-                                                            cfg.policy.prefix_exploration, cfg.trainer.chunk,
-                                                            generator, bar, improve_work, backend)
+        controls, previous, q_table = reformulated_controls(
+            problem,
+            base,
+            x,
+            rollout,
+            terminal_cost,
+            cfg.policy.prefix_exploration,
+            cfg.trainer.chunk,
+            generator,
+            bar,
+            improve_work,
+            backend,
+        )
     else:
-        controls, q_table = multiagent_controls(problem, base, x, rollout, terminal_cost, cfg.trainer.chunk,
-                                                generator, bar, improve_work, backend)
+        controls, q_table = multiagent_controls(
+            problem, base, x, rollout, terminal_cost, cfg.trainer.chunk, generator, bar, improve_work, backend
+        )
         previous = controls
     work.add(improve_work)
     lap("improve")
 
     features, mask = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input), problem.control_mask(x)
-    policy_loss = distil(state.policy, state.policy_optimizer, features[fit], mask[fit], controls[fit], previous[fit],
-                         cfg.policy.epochs, cfg.policy.batch_size, phase_generator(seed, k, "distil"), bar,
-                         cfg.policy.loss, q_table[fit], cfg.policy.temperature)
+    policy_loss = distil(
+        state.policy,
+        state.policy_optimizer,
+        features[fit],
+        mask[fit],
+        controls[fit],
+        previous[fit],
+        cfg.policy.epochs,
+        cfg.policy.batch_size,
+        phase_generator(seed, k, "distil"),
+        bar,
+        cfg.policy.loss,
+        q_table[fit],
+        cfg.policy.temperature,
+    )
     check_finite("the policy loss", policy_loss, k, run_dir)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], controls[fit], previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
     lap("distil")
 
-    _, evaluation = assess(problem, state_controllers(problem, cfg, state, heuristic), eval_states, cfg.eval, backend,
-                           bar)
+    _, evaluation = assess(
+        problem, state_controllers(problem, cfg, state, heuristic), eval_states, cfg.eval, backend, bar
+    )
     lap("eval")
-    entry = {"iteration": k, "states": len(x), "held_out": int(held.sum()),
-             "train": {"value_loss": value_loss, "value_held_out": value_held_out,
-                       "improvement": improvement_summary(improve_work),
-                       "policy_loss": policy_loss, "policy_accuracy": agent_accuracy,
-                       "policy_held_out_accuracy": held_accuracy},
-             "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
-             "eval": evaluation, "time": seconds}
+    entry = {
+        "iteration": k,
+        "states": len(x),
+        "held_out": int(held.sum()),
+        "train": {
+            "value_loss": value_loss,
+            "value_held_out": value_held_out,
+            "improvement": improvement_summary(improve_work),
+            "policy_loss": policy_loss,
+            "policy_accuracy": agent_accuracy,
+            "policy_held_out_accuracy": held_accuracy,
+        },
+        "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
+        "eval": evaluation,
+        "time": seconds,
+    }
     return entry
 
 
@@ -132,8 +195,13 @@ def improvement_settings(cfg, k: int):
     """The rollout settings of iteration k's improvement step: `rollout`'s, with the samples
     `trainer.improve_samples[k]` and the significance `trainer.improve_significance[k]` (each
     list's last entry after its end)."""
-    return OmegaConf.merge(cfg.rollout, {"samples": scheduled(cfg.trainer.improve_samples, k),
-                                         "significance": scheduled(cfg.trainer.improve_significance, k)})
+    return OmegaConf.merge(
+        cfg.rollout,
+        {
+            "samples": scheduled(cfg.trainer.improve_samples, k),
+            "significance": scheduled(cfg.trainer.improve_significance, k),
+        },
+    )
 
 
 def scheduled(schedule, k: int):
@@ -153,8 +221,7 @@ def held_out(n: int, fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
 def improvement_summary(work: Work) -> dict:
     """What the improvement step's one-agent minimisations found (`Work.tally`), as fractions."""
     n = max(work.minimisations, 1)
-    return {"minimisations": work.minimisations, "departures": work.departures / n,
-            "significant": work.significant / n}
+    return {"minimisations": work.minimisations, "departures": work.departures / n, "significant": work.significant / n}
 
 
 def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
@@ -162,8 +229,14 @@ def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
     mu^{k+1}, J~_k): those it evaluated, and those the episode GIF replays."""
     base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
     terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
-    return iteration_controllers(problem, base, NetworkPolicy(problem, state.policy), cfg.rollout, terminal_cost,
-                                 heuristic if state.base is not None else None)
+    return iteration_controllers(
+        problem,
+        base,
+        NetworkPolicy(problem, state.policy),
+        cfg.rollout,
+        terminal_cost,
+        heuristic if state.base is not None else None,
+    )
 
 
 def repair(run_dir: Path, state: TrainerState, cfg, writer) -> None:
@@ -213,8 +286,9 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[d
         writer.close()
     if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is not None:
         controllers = state_controllers(problem, cfg, state, problem.base_policy())
-        episodes = {name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed,
-                                            cfg.eval.max_steps)
-                    for name in ("base", "multiagent", "policy", "autonomous")}
+        episodes = {
+            name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)
+            for name in ("base", "multiagent", "policy", "autonomous")
+        }
         animation.save_gif(problem, episodes, run_dir / "episode.gif")
     return state.metrics

@@ -12,6 +12,7 @@ of the iteration's training phases), `eval` (per controller the evaluation's JSO
 `time` (seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ
 between two runs with the same config.
 """
+
 from __future__ import annotations
 
 import json
@@ -110,9 +111,11 @@ def iteration_table(entry: dict) -> str:
         rows.append(f"autonomous - {reference}: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]{share}")
     t = entry["train"]
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
-    rows.append(f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "
-                f"{t['value_held_out']['explained_variance']:.3f}; improvement: {t['improvement']['departures']:.1%} "
-                f"of agent decisions depart from the base, {t['improvement']['significant']:.1%} significantly; "
-                f"distilled policy held-out accuracy per agent: {held}")
+    rows.append(
+        f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "
+        f"{t['value_held_out']['explained_variance']:.3f}; improvement: {t['improvement']['departures']:.1%} "
+        f"of agent decisions depart from the base, {t['improvement']['significant']:.1%} significantly; "
+        f"distilled policy held-out accuracy per agent: {held}"
+    )
     rows.append("seconds: " + ", ".join(f"{phase} {s:.1f}" for phase, s in entry["time"].items()))
     return "\n".join(rows)

@@ -4,6 +4,7 @@ The lock is an exclusive `flock` on `<run>/.lock`, which the operating system re
 process ends in any way (SIGKILL included), so a killed run never leaves a stale lock; the file
 names the holder's process id for the refusal of a second process.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -30,8 +31,10 @@ def run_lock(run_dir):
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(descriptor, 64, 0).decode(errors="replace").strip() or "unknown"
-            raise RunLocked(f"{run_dir} is in use by another marl-train (process {holder}); wait for it to end, "
-                            f"or give another name=") from None
+            raise RunLocked(
+                f"{run_dir} is in use by another marl-train (process {holder}); wait for it to end, "
+                f"or give another name="
+            ) from None
         os.ftruncate(descriptor, 0)
         os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
         yield run_dir

@@ -5,6 +5,7 @@ every agent applies mu^k's control, or with probability `exploration` a control 
 from U^l(x). The non-terminal states visited are pooled and `states` of them drawn without
 replacement (all of them when fewer were visited).
 """
+
 from __future__ import annotations
 
 import torch
@@ -18,13 +19,21 @@ def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Ten
     return keys.argmin(-1)
 
 
-def sample_states(problem, policy, states: int, trajectories: int, horizon: int, exploration: float,
-                  generator: torch.Generator, progress=None) -> torch.Tensor:
+def sample_states(
+    problem,
+    policy,
+    states: int,
+    trajectories: int,
+    horizon: int,
+    exploration: float,
+    generator: torch.Generator,
+    progress=None,
+) -> torch.Tensor:
     """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration
     (`progress`: a bar over the stages, `marl_api.training.outputs.progress_bars`)."""
     x = problem.initial_states(trajectories, generator)
     visited = []
-    for _ in (range(horizon) if progress is None else progress(range(horizon), desc="sample")):
+    for _ in range(horizon) if progress is None else progress(range(horizon), desc="sample"):
         x = x[~problem.is_terminal(x)]
         if len(x) == 0:
             break

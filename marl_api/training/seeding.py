@@ -4,6 +4,7 @@ Every phase of iteration k draws its randomness from its own generator, made afr
 seed, k and the phase's name. Nothing random carries over from one phase or iteration to the next,
 so recomputing an iteration from the checkpoint it started from reproduces it bit for bit.
 """
+
 from __future__ import annotations
 
 import torch

@@ -4,6 +4,7 @@
 mu^k (None while mu^k is the problem's heuristic). Networks are built from the config; their
 initial weights come from the generator of (seed, iteration 0, "init").
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -28,9 +29,16 @@ class TrainerState:
 
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
     features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
-    return PolicyNetwork(features, problem.num_agents, problem.num_controls, list(policy_cfg.hidden),
-                         sharing=policy_cfg.sharing, reformulated=policy_cfg.reformulated, view=policy_cfg.view,
-                         heuristic_input=policy_cfg.heuristic_input)
+    return PolicyNetwork(
+        features,
+        problem.num_agents,
+        problem.num_controls,
+        list(policy_cfg.hidden),
+        sharing=policy_cfg.sharing,
+        reformulated=policy_cfg.reformulated,
+        view=policy_cfg.view,
+        heuristic_input=policy_cfg.heuristic_input,
+    )
 
 
 def value_network(problem, value_cfg) -> ValueNetwork:
@@ -42,21 +50,29 @@ def fresh(problem, cfg) -> TrainerState:
     with torch.random.fork_rng():
         torch.manual_seed(seeding.phase_seed(cfg.trainer.seed, 0, "init"))
         policy, value = policy_network(problem, cfg.policy), value_network(problem, cfg.value)
-    return TrainerState(policy=policy, value=value,
-                        policy_optimizer=torch.optim.Adam(policy.parameters(), lr=cfg.policy.lr,
-                                                          weight_decay=cfg.policy.weight_decay),
-                        value_optimizer=torch.optim.Adam(value.parameters(), lr=cfg.value.lr,
-                                                         weight_decay=cfg.value.weight_decay))
+    return TrainerState(
+        policy=policy,
+        value=value,
+        policy_optimizer=torch.optim.Adam(policy.parameters(), lr=cfg.policy.lr, weight_decay=cfg.policy.weight_decay),
+        value_optimizer=torch.optim.Adam(value.parameters(), lr=cfg.value.lr, weight_decay=cfg.value.weight_decay),
+    )
 
 
 def to_checkpoint(state: TrainerState, cfg) -> dict:
-    return {"format": checkpoint.FORMAT, "iteration": state.iteration,
-            "config": OmegaConf.to_container(cfg, resolve=True),
-            "networks": {"policy": state.policy.state_dict(), "value": state.value.state_dict(),
-                         "base": None if state.base is None else state.base.state_dict()},
-            "optimizers": {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()},
-            "generators": {"seed": cfg.trainer.seed},
-            "metrics": state.metrics, "versions": checkpoint.versions()}
+    return {
+        "format": checkpoint.FORMAT,
+        "iteration": state.iteration,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "networks": {
+            "policy": state.policy.state_dict(),
+            "value": state.value.state_dict(),
+            "base": None if state.base is None else state.base.state_dict(),
+        },
+        "optimizers": {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()},
+        "generators": {"seed": cfg.trainer.seed},
+        "metrics": state.metrics,
+        "versions": checkpoint.versions(),
+    }
 
 
 def from_checkpoint(problem, cfg, saved: dict) -> TrainerState:

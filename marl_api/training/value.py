@@ -6,6 +6,7 @@ over `truncation + 1` stages, through a backend (`marl_api.backends`) in chunks 
 `backend.chunk_size` states that share the phase's seed (a target depends only on its state and the
 seed, not on the chunking). The value network is fitted to them by least squares.
 """
+
 from __future__ import annotations
 
 import torch
@@ -14,14 +15,31 @@ from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.rollout.qfactors import Work, q_factors
 
 
-def cost_to_go(problem, policy, x: torch.Tensor, samples: int, truncation: int, generator: torch.Generator,
-               max_batch: int, work: Work, backend=None, chunk: int | None = None, progress=None) -> torch.Tensor:
+def cost_to_go(
+    problem,
+    policy,
+    x: torch.Tensor,
+    samples: int,
+    truncation: int,
+    generator: torch.Generator,
+    max_batch: int,
+    work: Work,
+    backend=None,
+    chunk: int | None = None,
+    progress=None,
+) -> torch.Tensor:
     """`float32[B]`: Monte Carlo estimates of J_mu at `x`, in chunks of `backend.chunk_size` (default
     `chunk`, one progress step each; the estimates do not depend on the chunking)."""
     backend = backend or LocalBackend()
     seed = int(torch.randint(1 << 31, (1,), generator=generator))
-    shared = {"problem": problem, "policy": policy, "samples": samples, "truncation": truncation, "seed": seed,
-              "max_batch": max_batch}
+    shared = {
+        "problem": problem,
+        "policy": policy,
+        "samples": samples,
+        "truncation": truncation,
+        "seed": seed,
+        "max_batch": max_batch,
+    }
     chunks = [x[a:b] for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
     results = backend.map(cost_to_go_chunk, shared, chunks, progress, desc="value")
     for _, chunk_work in results:
@@ -33,9 +51,17 @@ def cost_to_go_chunk(shared: dict, x: torch.Tensor) -> tuple[torch.Tensor, Work]
     """A backend task: `(J_mu estimates float32[b], work)` at the states `x[b]`."""
     work = Work()
     candidates = shared["policy"](x).unsqueeze(1)
-    estimate = q_factors(shared["problem"], x, candidates, shared["policy"], samples=shared["samples"],
-                         truncation=shared["truncation"], seed=shared["seed"], max_batch=shared["max_batch"],
-                         work=work)
+    estimate = q_factors(
+        shared["problem"],
+        x,
+        candidates,
+        shared["policy"],
+        samples=shared["samples"],
+        truncation=shared["truncation"],
+        seed=shared["seed"],
+        max_batch=shared["max_batch"],
+        work=work,
+    )
     return estimate.mean[:, 0].to(torch.float32), work
 
 
@@ -49,8 +75,16 @@ def held_out_error(network, features: torch.Tensor, targets: torch.Tensor) -> di
     return {"mse": float(error.square().mean()), "explained_variance": explained}
 
 
-def fit_value(network, optimizer, features: torch.Tensor, targets: torch.Tensor, epochs: int, batch_size: int,
-              generator: torch.Generator, progress) -> float:
+def fit_value(
+    network,
+    optimizer,
+    features: torch.Tensor,
+    targets: torch.Tensor,
+    epochs: int,
+    batch_size: int,
+    generator: torch.Generator,
+    progress,
+) -> float:
     """Minimise the mean squared error of `network(features)` to `targets`; the last epoch's mean loss."""
     loss_sum = torch.zeros(())
     for _ in progress(range(epochs), desc="value fit"):
