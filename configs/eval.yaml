@@ -22,6 +22,8 @@ env: model
 threads: 1
 
 hydra:
+  run:
+    dir: ${marl_new_folder:outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}  # Hydra's default, noted for a refusal
   job_logging:
     handlers:
       file:

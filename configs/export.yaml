@@ -11,7 +11,7 @@ format: torch     # torch: .pt2 programs; onnx: also .onnx files (needs onnx and
 
 hydra:
   run:
-    dir: ${out}
+    dir: ${marl_new_folder:${out}}
   output_subdir: null
   job:
     chdir: false

@@ -67,7 +67,7 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
                         f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir"
                     )
                 keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
-                cfg = resumed_config(typed_config(saved["config"]), cfg, keys)
+                cfg = resumed_config(typed_config(saved["config"], cfg), cfg, keys)
                 trainer_state = state.from_checkpoint(problem, cfg, saved)
         except (ConfigError, CheckpointError):
             if not existed:

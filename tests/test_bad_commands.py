@@ -142,6 +142,11 @@ CASES = {
         [f"checkpoint={RUN}", "out=notes.txt/export"],
         "out=notes.txt/export: cannot make the folder notes.txt/export: notes.txt is a file",
     ),
+    "export: into a folder of the user's": (
+        "export",
+        ["checkpoint=nowhere", "out=mine"],
+        "out=mine is not an empty folder",
+    ),
     "export: an unknown format": (
         "export",
         [f"checkpoint={RUN}", "out=exports/new", "format=tf"],
@@ -199,6 +204,8 @@ def workplace(tmp_path_factory):
     train_in_process(root / RUN, [*TINY, "trainer.iterations=2", "trainer.gif=false"])
     marl_api.export(root / RUN, root / EXPORT)
     (root / "notes.txt").write_text("not a checkpoint\n")
+    (root / "mine").mkdir()  # a folder of the user's that looks like a command's: only a log
+    (root / "mine" / "app.log").write_text("the user's own log\n")
     return root
 
 
@@ -231,7 +238,7 @@ def test_a_bad_command_is_refused_before_any_work_and_leaves_nothing(case, workp
         main()
     assert str(refusal.value).startswith(f"{program}: error: ") and message in str(refusal.value), str(refusal.value)
     assert snapshot(workplace) == before
-    assert sorted(p.name for p in workplace.iterdir()) == ["checkpoints", "exports", "notes.txt"]
+    assert sorted(p.name for p in workplace.iterdir()) == ["checkpoints", "exports", "mine", "notes.txt"]
 
 
 @pytest.mark.parametrize("case", list(API_CASES))
@@ -242,4 +249,4 @@ def test_bad_input_to_the_python_api_is_refused_and_leaves_nothing(case, workpla
     with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
         call()
     assert snapshot(workplace) == before
-    assert sorted(p.name for p in workplace.iterdir()) == ["checkpoints", "exports", "notes.txt"]
+    assert sorted(p.name for p in workplace.iterdir()) == ["checkpoints", "exports", "mine", "notes.txt"]

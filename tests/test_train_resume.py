@@ -200,3 +200,25 @@ def test_a_kill_between_a_checkpoints_temporary_file_and_its_rename_is_repaired(
     assert done.returncode == 0, done.stdout
     assert outputs_of(run_dir) == outputs_of(uninterrupted_gif)
     assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted_gif / "iter_0002.pt"))
+
+
+def test_a_run_written_before_a_key_existed_resumes_with_the_keys_value_and_says_so(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    (run_dir / "iter_0002.pt").unlink()
+    saved = checkpoint.load(run_dir / "iter_0001.pt")
+    del saved["config"]["policy"]["temperature"]  # as in a run of a version without soft_q targets
+    checkpoint.save(run_dir, {key: value for key, value in saved.items() if key != "checksum"}, keep_last=3)
+    done = run_cli([f"resume={run_dir}"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "the run's config lacks ['policy.temperature']" in done.stdout
+    assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
+def test_resuming_from_an_older_checkpoint_never_prunes_it_for_newer_unreadable_ones(uninterrupted, tmp_path):
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    (run_dir / "iter_0002.pt").write_bytes(b"unreadable")
+    done = run_cli([f"resume={run_dir}", "trainer.keep_last=1", "trainer.iterations=2"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert checkpoint.load(run_dir / "iter_0001.pt")["iteration"] == 1  # kept, though iter_0002.pt is newer

@@ -1,6 +1,7 @@
 """What a refused command leaves: nothing. Hydra makes a command's run folder (and its parents)
-before the command checks its config; when the command is refused before any work, the folder
-goes again, so that a typo never litters `checkpoints/` or `outputs/` nor touches a run."""
+before the command checks its config; when the command is refused before any work, the folders it
+made go again (only those), so that a typo never litters `checkpoints/` or `outputs/` nor touches
+a run or a folder of the user's."""
 
 from __future__ import annotations
 
@@ -8,20 +9,39 @@ import os
 import shutil
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 # What Hydra itself writes into a run folder: its record of the launch, and the job's log.
 HYDRA_FILES = (".hydra",)
+# The folders this process's run folder needed that did not exist when Hydra resolved its path.
+MADE: set[Path] = set()
 
 
-def discard(folder: Path, own: tuple[str, ...] = ()) -> None:
-    """Remove `folder` if it holds nothing but Hydra's files, logs (`*.log`) and the names in
-    `own`; then each parent Hydra made for it that is left empty, up to the working folder."""
+def new_folder(path: str) -> str:
+    """`${marl_new_folder:<path>}`, the resolver of the commands' `hydra.run.dir`: `path`, noting
+    it and each of its parents that do not exist yet (Hydra resolves the path, then makes it), so
+    that `discard` removes only what this command made."""
+    for folder in (Path(path).resolve(), *Path(path).resolve().parents):
+        if folder.exists():
+            break
+        MADE.add(folder)
+    return path
+
+
+OmegaConf.register_new_resolver("marl_new_folder", new_folder, replace=True)
+
+
+def discard(folder: Path) -> None:
+    """Remove `folder` if this command made it (`new_folder`) and it holds nothing but Hydra's
+    files and logs (`*.log`); then each parent this command made, while it is empty."""
     folder = Path(folder).resolve()
-    if not folder.is_dir() or any(p.name not in (*HYDRA_FILES, *own) and p.suffix != ".log" for p in folder.iterdir()):
+    if folder not in MADE or not folder.is_dir():
+        return
+    if any(p.name not in HYDRA_FILES and p.suffix != ".log" for p in folder.iterdir()):
         return
     shutil.rmtree(folder, ignore_errors=True)
-    here = Path.cwd().resolve()
     for parent in folder.parents:
-        if parent == here or here not in parent.parents:
+        if parent not in MADE:
             break
         try:
             parent.rmdir()  # only when empty
@@ -31,8 +51,8 @@ def discard(folder: Path, own: tuple[str, ...] = ()) -> None:
 
 def creatable(folder, key: str, value) -> str:
     """`folder`, once it exists or can be made: its nearest existing ancestor must be a folder this
-    process can write in; else a `ValueError` naming `key=value` and that ancestor (raised while
-    Hydra resolves its run folder, before it tries to make it)."""
+    process can write in; else a `ValueError` naming `key=value` and that ancestor (the console
+    scripts check it before Hydra tries to make the folder)."""
     path = Path(folder)
     ancestor = next(p for p in (path, *path.parents) if p.exists() or p == Path(p.anchor or "."))
     if path.exists() and not path.is_dir():

@@ -62,8 +62,8 @@ def run_dir(resume, name, now) -> str:
     """The Hydra run folder: the resumed run's, `checkpoints/<name>`, or `checkpoints/<now>`."""
     if resume is not None:
         path = Path(resume)
-        return str(path.parent if path.is_file() else path)
-    return str(Path("checkpoints") / (name if name is not None else now))
+        return refused.new_folder(str(path.parent if path.is_file() else path))
+    return refused.new_folder(str(Path("checkpoints") / (name if name is not None else now)))
 
 
 OmegaConf.register_new_resolver("marl_run_dir", run_dir, replace=True)
@@ -105,11 +105,23 @@ def problem_node(record: dict) -> DictConfig:
     return OmegaConf.merge(OmegaConf.structured(problem_schema), record)
 
 
-def typed_config(container: dict) -> DictConfig:
-    """A saved config (a plain dict) back on its schemas, so that it is checked as when composed."""
+def typed_config(container: dict, composed: DictConfig) -> DictConfig:
+    """A saved config (a plain dict) back on its schemas, so that it is checked as when composed.
+    A key the run's config lacks (one added to marl_api after the run was written) takes its value
+    in `composed`, this command's config, with a warning naming it; a problem key cannot."""
     cfg = OmegaConf.structured(train_schema.TrainConfig)
     cfg.problem = problem_node(container["problem"])
-    return OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
+    cfg = OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if any(key.startswith("problem.") for key in missing):
+        raise ConfigError(f"resume: the run's problem record lacks {[k for k in missing if k.startswith('problem.')]}")
+    if missing:
+        log.warning(
+            "resume: the run's config lacks %s (written by an older marl_api); they take this command's values", missing
+        )
+        for key in missing:
+            OmegaConf.update(cfg, key, OmegaConf.select(composed, key))
+    return cfg
 
 
 def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]) -> DictConfig:
@@ -155,11 +167,12 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
         return cfg, problem, out_dir, state.fresh(problem, cfg)
     check_keys(cfg)
     folder, path, saved = checkpoint.resolve(cfg.resume, say=log.warning)
+    later = []
     if saved is None:
         if not (folder / "config.yaml").is_file():
             raise CheckpointError(f"resume={cfg.resume}: {folder} has no checkpoint and no config.yaml")
         log.info("resume: %s has no checkpoint yet; starting it from iteration 0", folder)
-        run_cfg = typed_config(OmegaConf.to_container(OmegaConf.load(folder / "config.yaml")))
+        run_cfg = typed_config(OmegaConf.to_container(OmegaConf.load(folder / "config.yaml")), cfg)
     else:
         later = checkpoint.newer(path) if Path(cfg.resume).is_file() else []  # a folder's newer ones are unreadable
         if later and not cfg.discard_newer:
@@ -169,9 +182,12 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
                 f"discard_newer=true to start again from {path.name}"
             )
         log.info("resume: from %s (iteration %d done)", path, saved["iteration"])
-        run_cfg = typed_config(saved["config"])
+        run_cfg = typed_config(saved["config"], cfg)
     run_cfg = resumed_config(run_cfg, cfg, overrides)
     problem = prepare(run_cfg)
+    for discarded in later:  # discard_newer=true, and every check passed
+        discarded.unlink()
+        log.warning("resume: discarded %s, newer than %s (discard_newer=true)", discarded, path.name)
     checkpoint.write_atomic(folder / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(run_cfg)))
     trainer_state = state.fresh(problem, run_cfg) if saved is None else state.from_checkpoint(problem, run_cfg, saved)
     return run_cfg, problem, folder, trainer_state
@@ -218,7 +234,11 @@ def main(cfg: DictConfig) -> None:
 def console() -> None:
     """The console script `marl-train`: `main`, once the run folder that `name=` or `resume=`
     names can be made (Hydra makes it before `main` runs, and would fail with a traceback)."""
-    given = dict(arg.split("=", 1) for arg in sys.argv[1:] if "=" in arg and arg.split("=", 1)[0] in ("name", "resume"))
+    given = {}
+    for arg in sys.argv[1:]:
+        key, _, value = arg.lstrip("+").partition("=")
+        if key in ("name", "resume") and value not in ("", "null"):
+            given[key] = value
     key = "resume" if "resume" in given else "name"
     try:
         refused.creatable(run_dir(given.get("resume"), given.get("name"), "now"), key, given.get(key))

@@ -20,6 +20,7 @@ from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from marl_api import streams  # noqa: E402
 from marl_api.rollout.base import RolloutController  # noqa: E402
+from marl_api.training.checkpoint import WriteError  # noqa: E402
 
 MAX_FRAMES = 120
 
@@ -73,6 +74,11 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
     try:
         animation.save(str(partial), writer=PillowWriter(fps=fps))
         os.replace(partial, path)
+    except (OSError, ValueError) as error:  # Pillow's writer reports a full disk as either
+        raise WriteError(f"could not write {path}: {error}") from error
     finally:
         plt.close(figure)
-        partial.unlink(missing_ok=True)
+        try:
+            partial.unlink(missing_ok=True)
+        except OSError:
+            pass

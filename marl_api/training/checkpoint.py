@@ -120,13 +120,20 @@ def save(run_dir: Path, state: dict, keep_last: int) -> Path:
     state = {**state, "checksum": digest(state)}
     write_atomic(path, lambda tmp: torch.save(state, tmp))
     write_atomic(run_dir / "latest", lambda tmp: tmp.write_text(path.name + "\n"))
-    prune(run_dir, keep_last)
+    prune(run_dir, keep_last, state["iteration"])
     return path
 
 
-def prune(run_dir: Path, keep_last: int) -> None:
-    """Remove the checkpoints before the newest `keep_last`."""
-    for old in checkpoints(run_dir)[:-keep_last]:
+def number(path: Path) -> int:
+    """The iteration of a checkpoint file's name."""
+    return int(NAME.match(path.name).group(1))
+
+
+def prune(run_dir: Path, keep_last: int, iteration: int) -> None:
+    """Remove the checkpoints before the newest `keep_last` of iterations up to `iteration` (the
+    run's current one). Files of later iterations, unreadable ones that a resume skipped, are
+    left for the run to overwrite: they never push a good checkpoint out."""
+    for old in [p for p in checkpoints(run_dir) if number(p) <= iteration][:-keep_last]:
         old.unlink()
 
 
@@ -149,7 +156,7 @@ def load(path: Path) -> dict:
 def checkpoints(run_dir: Path) -> list[Path]:
     """The run's checkpoint files, oldest first."""
     found = [p for p in Path(run_dir).iterdir() if NAME.match(p.name)]
-    return sorted(found, key=lambda p: int(NAME.match(p.name).group(1)))
+    return sorted(found, key=number)
 
 
 def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
@@ -179,5 +186,4 @@ def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, di
 
 def newer(path: Path) -> list[Path]:
     """The checkpoints of `path`'s run folder after `path`."""
-    match = NAME.match(path.name)
-    return [p for p in checkpoints(path.parent) if match and int(NAME.match(p.name).group(1)) > int(match.group(1))]
+    return [p for p in checkpoints(path.parent) if NAME.match(path.name) and number(p) > number(path)]

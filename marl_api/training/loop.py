@@ -241,13 +241,17 @@ def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
 
 def repair(run_dir: Path, state: TrainerState, cfg, writer) -> None:
     """Bring a resumed run's folder in line with its checkpoint, whatever moment the last process
-    was killed at: `metrics.jsonl`, the learning curve and the last iteration's TensorBoard events
-    are rewritten from the checkpoint's metrics, checkpoints beyond `keep_last` and temporary
-    files of interrupted writes are removed (the GIF is rewritten at the end of `train`)."""
-    outputs.log_iteration(writer, state.metrics[-1])  # the writer purged its events from that step on
-    outputs.write_metrics(run_dir, state.metrics)
-    outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
-    checkpoint.prune(run_dir, cfg.trainer.keep_last)
+    was killed at: the TensorBoard events from the checkpoint's iteration on (the writer purged
+    them), `metrics.jsonl` and the learning curve are rewritten from its metrics, checkpoints
+    beyond `keep_last` and temporary files of interrupted writes are removed (the GIF is written
+    again at the end of `train`)."""
+    if state.iteration <= 0:  # step 0 was purged with the rest
+        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
+    if state.metrics:
+        outputs.log_iteration(writer, state.metrics[-1])
+        outputs.write_metrics(run_dir, state.metrics)
+        outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
+    checkpoint.prune(run_dir, cfg.trainer.keep_last, state.iteration)
     for partial in [*run_dir.glob("*.tmp"), *run_dir.glob("*.tmp.*")]:
         partial.unlink()
 
@@ -258,11 +262,12 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[d
     if cfg.trainer.threads > 0:
         torch.set_num_threads(cfg.trainer.threads)
     first = state.iteration + 1
-    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=state.iteration if first > 0 else None)
-    if first == 0:
-        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
-    else:
+    resumed = first > 0 or (run_dir / "tensorboard").is_dir()  # a run killed before its first checkpoint too
+    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=max(state.iteration, 0) if resumed else None)
+    if resumed:
         repair(run_dir, state, cfg, writer)
+    else:
+        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
     bar = outputs.progress_bars(cfg.progress)
     eval_states = evaluation_states(problem, cfg.eval)
     if first >= cfg.trainer.iterations:
