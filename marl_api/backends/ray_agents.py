@@ -26,7 +26,7 @@ import ray
 import torch
 
 from marl_api.backends import BackendError
-from marl_api.backends.exported import export_files, load_export
+from marl_api.backends.exported import export_files, load_export, verify
 from marl_api.backends.ray import started_within
 from marl_api.rollout import AutonomousRollout
 from marl_api.rollout.factory import rollout_controller
@@ -86,6 +86,7 @@ class RayAgents:
         start_seconds: float = 120.0,
     ):
         files = export_files(folder)
+        verify(files, json.loads(files["metadata.json"]), str(folder))  # here, not in m actors
         self.export = ray.put(files)  # kept while the agents live: a restarted actor is given it again
         options = {"num_cpus": num_cpus, "max_restarts": max_restarts, "max_task_retries": max_restarts}
         agents = json.loads(files["metadata.json"])["num_agents"]

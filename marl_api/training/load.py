@@ -9,7 +9,7 @@ From the newest good checkpoint of a run (or the file given), with iteration k d
 - `autonomous`: autonomous rollout (eq. 24) with base mu^k and signaling policy mu^{k+1};
 - `autonomous_base`: autonomous rollout with base mu^k as its own signaling policy (eq. 10).
 
-The rollouts take `rollout`'s samples, truncation, order and passes. J~_k, fitted to the cost of
+The rollouts take every setting of `rollout` (`marl_api.rollout.factory`). J~_k, fitted to the cost of
 mu^k, is the terminal cost of the rollouts whose base policy is mu^k (when the run used one);
 the others have none.
 """
