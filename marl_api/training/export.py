@@ -17,9 +17,9 @@ The folder holds, each with a dynamic batch size:
   features, policy features and control masks, so that a deployment can check that it computes
   the features as the trainer did;
 - `metadata.json`: problem config, state, feature and control encodings, the programs'
-  signatures, iteration, rollout settings, metrics, and `checksums`: the SHA-256 of every program
-  (`.pt2`; not the optional `.onnx` files), of `example.pt` and of the metadata itself (`marl_api.backends.exported.verify`), so that an edited export is
-  refused rather than used.
+  signatures, iteration, rollout settings, metrics, and `checksums`: the SHA-256 of every
+  program (`.pt2`; not the optional `.onnx` files), of `example.pt` and of the metadata itself
+  (`marl_api.backends.exported.verify`), so that an edited export is refused rather than used.
 
 The programs take features, not states: the problem's simulator and heuristic are the deployment's
 to bring (`scripts/deploy_autonomous.py` carries spiders and flies'). `format=onnx` also writes
