@@ -26,12 +26,17 @@ from train_helpers import (
 RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false"]
 
 
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    cwd = tmp_path_factory.mktemp("uninterrupted")
-    done = run_cli([*RUN, "name=run"], cwd)
+def finished_run(tmp_path_factory, folder: str, args: list[str]):
+    """The run folder of `marl-train ARGS`, run to its end in a fresh folder."""
+    cwd = tmp_path_factory.mktemp(folder)
+    done = run_cli([*args, "name=run"], cwd)
     assert done.returncode == 0, done.stdout
     return cwd / "checkpoints" / "run"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    return finished_run(tmp_path_factory, "uninterrupted", RUN)
 
 
 def test_sigkill_mid_iteration_then_resume_equals_uninterrupted(uninterrupted, tmp_path):
@@ -144,10 +149,7 @@ GIF_RUN = [*TINY, "trainer.iterations=3", "trainer.keep_last=2", "trainer.gif=tr
 
 @pytest.fixture(scope="module")
 def uninterrupted_gif(tmp_path_factory):
-    cwd = tmp_path_factory.mktemp("uninterrupted_gif")
-    done = run_cli([*GIF_RUN, "name=run"], cwd)
-    assert done.returncode == 0, done.stdout
-    return cwd / "checkpoints" / "run"
+    return finished_run(tmp_path_factory, "uninterrupted_gif", GIF_RUN)
 
 
 def outputs_of(run_dir):
