@@ -13,7 +13,8 @@ controllers: [base, multiagent, standard]
 # A trained run (folder or checkpoint file) whose controllers to evaluate; null: none.
 checkpoint: null
 # A marl-export folder whose deployed policies to evaluate (controllers heuristic, base, signaling,
-# autonomous, autonomous_base), with the rollout settings of this command; null: none.
+# autonomous, autonomous_base), with the rollout settings it deploys with (its metadata.json) but
+# for the rollout.* keys given on the command line; null: none.
 export: null
 # Where the episodes run: model (the batched problem) or pettingzoo (PettingZoo's pursuit_v5
 # itself, for problem=pursuit; needs pip install 'marl_api[pettingzoo]').

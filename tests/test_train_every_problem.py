@@ -127,7 +127,7 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     )
     report = eval_cli.run(cfg, tmp_path)
     assert list(report) == names
-    assert json.loads((tmp_path / "eval.json").read_text())["source"] == {"export": str(out.resolve())}
+    assert json.loads((tmp_path / "eval.json").read_text())["source"]["export"] == str(out.resolve())
     # what the export deploys is what the run trained: mu^1 as signaling policy, mu^0 as base
     problem, exported = export_controllers(out, ["base", "signaling", "autonomous"], cfg.rollout)
     _, trained, _ = checkpoint_controllers(str(run), ["trained_base", "policy", "autonomous"], cfg.rollout)
@@ -152,3 +152,21 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
 def test_marl_eval_refuses_a_bad_export_naming_it(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
         eval_cli.prepare(compose_eval(overrides))
+
+
+def test_marl_eval_export_takes_the_exports_rollout_settings_but_those_given(tmp_path):
+    run, out = tmp_path / "run", tmp_path / "export"
+    train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
+    marl_api.export(run, out)
+    deployed = json.loads((out / "metadata.json").read_text())["rollout"]
+    cfg = compose_eval([f"export={out}", "controllers=[autonomous]", "eval.episodes=5", "rollout.samples=3"])
+    _, controllers, _, source = eval_cli.prepare(cfg, given=frozenset({"samples"}))
+    autonomous = controllers["autonomous"]
+    assert autonomous.samples == 3 and source["rollout"]["samples"] == 3
+    assert (autonomous.truncation, autonomous.significance, autonomous.fallback) == (
+        deployed["truncation"],
+        deployed["significance"],
+        deployed["fallback"],
+    )
+    given = eval_cli.rollout_keys_given(["rollout.samples=3", "+rollout.order=[1,0]", "eval.seed=2"])
+    assert given == {"samples", "order"}

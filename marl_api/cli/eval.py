@@ -32,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from marl_api.cli import refused, schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
-from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
+from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers, export_files
 from marl_api.cli.validate import (
     ConfigError,
     check_controllers,
@@ -77,15 +77,21 @@ def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
     return load.checkpoint_controllers(checkpoint, names, rollout)
 
 
-def exported_controllers(folder: str, names: list[str], rollout) -> tuple:
-    """`(problem, controllers, source)` of a `marl-export` folder; one clear error if it is not one."""
+def exported_controllers(folder: str, names: list[str], rollout, given=frozenset()) -> tuple:
+    """`(problem, controllers, source)` of a `marl-export` folder, one clear error if it is not one.
+    The rollouts take the settings the export deploys with (its `metadata.json`'s `rollout`), but
+    for the keys of `given`, those set on the command line, which take `rollout`'s; `source`
+    records the folder and the settings used."""
     check_rollout(rollout)
     try:
-        problem, controllers = export_controllers(Path(folder), names, rollout)
+        deployed = json.loads(export_files(Path(folder))["metadata.json"])["rollout"]
+        settings = OmegaConf.merge(rollout, {key: value for key, value in deployed.items() if key not in given})
+        check_rollout(settings)
+        problem, controllers = export_controllers(Path(folder), names, settings)
     except (OSError, ValueError, KeyError, RuntimeError) as err:
         raise ConfigError(f"export={folder} is not a readable marl-export folder: {err}") from None
-    check_rollout_for(problem, rollout)
-    return problem, controllers, {"export": str(Path(folder).resolve())}
+    check_rollout_for(problem, settings)
+    return problem, controllers, {"export": str(Path(folder).resolve()), "rollout": OmegaConf.to_container(settings)}
 
 
 def pettingzoo_evaluator(problem):
@@ -102,7 +108,7 @@ def pettingzoo_evaluator(problem):
     return module.evaluate_in_env
 
 
-def prepare(cfg: DictConfig) -> tuple:
+def prepare(cfg: DictConfig, given=frozenset()) -> tuple:
     """`(problem, controllers, initial_states, source)` for `cfg`, every check done first; `source`
     (None without a checkpoint or an export): the checkpoint file used and the newer ones skipped,
     or the export folder."""
@@ -115,7 +121,7 @@ def prepare(cfg: DictConfig) -> tuple:
             problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
         else:
             log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
-            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout)
+            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout, given)
         if cfg.env == "pettingzoo":
             pettingzoo_evaluator(problem)
         return problem, controllers, problem.initial_states(cfg.eval.episodes, generator), source
@@ -127,14 +133,14 @@ def prepare(cfg: DictConfig) -> tuple:
     return problem, controllers, initial_states, None
 
 
-def run(cfg: DictConfig, out_dir: Path):
+def run(cfg: DictConfig, out_dir: Path, given=frozenset()):
     """Evaluate (on the model, or in PettingZoo with `env=pettingzoo`), print the table and write
     `out_dir/eval.json`; the report is an `EvaluationReport` or an `EnvReport`."""
     if cfg.threads < 0:
         raise ConfigError(f"threads must be an integer >= 0, got {cfg.threads!r}")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    problem, controllers, initial_states, source = prepare(cfg)
+    problem, controllers, initial_states, source = prepare(cfg, given)
     log.info(
         "evaluating %s on %r (env=%s), %d episodes, seed %d",
         list(controllers),
@@ -179,6 +185,12 @@ def run(cfg: DictConfig, out_dir: Path):
     return report
 
 
+def rollout_keys_given(overrides) -> frozenset:
+    """The `rollout` keys set on the command line (`rollout.samples=4` gives `samples`)."""
+    keys = (override.split("=", 1)[0].lstrip("+~") for override in overrides)
+    return frozenset(key.split(".", 1)[1] for key in keys if key.startswith("rollout."))
+
+
 @hydra.main(config_path="../configs", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """The console script: `run` in the Hydra run folder; a bad config or an unreadable or missing
@@ -186,7 +198,7 @@ def main(cfg: DictConfig) -> None:
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        run(cfg, out_dir)
+        run(cfg, out_dir, rollout_keys_given(HydraConfig.get().overrides.task))
     except (ConfigError, CheckpointError, FileNotFoundError) as err:
         refused.discard(out_dir)
         raise SystemExit(f"marl-eval: error: {err}") from None
