@@ -148,5 +148,5 @@ def test_a_file_system_fault_is_one_clear_error_that_keeps_the_last_good_checkpo
         return
     assert message.endswith(f"the last good checkpoint is {run_dir}/iter_0000.pt")
     assert checkpoint.load(run_dir / "iter_0000.pt")["iteration"] == 0
-    assert not list(run_dir.glob("*.tmp"))
+    assert not list(run_dir.glob("*.tmp.*"))
     assert f"could not write {run_dir}/iter_0001.pt" in (run_dir / "train.log").read_text()

@@ -173,7 +173,7 @@ def killed_after_the_last_checkpoint(uninterrupted_gif, run_dir):
     partial.rename(run_dir)
     (run_dir / "iter_0002.pt").write_bytes((uninterrupted_gif / "iter_0002.pt").read_bytes())
     (run_dir / "latest").write_text("iter_0002.pt\n")
-    (run_dir / "metrics.jsonl.tmp").write_bytes(b"")
+    (run_dir / "metrics.tmp.jsonl").write_bytes(b"")
     (run_dir / "episode.tmp.gif").write_bytes(b"GIF89a")  # killed during the GIF
 
 
@@ -197,7 +197,7 @@ def test_a_kill_between_a_checkpoints_temporary_file_and_its_rename_is_repaired(
     assert done.returncode == 0, done.stdout
     partial.rename(run_dir)
     half = (uninterrupted_gif / "iter_0002.pt").read_bytes()
-    (run_dir / "iter_0002.pt.tmp").write_bytes(half[: len(half) // 2])  # written, not yet renamed
+    (run_dir / "iter_0002.tmp.pt").write_bytes(half[: len(half) // 2])  # written, not yet renamed
     done = run_cli([f"resume={run_dir}", "trainer.iterations=3"], tmp_path)
     assert done.returncode == 0, done.stdout
     assert outputs_of(run_dir) == outputs_of(uninterrupted_gif)

@@ -8,7 +8,6 @@ the same generator, so the frames replay what the evaluation scored.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -20,7 +19,7 @@ from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from marl_api import streams  # noqa: E402
 from marl_api.rollout.base import RolloutController  # noqa: E402
-from marl_api.training.checkpoint import WriteError  # noqa: E402
+from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
 MAX_FRAMES = 120
 
@@ -70,15 +69,7 @@ def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: 
             axis.set_title(f"{name}: stage {min(t, len(states) - 1)}", fontsize=9)
 
     animation = FuncAnimation(figure, draw, frames=-(-stages // stride) + 2)
-    partial = path.with_name(f"{path.stem}.tmp{path.suffix}")  # Pillow picks the format by the suffix
     try:
-        animation.save(str(partial), writer=PillowWriter(fps=fps))
-        os.replace(partial, path)
-    except (OSError, ValueError) as error:  # Pillow's writer reports a full disk as either
-        raise WriteError(f"could not write {path}: {error}") from error
+        write_atomic(path, lambda tmp: animation.save(str(tmp), writer=PillowWriter(fps=fps)))
     finally:
         plt.close(figure)
-        try:
-            partial.unlink(missing_ok=True)
-        except OSError:
-            pass

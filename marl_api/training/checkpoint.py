@@ -13,7 +13,7 @@ as if the process had never stopped (format `FORMAT`):
 - `checksum`: the SHA-256 of everything else (`digest`): a file whose bytes changed after it was
   written, in a weight as much as in the config, is refused by `load`, never used.
 
-A checkpoint is written to `<name>.tmp` and renamed with `os.replace`, then `latest` (a text file
+A checkpoint is written to `iter_NNNN.tmp.pt` and renamed with `os.replace`, then `latest` (a text file
 naming it) is replaced the same way, and only then are checkpoints beyond `keep_last` removed, so
 the last good checkpoint never goes before the new one is complete. Everything loads with
 `torch.load(weights_only=True)`.
@@ -102,7 +102,7 @@ def _cause(error: BaseException, folder: Path) -> str:
 def write_atomic(path: Path, write) -> None:
     """`write(tmp_path)`, then rename over `path`; a `WriteError` naming `path` and the cause
     when the file system refuses, with the temporary file removed and `path` as it was."""
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.stem}.tmp{path.suffix}")  # the suffix kept: writers that pick the format by it
     try:
         write(tmp)
         os.replace(tmp, path)
