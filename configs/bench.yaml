@@ -20,7 +20,7 @@ hydra:
   job:
     name: marl-bench
   run:
-    dir: ${marl_new_folder:outputs/bench/${now:%Y-%m-%d}/${now:%H-%M-%S}}
+    dir: ${marl_fresh_folder:outputs/bench/${now:%Y-%m-%d}/${now:%H-%M-%S}}
   help:
     app_name: marl-bench
     header: |

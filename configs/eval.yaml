@@ -24,7 +24,7 @@ threads: 1
 
 hydra:
   run:
-    dir: ${marl_new_folder:outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}  # Hydra's default, noted for a refusal
+    dir: ${marl_fresh_folder:outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}  # Hydra's default, this command's alone (<time>_1 for a second one that second)
   job_logging:
     handlers:
       file:

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import marl_api
+from marl_api.cli import refused
 from marl_api.cli import train as train_cli
 from marl_api.cli.validate import ConfigError
 from marl_api.problems import SpidersAndFlies
@@ -68,6 +69,20 @@ def test_a_refused_launch_leaves_no_folder(bad, tmp_path):
     with pytest.raises(ConfigError):
         marl_api.train(SpidersAndFlies(size=(4, 4), spiders=2, flies=2), tmp_path / "api", ["trainer=smoke", bad])
     assert not (tmp_path / "api").exists()
+
+
+def test_a_timestamped_folder_taken_by_another_command_gives_the_next_free_name(tmp_path, monkeypatch):
+    """`marl-eval` and `marl-bench` launched in the same second: each claims its own folder."""
+    monkeypatch.setattr(refused, "CLAIMED", {})
+    monkeypatch.setattr(refused, "MADE", set())
+    asked = str(tmp_path / "outputs" / "day" / "12-00-00")
+    (tmp_path / "outputs" / "day" / "12-00-00").mkdir(parents=True)  # another command's, this second
+    (tmp_path / "outputs" / "day" / "12-00-00_1").mkdir()
+    got = refused.fresh_folder(asked)
+    assert got == asked + "_2" and Path(got).is_dir()
+    assert refused.fresh_folder(asked) == got  # Hydra resolving the run folder again
+    refused.discard(Path(got))  # a refused command: only its own folder goes
+    assert not Path(got).exists() and Path(asked).is_dir() and Path(asked + "_1").is_dir()
 
 
 def test_a_refused_command_aimed_at_a_run_touches_none_of_its_files(tmp_path):

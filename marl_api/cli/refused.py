@@ -5,6 +5,7 @@ a run or a folder of the user's."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 from pathlib import Path
@@ -15,6 +16,8 @@ from omegaconf import OmegaConf
 HYDRA_FILES = (".hydra",)
 # The folders this process's run folder needed that did not exist when Hydra resolved its path.
 MADE: set[Path] = set()
+# `fresh_folder`'s answers: the folder this process claimed for each path asked for.
+CLAIMED: dict[str, str] = {}
 
 
 def new_folder(path: str) -> str:
@@ -28,7 +31,30 @@ def new_folder(path: str) -> str:
     return path
 
 
+def fresh_folder(path: str) -> str:
+    """`${marl_fresh_folder:<path>}`, the resolver of a timestamped `hydra.run.dir` (`marl-eval`,
+    `marl-bench`): `path`, or `path_1`, `path_2`, .. when another command holds it (two launched
+    in the same second would otherwise write one `eval.json`). The folder is made here, by
+    `os.mkdir`, which only one process can win; it and the parents it needed are noted like
+    `new_folder`'s, and a second resolution in this process gives the same folder."""
+    if path not in CLAIMED:
+        parent = Path(path).parent
+        new_folder(str(parent))
+        parent.mkdir(parents=True, exist_ok=True)
+        for n in itertools.count():
+            candidate = path if n == 0 else f"{path}_{n}"
+            try:
+                os.mkdir(candidate)
+            except FileExistsError:
+                continue
+            MADE.add(Path(candidate).resolve())
+            CLAIMED[path] = candidate
+            break
+    return CLAIMED[path]
+
+
 OmegaConf.register_new_resolver("marl_new_folder", new_folder, replace=True)
+OmegaConf.register_new_resolver("marl_fresh_folder", fresh_folder, replace=True)
 
 
 def discard(folder: Path) -> None:
