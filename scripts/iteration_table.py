@@ -1,6 +1,7 @@
 """The learning curve of one or more `marl-train` runs as a Markdown table, from their
 `metrics.jsonl`: per iteration k the base mu^k, its multiagent rollout, the distilled mu^{k+1} with
-its paired difference to mu^k, autonomous rollout with the learned signaling policy and its paired
+its paired difference to mu^k (and the same difference of the policies alone on the run's
+`trainer.policy_episodes` episodes, with their number), autonomous rollout with the learned signaling policy and its paired
 differences to autonomous rollout with the base as signaling policy and to multiagent rollout,
 each with its 95% interval, and the iteration's seconds.
 
@@ -27,18 +28,24 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders")
     args = parser.parse_args()
     print(
-        "| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | autonomous | - autonomous_base "
-        "| - multiagent | s |"
+        "| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | mu^{k+1} - mu^k, policies alone "
+        "| autonomous | - autonomous_base | - multiagent | s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         for line in (run / "metrics.jsonl").read_text().splitlines():
             e = json.loads(line)
             ev = e["eval"]
             auto = ev["autonomous"]
+            policies = e.get("policies")
+            step = (
+                f"{difference(policies['controllers']['policy']['paired_diff'])} ({policies['episodes']})"
+                if policies
+                else ""
+            )
             print(
                 f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['multiagent'])} "
-                f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {interval(auto)} "
+                f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {step} | {interval(auto)} "
                 f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
                 f"| {difference(auto['paired_diff_vs_multiagent'])} | {sum(e['time'].values()):.0f} |"
             )

@@ -54,6 +54,11 @@ CASES = {
         [*SMALL, "trainer.iterations=0"],
         "trainer.iterations must be an integer >= 1, got 0",
     ),
+    "train: no policy episodes": (
+        "train",
+        [*SMALL, "trainer.policy_episodes=0"],
+        "trainer.policy_episodes must be an integer >= 1, got 0",
+    ),
     "train: holdout above 1": ("train", [*SMALL, "trainer.holdout=1.5"], "trainer.holdout"),
     "train: unknown loss": ("train", [*SMALL, "policy.loss=hinge"], "'hinge'"),
     "train: negative significance": (
@@ -82,6 +87,11 @@ CASES = {
         "train",
         [f"resume={RUN}", "trainer.seed=5"],
         "resume: trainer.seed=5 changes the run's trainer.seed=0",
+    ),
+    "train: resume with other policy episodes": (
+        "train",
+        [f"resume={RUN}", "trainer.policy_episodes=7"],
+        "resume: trainer.policy_episodes=7 changes the run's trainer.policy_episodes=",
     ),
     "train: resume with other network shapes": (
         "train",

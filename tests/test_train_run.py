@@ -8,7 +8,9 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from marl_api.evaluation import evaluate
 from marl_api.training import checkpoint
+from marl_api.training.load import trained
 from train_helpers import TINY, metrics, run_cli
 
 CONTROLLERS = {"base", "multiagent", "policy", "autonomous", "autonomous_base"}
@@ -58,6 +60,34 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
     assert "held-out mse" in out and "seconds: sample" in out and "autonomous - multiagent" in out
 
 
+def test_smoke_run_compares_the_policies_alone_on_more_episodes(smoke_run):
+    """`policies`: mu^k and mu^{k+1} alone on `trainer.policy_episodes` paired episodes, equal to an
+    evaluation of the checkpoint's policies on episodes drawn with `eval.seed`."""
+    run_dir, out = smoke_run
+    saved = checkpoint.load(run_dir / "iter_0001.pt")
+    run = trained(saved)
+    cfg = saved["config"]
+    episodes = cfg["trainer"]["policy_episodes"]
+    assert episodes > cfg["eval"]["episodes"]
+    entry = metrics(run_dir)[1]
+    assert entry["policies"]["episodes"] == episodes
+    assert set(entry["policies"]["controllers"]) == {"base", "policy", "heuristic"}
+    initial = run.problem.initial_states(episodes, torch.Generator().manual_seed(cfg["eval"]["seed"]))
+    report = evaluate(
+        run.problem,
+        {"base": run.base, "policy": run.policy},
+        initial,
+        max_steps=cfg["eval"]["max_steps"],
+        seed=cfg["eval"]["seed"],
+        reference="base",
+    )
+    step = entry["policies"]["controllers"]["policy"]["paired_diff"]
+    assert step["mean"] == pytest.approx(report["policy"].paired_diff.mean, abs=1e-12)
+    assert entry["policies"]["controllers"]["base"]["mean_cost"] == pytest.approx(report["base"].mean, abs=1e-12)
+    assert step["ci95"][0] < step["mean"] < step["ci95"][1]
+    assert f"the policies alone on {episodes} paired episodes" in out
+
+
 def test_smoke_run_tensorboard_tags(smoke_run):
     run_dir, _ = smoke_run
     events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
@@ -80,6 +110,9 @@ def test_smoke_run_tensorboard_tags(smoke_run):
         "train/improvement/significant",
         "train/policy_held_out_accuracy/agent_0",
         "train/policy_held_out_accuracy/agent_1",
+        "policies/base/mean_cost",
+        "policies/policy/mean_cost",
+        "policies/step",
     }
     assert expected <= tags
     assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1]

@@ -29,6 +29,7 @@ trainer:
   improve_samples: [2]
   improve_significance: [0.0]
   terminal_cost: true
+  policy_episodes: 400
   seed: 0
   keep_last: 3
   threads: 1

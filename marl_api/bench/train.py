@@ -30,10 +30,18 @@ def run(settings, quick: bool) -> SuiteResult:
     for _ in range(settings.repeats):
         trainer_state = state.fresh(problem, cfg)
         eval_states = evaluation_states(problem, cfg.eval)
+        policy_states = evaluation_states(problem, cfg.eval, cfg.trainer.policy_episodes)
         with tempfile.TemporaryDirectory() as run_dir:
             start = time.perf_counter()
             entry = run_iteration(
-                0, problem, cfg, trainer_state, eval_states, Path(run_dir), outputs.progress_bars(False)
+                0,
+                problem,
+                cfg,
+                trainer_state,
+                eval_states,
+                policy_states,
+                Path(run_dir),
+                outputs.progress_bars(False),
             )
             totals.append(time.perf_counter() - start)
         for phase, seconds in entry["time"].items():
@@ -45,7 +53,8 @@ def run(settings, quick: bool) -> SuiteResult:
         f"config `{settings.config}` with overrides {list(settings.overrides)}: {problem!r}, "
         f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, improvement "
         f"{cfg.trainer.improve_samples[0]} samples, evaluation rollouts {cfg.rollout.samples} samples, truncation "
-        f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes"
+        f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes, the policies alone on "
+        f"{cfg.trainer.policy_episodes}"
     ]
     targets = (
         []

@@ -55,7 +55,7 @@ FIXED_ON_RESUME = (
 GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
 # Keys a resumed run keeps so that every iteration is evaluated on the same episodes and the run
 # stays the run of its seed.
-SAME_RUN_ON_RESUME = ("eval.episodes", "eval.seed", "eval.max_steps", "trainer.seed")
+SAME_RUN_ON_RESUME = ("eval.episodes", "eval.seed", "eval.max_steps", "trainer.seed", "trainer.policy_episodes")
 
 
 def run_dir(resume, name, now) -> str:

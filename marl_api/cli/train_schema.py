@@ -75,7 +75,11 @@ class TrainerConfig:
     minimisations under the significance rule `improve_significance[k]` (`rollout.significance` is
     that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
     the network averages their noise out); `terminal_cost`: use
-    J~_k as the terminal cost of truncated rollout (else zero); every phase's randomness comes from
+    J~_k as the terminal cost of truncated rollout (else zero); `policy_episodes`: the paired
+    episodes (drawn with `eval.seed`, like the evaluation's) on which the policies
+    alone, mu^k and mu^{k+1}, are compared besides the evaluation: with no lookahead they are
+    cheap, and an iteration's step of a few hundredths needs tens of thousands of episodes to
+    resolve; every phase's randomness comes from
     `seed` (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count); `gif`: animate one evaluation episode at the end."""
@@ -90,6 +94,7 @@ class TrainerConfig:
     improve_samples: List[int] = MISSING
     improve_significance: List[float] = MISSING
     terminal_cost: bool = MISSING
+    policy_episodes: int = MISSING
     seed: int = MISSING
     keep_last: int = MISSING
     threads: int = MISSING
@@ -177,7 +182,7 @@ def check_training(cfg) -> None:
         raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
     _integer("value.samples", v.samples, 1)
     _integer("value.truncation", v.truncation, 0)
-    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last"):
+    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last", "policy_episodes"):
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.threads", t.threads, 0)
     check_seed("trainer.seed", t.seed)

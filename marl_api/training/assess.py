@@ -7,6 +7,11 @@ signaling policy mu^{k+1} (`autonomous`, eq. 24; an agent keeps the control of `
 when none is clearly better) and with the base policy as signaling policy (`autonomous_base`,
 eq. 10); from iteration 1 on also the problem's heuristic mu^0 (`heuristic`). Rollouts use the
 samples, truncation and significance rule of `rollout`, and the terminal cost J~_k.
+
+The policies alone (mu^k, mu^{k+1} and the heuristic) are compared again on the
+`trainer.policy_episodes` episodes of `policy_states` (`compare_policies`): with no lookahead they
+cost seconds, and the step of a late iteration (a few hundredths of a stage) is below what the
+evaluation's 1,000 paired episodes resolve.
 """
 
 from __future__ import annotations
@@ -38,9 +43,15 @@ def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, 
     return controllers
 
 
-def evaluation_states(problem, settings) -> torch.Tensor:
-    """The fixed evaluation episodes' initial states, drawn with `eval.seed`."""
-    return problem.initial_states(settings.episodes, torch.Generator().manual_seed(settings.seed))
+# The controllers that `compare_policies` evaluates on the larger set, when present.
+POLICIES = ("base", "policy", "heuristic")
+
+
+def evaluation_states(problem, settings, episodes: int | None = None) -> torch.Tensor:
+    """The fixed evaluation episodes' initial states, drawn with `eval.seed`: `eval.episodes` of
+    them, or `episodes`."""
+    count = settings.episodes if episodes is None else episodes
+    return problem.initial_states(count, torch.Generator().manual_seed(settings.seed))
 
 
 def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
@@ -60,3 +71,21 @@ def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, b
         diff = report[name].costs - report[reference].costs
         metrics[name][f"paired_diff_vs_{reference}"] = {"mean": float(diff.mean()), "ci95": list(interval95(diff))}
     return report, metrics
+
+
+def compare_policies(problem, controllers: dict, policy_states: torch.Tensor, settings, backend=None, progress=None):
+    """The JSON-ready paired evaluation of the policies alone (`POLICIES`) on `policy_states`,
+    `{"episodes": n, "controllers": {name: result}}`: `policy`'s `paired_diff` is the iteration's
+    step mu^{k+1} - mu^k."""
+    policies = {name: controllers[name] for name in POLICIES if name in controllers}
+    report = evaluate(
+        problem,
+        policies,
+        policy_states,
+        max_steps=settings.max_steps,
+        seed=settings.seed,
+        reference="base",
+        backend=backend,
+        progress=progress,
+    )
+    return {"episodes": len(policy_states), "controllers": {name: r.to_json() for name, r in report.items()}}

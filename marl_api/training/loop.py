@@ -8,7 +8,8 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`);
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`);
-5. paired evaluation on the fixed evaluation episodes (`assess`), log, checkpoint.
+5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone
+   mu^k, mu^{k+1} on `trainer.policy_episodes` of them (`compare_policies`); log, checkpoint.
 
 Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
 checkpoint it started from is the same, bit for bit, as the first time. Phases 2, 3 and 5 run on
@@ -34,7 +35,7 @@ from marl_api.backends import BackendError, make_backend
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
-from marl_api.training.assess import assess, evaluation_states, iteration_controllers
+from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import accuracy, distil
 from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.sample import sample_states
@@ -64,7 +65,15 @@ def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
 
 
 def run_iteration(
-    k: int, problem, cfg, state: TrainerState, eval_states: torch.Tensor, run_dir: Path, bar, backend=None
+    k: int,
+    problem,
+    cfg,
+    state: TrainerState,
+    eval_states: torch.Tensor,
+    policy_states: torch.Tensor,
+    run_dir: Path,
+    bar,
+    backend=None,
 ):
     """One iteration; returns its metrics entry (`backend` None: in-process)."""
     seed, heuristic = cfg.trainer.seed, problem.base_policy()
@@ -168,9 +177,9 @@ def run_iteration(
     held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
     lap("distil")
 
-    _, evaluation = assess(
-        problem, state_controllers(problem, cfg, state, heuristic), eval_states, cfg.eval, backend, bar
-    )
+    controllers = state_controllers(problem, cfg, state, heuristic)
+    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
+    policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
     lap("eval")
     entry = {
         "iteration": k,
@@ -186,6 +195,7 @@ def run_iteration(
         },
         "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
         "eval": evaluation,
+        "policies": policies,
         "time": seconds,
     }
     return entry
@@ -270,13 +280,14 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[d
         writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
     bar = outputs.progress_bars(cfg.progress)
     eval_states = evaluation_states(problem, cfg.eval)
+    policy_states = evaluation_states(problem, cfg.eval, cfg.trainer.policy_episodes)
     if first >= cfg.trainer.iterations:
         say(f"all {cfg.trainer.iterations} iterations are done; raise trainer.iterations to go on")
     backend = make_backend(cfg.backend)
     try:
         for k in range(first, cfg.trainer.iterations):
             try:
-                entry = run_iteration(k, problem, cfg, state, eval_states, run_dir, bar, backend)
+                entry = run_iteration(k, problem, cfg, state, eval_states, policy_states, run_dir, bar, backend)
             except BackendError as err:
                 raise BackendError(f"{err}; iteration {k} stopped ({kept_checkpoint(run_dir)})") from err
             state.iteration = k

@@ -8,9 +8,12 @@ the improvement step and the fractions of them that departed from mu^k's control
 did so by more than twice the standard error of the paired Q-factor difference (`significant`);
 `policy_loss`; `policy_accuracy` and `policy_held_out_accuracy`, per agent, the fraction of training
 and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_factors`, `agent_steps`
-of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`) and
-`time` (seconds a phase). `time` and `eval.*.ms_per_decision` are the only fields that differ
-between two runs with the same config.
+of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`),
+`policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
+`trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; absent in
+runs of older versions) and `time` (seconds a
+phase). `time` and `*.ms_per_decision` are the only fields that differ between two runs with the
+same config.
 """
 
 from __future__ import annotations
@@ -30,9 +33,15 @@ from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
 def without_timing(entry: dict) -> dict:
     """A metrics entry without the fields that differ between two runs of one config (`time`,
-    `eval.*.ms_per_decision`)."""
+    `eval.*.ms_per_decision`, `policies.controllers.*.ms_per_decision`)."""
+
+    def untimed(results: dict) -> dict:
+        return {name: {k: v for k, v in r.items() if k != "ms_per_decision"} for name, r in results.items()}
+
     entry = {k: v for k, v in entry.items() if k != "time"}
-    entry["eval"] = {name: {k: v for k, v in r.items() if k != "ms_per_decision"} for name, r in entry["eval"].items()}
+    entry["eval"] = untimed(entry["eval"])
+    if "policies" in entry:
+        entry["policies"] = dict(entry["policies"], controllers=untimed(entry["policies"]["controllers"]))
     return entry
 
 
@@ -51,6 +60,11 @@ def log_iteration(writer, entry: dict) -> None:
     k = entry["iteration"]
     for name, result in entry["eval"].items():
         writer.add_scalar(f"eval/{name}/mean_cost", result["mean_cost"], k)
+    if "policies" in entry:
+        policies = entry["policies"]["controllers"]
+        for name, result in policies.items():
+            writer.add_scalar(f"policies/{name}/mean_cost", result["mean_cost"], k)
+        writer.add_scalar("policies/step", policies["policy"]["paired_diff"]["mean"], k)
     train = entry["train"]
     writer.add_scalar("train/value_loss", train["value_loss"], k)
     for key, value in train["value_held_out"].items():
@@ -85,6 +99,11 @@ def plot_learning_curve(metrics: list[dict], path: Path) -> None:
         means = [r["mean_cost"] for _, r in rows]
         errors = [[r["mean_cost"] - r["ci95"][0] for _, r in rows], [r["ci95"][1] - r["mean_cost"] for _, r in rows]]
         axes.errorbar(its, means, yerr=errors, marker="o", capsize=3, label=name)
+    alone = [(e["iteration"], e["policies"]) for e in metrics if "policies" in e]
+    if alone:  # mu^{k+1} on the policy episodes: intervals a few hundredths wide
+        episodes = alone[-1][1]["episodes"]
+        means = [p["controllers"]["policy"]["mean_cost"] for _, p in alone]
+        axes.plot([k for k, _ in alone], means, "k--", marker="x", label=f"policy, {episodes} episodes")
     axes.set_xlabel("iteration k")
     axes.set_ylabel("mean cost (95% interval)")
     axes.set_xticks(sorted({e["iteration"] for e in metrics}))
@@ -109,6 +128,13 @@ def iteration_table(entry: dict) -> str:
         cost = entry["eval"][reference]["mean_cost"]
         share = f" ({d['mean'] / cost:+.1%})" if cost != 0 else ""  # a reference of cost 0 (an optimum) has no share
         rows.append(f"autonomous - {reference}: {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]{share}")
+    if "policies" in entry:
+        p = entry["policies"]["controllers"]
+        d = p["policy"]["paired_diff"]
+        rows.append(
+            f"the policies alone on {entry['policies']['episodes']} paired episodes: mu^k {p['base']['mean_cost']:.3f}, "
+            f"mu^(k+1) {p['policy']['mean_cost']:.3f}, step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+        )
     t = entry["train"]
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
     rows.append(
