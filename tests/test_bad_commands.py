@@ -57,7 +57,12 @@ CASES = {
     "train: no policy episodes": (
         "train",
         [*SMALL, "trainer.policy_episodes=0"],
-        "trainer.policy_episodes must be an integer >= 1, got 0",
+        "trainer.policy_episodes must be an integer >= 2, got 0",
+    ),
+    "train: one evaluation episode": (
+        "train",
+        [*SMALL, "eval.episodes=1"],
+        "eval.episodes must be an integer >= 2, got 1",
     ),
     "train: holdout above 1": ("train", [*SMALL, "trainer.holdout=1.5"], "trainer.holdout"),
     "train: unknown loss": ("train", [*SMALL, "policy.loss=hinge"], "'hinge'"),

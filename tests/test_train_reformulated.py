@@ -20,6 +20,7 @@ EXAMPLE_5 = [
     "trainer.horizon=1",
     "trainer.exploration=0",
     "trainer.chunk=64",
+    "trainer.policy_episodes=64",
     "trainer.threads=1",
     "rollout.samples=1",
     "rollout.truncation=0",

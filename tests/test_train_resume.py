@@ -3,7 +3,10 @@ uninterrupted run bit for bit; a corrupt checkpoint is named and skipped; a NaN 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -24,6 +27,7 @@ from train_helpers import (
 )
 
 RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false"]
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def finished_run(tmp_path_factory, folder: str, args: list[str]):
@@ -215,6 +219,34 @@ def test_a_run_written_before_a_key_existed_resumes_with_the_keys_value_and_says
     assert done.returncode == 0, done.stdout
     assert "the run's config lacks ['policy.temperature']" in done.stdout
     assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted / "iter_0002.pt"))
+
+
+def test_a_run_written_before_the_policy_comparison_resumes_and_shows_it_from_then_on(uninterrupted, tmp_path):
+    """Metrics without `policies` (a run of an older version): the resume adds them to the new
+    iterations only, and every reader of the metrics takes both kinds of entry."""
+    run_dir = tmp_path / "run"
+    copy_run(uninterrupted, run_dir)
+    (run_dir / "iter_0002.pt").unlink()
+    saved = checkpoint.load(run_dir / "iter_0001.pt")
+    del saved["config"]["trainer"]["policy_episodes"]
+    for entry in saved["metrics"]:
+        del entry["policies"], entry["time"]["policies"]
+    checkpoint.save(run_dir, {key: value for key, value in saved.items() if key != "checksum"}, keep_last=3)
+    done = run_cli([f"resume={run_dir}", "trainer.policy_episodes=300"], tmp_path)
+    assert done.returncode == 0, done.stdout
+    assert "the run's config lacks ['trainer.policy_episodes']" in done.stdout
+    entries = metrics(run_dir)
+    assert ["policies" in e for e in entries] == [False, False, True]
+    assert entries[2]["policies"]["episodes"] == 300 and "the policies alone on 300 paired episodes" in done.stdout
+    events = EventAccumulator(str(run_dir / "tensorboard")).Reload()
+    assert [e.step for e in events.Scalars("policies/step")] == [2]
+    table = subprocess.run(
+        [sys.executable, str(SCRIPTS / "iteration_table.py"), str(run_dir)], capture_output=True, text=True, check=True
+    ).stdout.splitlines()
+    rows = [line.split(" | ") for line in table[2:]]
+    assert [row[1] for row in rows] == ["0", "1", "2"]
+    assert rows[0][6] == rows[1][6] == "" and rows[2][6].endswith("(300)")  # the policies-alone column
+    assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_resuming_from_an_older_checkpoint_never_prunes_it_for_newer_unreadable_ones(uninterrupted, tmp_path):

@@ -54,7 +54,7 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         assert (
             all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
         )
-        assert set(entry["time"]) == {"sample", "value", "improve", "distil", "eval"}
+        assert set(entry["time"]) == {"sample", "value", "improve", "distil", "eval", "policies"}
         diff = entry["eval"]["autonomous"]["paired_diff_vs_multiagent"]
         assert diff["ci95"][0] <= diff["mean"] <= diff["ci95"][1]
     assert "held-out mse" in out and "seconds: sample" in out and "autonomous - multiagent" in out
@@ -104,6 +104,7 @@ def test_smoke_run_tensorboard_tags(smoke_run):
         "time/improve_s",
         "time/distil_s",
         "time/eval_s",
+        "time/policies_s",
         "train/value_held_out/mse",
         "train/value_held_out/explained_variance",
         "train/improvement/departures",

@@ -11,7 +11,7 @@ trainer:
   chunk: 4096         # states a rollout call (one progress step)
   improve_samples: [8, 8, 16]  # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
-  terminal_cost: true
+  terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval; about 10 s)
   seed: 0
   keep_last: 3         # checkpoints kept

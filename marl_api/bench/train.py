@@ -54,7 +54,7 @@ def run(settings, quick: bool) -> SuiteResult:
         f"{cfg.trainer.states} states from {cfg.trainer.trajectories} episodes, improvement "
         f"{cfg.trainer.improve_samples[0]} samples, evaluation rollouts {cfg.rollout.samples} samples, truncation "
         f"{cfg.rollout.truncation}, {cfg.eval.episodes} evaluation episodes, the policies alone on "
-        f"{cfg.trainer.policy_episodes}"
+        f"{cfg.trainer.policy_episodes} episodes"
     ]
     targets = (
         []

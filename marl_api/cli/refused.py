@@ -21,7 +21,8 @@ CLAIMED: dict[str, str] = {}
 
 
 def new_folder(path: str) -> str:
-    """`${marl_new_folder:<path>}`, the resolver of the commands' `hydra.run.dir`: `path`, noting
+    """`${marl_new_folder:<path>}`, the resolver of `marl-train`'s and `marl-export`'s
+    `hydra.run.dir` (and `fresh_folder`'s helper): `path`, noting
     it and each of its parents that do not exist yet (Hydra resolves the path, then makes it), so
     that `discard` removes only what this command made."""
     for folder in (Path(path).resolve(), *Path(path).resolve().parents):
@@ -37,7 +38,8 @@ def fresh_folder(path: str) -> str:
     in the same second would otherwise write one `eval.json`). The folder is made here, by
     `os.mkdir`, which only one process can win; it and the parents it needed are noted like
     `new_folder`'s, and a second resolution in this process gives the same folder."""
-    if path not in CLAIMED:
+    asked = str(Path(path).resolve())
+    if asked not in CLAIMED:
         parent = Path(path).parent
         new_folder(str(parent))
         parent.mkdir(parents=True, exist_ok=True)
@@ -48,9 +50,9 @@ def fresh_folder(path: str) -> str:
             except FileExistsError:
                 continue
             MADE.add(Path(candidate).resolve())
-            CLAIMED[path] = candidate
+            CLAIMED[asked] = candidate
             break
-    return CLAIMED[path]
+    return CLAIMED[asked]
 
 
 OmegaConf.register_new_resolver("marl_new_folder", new_folder, replace=True)
@@ -58,7 +60,7 @@ OmegaConf.register_new_resolver("marl_fresh_folder", fresh_folder, replace=True)
 
 
 def discard(folder: Path) -> None:
-    """Remove `folder` if this command made it (`new_folder`) and it holds nothing but Hydra's
+    """Remove `folder` if this command made it (`new_folder`, `fresh_folder`) and it holds nothing but Hydra's
     files and logs (`*.log`); then each parent this command made, while it is empty."""
     folder = Path(folder).resolve()
     if folder not in MADE or not folder.is_dir():

@@ -182,8 +182,9 @@ def check_training(cfg) -> None:
         raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
     _integer("value.samples", v.samples, 1)
     _integer("value.truncation", v.truncation, 0)
-    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last", "policy_episodes"):
+    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last"):
         _integer(f"trainer.{key}", t[key], 1)
+    _integer("trainer.policy_episodes", t.policy_episodes, 2)  # a paired interval needs two episodes
     _integer("trainer.threads", t.threads, 0)
     check_seed("trainer.seed", t.seed)
     if cfg.get("name") is not None and (not cfg.name.strip() or "/" in cfg.name or cfg.name in (".", "..")):
@@ -202,6 +203,7 @@ def check_training(cfg) -> None:
             raise ConfigError(f"trainer.improve_significance[{i}] must be a finite number >= 0, got {z!r}")
     if not 0.0 < t.holdout < 0.5:
         raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
+    _integer("eval.episodes", cfg.eval.episodes, 2)  # the iteration's table gives intervals
     if cfg.eval.reference not in (None, "base"):
         raise ConfigError(
             f"eval.reference must be null or 'base' in marl-train (differences are paired against "

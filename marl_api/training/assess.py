@@ -11,7 +11,7 @@ samples, truncation and significance rule of `rollout`, and the terminal cost J~
 The policies alone (mu^k, mu^{k+1} and the heuristic) are compared again on the
 `trainer.policy_episodes` episodes of `policy_states` (`compare_policies`): with no lookahead they
 cost seconds, and the step of a late iteration (a few hundredths of a stage) is below what the
-evaluation's 1,000 paired episodes resolve.
+evaluation's episodes resolve (a thousand in `marl-train`'s config).
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`);
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`);
-5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone
-   mu^k, mu^{k+1} on `trainer.policy_episodes` of them (`compare_policies`); log, checkpoint.
+5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone,
+   mu^k and mu^{k+1}, on a second, larger fixed set of `trainer.policy_episodes` episodes
+   (`compare_policies`); log, checkpoint.
 
 Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
 checkpoint it started from is the same, bit for bit, as the first time. Phases 2, 3 and 5 run on
@@ -179,8 +180,9 @@ def run_iteration(
 
     controllers = state_controllers(problem, cfg, state, heuristic)
     _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
-    policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
     lap("eval")
+    policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
+    lap("policies")
     entry = {
         "iteration": k,
         "states": len(x),

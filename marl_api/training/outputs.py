@@ -12,7 +12,7 @@ of the iteration's training phases), `eval` (per controller the evaluation's JSO
 `policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
 `trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; absent in
 runs of older versions) and `time` (seconds a
-phase). `time` and `*.ms_per_decision` are the only fields that differ between two runs with the
+phase, the two evaluations `eval` and `policies`). `time` and `*.ms_per_decision` are the only fields that differ between two runs with the
 same config.
 """
 
@@ -90,7 +90,8 @@ def write_metrics(run_dir: Path, metrics: list[dict]) -> None:
 
 
 def plot_learning_curve(metrics: list[dict], path: Path) -> None:
-    """Mean cost of each controller per iteration, with its 95% interval."""
+    """Mean cost of each controller per iteration, with its 95% interval; where the metrics have
+    `policies`, also mu^{k+1} on the policy episodes (dashed, its interval too narrow to draw)."""
     figure, axes = plt.subplots(figsize=(8, 4.5))
     names = list(dict.fromkeys(name for entry in metrics for name in entry["eval"]))
     for name in names:
@@ -132,8 +133,9 @@ def iteration_table(entry: dict) -> str:
         p = entry["policies"]["controllers"]
         d = p["policy"]["paired_diff"]
         rows.append(
-            f"the policies alone on {entry['policies']['episodes']} paired episodes: mu^k {p['base']['mean_cost']:.3f}, "
-            f"mu^(k+1) {p['policy']['mean_cost']:.3f}, step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+            f"the policies alone on {entry['policies']['episodes']} paired episodes: "
+            f"mu^k {p['base']['mean_cost']:.3f}, mu^(k+1) {p['policy']['mean_cost']:.3f}, "
+            f"step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
         )
     t = entry["train"]
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
