@@ -21,6 +21,7 @@ RUN = [
     "trainer.trajectories=600",
     "trainer.chunk=1000",
     "eval.episodes=200",
+    "trainer.policy_episodes=2000",
     "value.samples=2",
     "value.truncation=40",
     "trainer.gif=false",
