@@ -54,9 +54,10 @@ def evaluation_states(problem, settings, episodes: int | None = None) -> torch.T
     return problem.initial_states(count, torch.Generator().manual_seed(settings.seed))
 
 
-def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
-    """`(report, metrics)`: the paired evaluation report and its JSON-ready summary."""
-    report = evaluate(
+def paired(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
+    """The evaluation report of `controllers` from `initial_states`, paired against `base`, with
+    `eval`'s seed and stage limit."""
+    return evaluate(
         problem,
         controllers,
         initial_states,
@@ -66,6 +67,11 @@ def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, b
         backend=backend,
         progress=progress,
     )
+
+
+def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
+    """`(report, metrics)`: the paired evaluation report and its JSON-ready summary."""
+    report = paired(problem, controllers, initial_states, settings, backend, progress)
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
         diff = report[name].costs - report[reference].costs
@@ -78,14 +84,5 @@ def compare_policies(problem, controllers: dict, policy_states: torch.Tensor, se
     `{"episodes": n, "controllers": {name: result}}`: `policy`'s `paired_diff` is the iteration's
     step mu^{k+1} - mu^k."""
     policies = {name: controllers[name] for name in POLICIES if name in controllers}
-    report = evaluate(
-        problem,
-        policies,
-        policy_states,
-        max_steps=settings.max_steps,
-        seed=settings.seed,
-        reference="base",
-        backend=backend,
-        progress=progress,
-    )
+    report = paired(problem, policies, policy_states, settings, backend, progress)
     return {"episodes": len(policy_states), "controllers": {name: r.to_json() for name, r in report.items()}}
