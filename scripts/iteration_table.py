@@ -2,9 +2,9 @@
 `metrics.jsonl`: per iteration k the base mu^k, its multiagent rollout, the distilled mu^{k+1} with
 its paired difference to mu^k (and the same difference of the policies alone on the run's
 `trainer.policy_episodes` episodes, with their number; blank for runs without them), autonomous
-rollout with the learned signaling policy and its paired
-differences to autonomous rollout with the base as signaling policy and to multiagent rollout,
-each with its 95% interval, and the iteration's seconds.
+rollout with the learned signaling policy and its paired differences to autonomous rollout with
+the base as signaling policy and to multiagent rollout, each with its 95% interval, and the
+iteration's seconds.
 
     .venv/bin/python scripts/iteration_table.py checkpoints/default [checkpoints/seed1 ...]
 """

@@ -22,9 +22,9 @@ CLAIMED: dict[str, str] = {}
 
 def new_folder(path: str) -> str:
     """`${marl_new_folder:<path>}`, the resolver of `marl-train`'s and `marl-export`'s
-    `hydra.run.dir` (and `fresh_folder`'s helper): `path`, noting
-    it and each of its parents that do not exist yet (Hydra resolves the path, then makes it), so
-    that `discard` removes only what this command made."""
+    `hydra.run.dir` (and `fresh_folder`'s helper): `path`, noting it and each of its parents that
+    do not exist yet (Hydra resolves the path, then makes it), so that `discard` removes only what
+    this command made."""
     for folder in (Path(path).resolve(), *Path(path).resolve().parents):
         if folder.exists():
             break
@@ -60,8 +60,8 @@ OmegaConf.register_new_resolver("marl_fresh_folder", fresh_folder, replace=True)
 
 
 def discard(folder: Path) -> None:
-    """Remove `folder` if this command made it (`new_folder`, `fresh_folder`) and it holds nothing but Hydra's
-    files and logs (`*.log`); then each parent this command made, while it is empty."""
+    """Remove `folder` if this command made it (`new_folder`, `fresh_folder`) and it holds nothing
+    but Hydra's files and logs (`*.log`); then each parent this command made, while it is empty."""
     folder = Path(folder).resolve()
     if folder not in MADE or not folder.is_dir():
         return

@@ -74,13 +74,12 @@ class TrainerConfig:
     iterations: the Q-factor margins of a better base policy are smaller), its one-agent
     minimisations under the significance rule `improve_significance[k]` (`rollout.significance` is
     that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
-    the network averages their noise out); `terminal_cost`: use
-    J~_k as the terminal cost of truncated rollout (else zero); `policy_episodes`: the paired
-    episodes (drawn with `eval.seed`, like the evaluation's) on which the policies
-    alone, mu^k and mu^{k+1}, are compared besides the evaluation: with no lookahead they are
-    cheap, and an iteration's step of a few hundredths needs tens of thousands of episodes to
-    resolve; every phase's randomness comes from
-    `seed` (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
+    the network averages their noise out); `terminal_cost`: use J~_k as the terminal cost of
+    truncated rollout (else zero); `policy_episodes`: the paired episodes (drawn with `eval.seed`,
+    like the evaluation's) on which the policies alone, mu^k and mu^{k+1}, are compared besides the
+    evaluation: with no lookahead they are cheap, and an iteration's step of a few hundredths
+    needs tens of thousands of episodes to resolve; every phase's randomness comes from `seed`
+    (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count); `gif`: animate one evaluation episode at the end."""
 

@@ -11,9 +11,9 @@ and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_fac
 of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`),
 `policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
 `trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; absent in
-runs of older versions) and `time` (seconds a
-phase, the two evaluations `eval` and `policies`). `time` and `*.ms_per_decision` are the only fields that differ between two runs with the
-same config.
+runs of older versions) and `time` (seconds a phase, the two evaluations `eval` and `policies`).
+`time` and `*.ms_per_decision` are the only fields that differ between two runs with the same
+config.
 """
 
 from __future__ import annotations
