@@ -4,6 +4,7 @@ fault is one clear error, in the output and in train.log, that keeps the last go
 import errno
 import re
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -83,6 +84,28 @@ def test_a_timestamped_folder_taken_by_another_command_gives_the_next_free_name(
     assert refused.fresh_folder(asked) == got  # Hydra resolving the run folder again
     refused.discard(Path(got))  # a refused command: only its own folder goes
     assert not Path(got).exists() and Path(asked).is_dir() and Path(asked + "_1").is_dir()
+
+
+def test_an_unnamed_run_launched_in_the_same_second_as_another_gets_its_own_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(refused, "CLAIMED", {})
+    monkeypatch.setattr(refused, "MADE", set())
+    (tmp_path / "checkpoints" / "2026-01-01_12-00-00").mkdir(parents=True)  # the other run's
+    assert train_cli.run_dir(None, None, "2026-01-01_12-00-00") == str(Path("checkpoints") / "2026-01-01_12-00-00_1")
+    named = train_cli.run_dir(None, "grid", "2026-01-01_12-00-00")
+    assert named == str(Path("checkpoints") / "grid")  # as asked
+
+
+def test_printing_the_resolved_hydra_config_leaves_no_folder(tmp_path):
+    """`marl-eval --cfg hydra --resolve` resolves the timestamped run folder, which claims it, and runs no job."""
+    done = subprocess.run(
+        [sys.executable, "-m", "marl_api.cli.eval", "--cfg", "hydra", "--resolve"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0 and "run:" in done.stdout, done.stderr
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_refused_command_aimed_at_a_run_touches_none_of_its_files(tmp_path):

@@ -5,6 +5,7 @@ a run or a folder of the user's."""
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import os
 import shutil
@@ -37,7 +38,9 @@ def fresh_folder(path: str) -> str:
     `marl-bench`): `path`, or `path_1`, `path_2`, .. when another command holds it (two launched
     in the same second would otherwise write one `eval.json`). The folder is made here, by
     `os.mkdir`, which only one process can win; it and the parents it needed are noted like
-    `new_folder`'s, and a second resolution in this process gives the same folder."""
+    `new_folder`'s, and a second resolution in this process gives the same folder. A command that
+    ends with the folder still empty (`--cfg hydra --resolve` resolves it and runs no job) leaves
+    nothing (`discard_empty`, at exit)."""
     asked = str(Path(path).resolve())
     if asked not in CLAIMED:
         parent = Path(path).parent
@@ -51,6 +54,7 @@ def fresh_folder(path: str) -> str:
                 continue
             MADE.add(Path(candidate).resolve())
             CLAIMED[asked] = candidate
+            atexit.register(discard_empty, Path(candidate))
             break
     return CLAIMED[asked]
 
@@ -75,6 +79,12 @@ def discard(folder: Path) -> None:
             parent.rmdir()  # only when empty
         except OSError:
             break
+
+
+def discard_empty(folder: Path) -> None:
+    """`discard(folder)` when `folder` holds nothing at all, not even Hydra's files or a log."""
+    if Path(folder).is_dir() and not any(Path(folder).iterdir()):
+        discard(folder)
 
 
 def creatable(folder, key: str, value) -> str:

@@ -59,11 +59,14 @@ SAME_RUN_ON_RESUME = ("eval.episodes", "eval.seed", "eval.max_steps", "trainer.s
 
 
 def run_dir(resume, name, now) -> str:
-    """The Hydra run folder: the resumed run's, `checkpoints/<name>`, or `checkpoints/<now>`."""
+    """The Hydra run folder: the resumed run's, `checkpoints/<name>`, or `checkpoints/<now>`, claimed
+    like `marl-eval`'s (`<now>_1` for a second run launched that second)."""
     if resume is not None:
         path = Path(resume)
         return refused.new_folder(str(path.parent if path.is_file() else path))
-    return refused.new_folder(str(Path("checkpoints") / (name if name is not None else now)))
+    if name is None:
+        return refused.fresh_folder(str(Path("checkpoints") / now))
+    return refused.new_folder(str(Path("checkpoints") / name))
 
 
 OmegaConf.register_new_resolver("marl_run_dir", run_dir, replace=True)
