@@ -1,6 +1,6 @@
 # @package _global_
 # The default run: 4 iterations of approximate multiagent PI on the default problem, within
-# 15 minutes on 2 cores (8 min 3 s measured on a 2-core Intel Xeon).
+# 15 minutes on 2 cores (measured: 8 min 3 s on a 2-core Intel Xeon, 12 min 21 s on a 2-core AMD EPYC).
 trainer:
   iterations: 4
   states: 60000        # states sampled an iteration
@@ -15,5 +15,5 @@ trainer:
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval; 2 to 5 s)
   seed: 0
   keep_last: 3         # checkpoints kept
-  threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count
+  threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count on one CPU model
   gif: true            # animate one evaluation episode of the final controllers

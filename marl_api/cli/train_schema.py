@@ -81,7 +81,8 @@ class TrainerConfig:
     needs tens of thousands of episodes to resolve; every phase's randomness comes from `seed`
     (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
-    results need the same thread count); `gif`: animate one evaluation episode at the end."""
+    results need the same thread count and CPU model: float kernels differ between CPUs); `gif`:
+    animate one evaluation episode at the end."""
 
     iterations: int = MISSING
     states: int = MISSING

@@ -116,21 +116,22 @@ class AgentMLPs(nn.Module):
             nn.init.uniform_(bias, -bound, bound)
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        """The output layer runs as `[m, out, B] = W^T h^T`: with few outputs (q controls), `h W` is a
+        product whose narrow result runs at a fifth of the speed of its transpose (BENCHMARKS.md,
+        `network`), and the logits come out in the `[out, B]` order the argmax reads."""
         h = inputs.transpose(0, 1)  # [m, B, F]
-        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(bias, h, weight)
-            if i < len(self.weights) - 1:
-                h = h.relu_()
-        return h.transpose(0, 1)
+        for weight, bias in zip(self.weights[:-1], self.biases[:-1]):
+            h = torch.baddbmm(bias, h, weight).relu_()
+        weight, bias = self.weights[-1], self.biases[-1]
+        return torch.baddbmm(bias.transpose(1, 2), weight.transpose(1, 2), h.transpose(1, 2)).permute(2, 0, 1)
 
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
-        """`[B, out]`: agent l's MLP alone on `inputs[B, F]`."""
+        """`[B, out]`: agent l's MLP alone on `inputs[B, F]` (the output layer transposed, as in `forward`)."""
         h = inputs
-        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            h = torch.addmm(bias[agent], h, weight[agent])
-            if i < len(self.weights) - 1:
-                h = torch.relu(h)
-        return h
+        for weight, bias in zip(self.weights[:-1], self.biases[:-1]):
+            h = torch.addmm(bias[agent], h, weight[agent]).relu_()
+        weight, bias = self.weights[-1][agent], self.biases[-1][agent]
+        return torch.addmm(bias.t(), weight.t(), h.t()).t()
 
 
 class PolicyNetwork(nn.Module):
