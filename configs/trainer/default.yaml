@@ -1,6 +1,6 @@
 # @package _global_
 # The default run: 4 iterations of approximate multiagent PI on the default problem, within
-# 15 minutes on 2 cores (measured: 8 min 3 s on a 2-core Intel Xeon, 12 min 21 s on a 2-core AMD EPYC).
+# 15 minutes on 2 cores (measured: 8 min 3 s on a 2-core Intel Xeon, 9 min 35 s on a 2-core AMD EPYC).
 trainer:
   iterations: 4
   states: 60000        # states sampled an iteration
