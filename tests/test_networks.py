@@ -30,6 +30,23 @@ def test_batched_agent_mlps_equal_one_mlp_an_agent():
         torch.testing.assert_close(nets.one(x[:, agent], agent), expected)
 
 
+def test_separate_agent_mlps_give_the_same_logits_on_one_thread_or_two():
+    """An exported agent runs in the deploying process, whose torch threads are its own."""
+    torch.manual_seed(3)
+    nets = AgentMLPs(3, 36, [64, 64], 5)
+    x = torch.randn(37, 3, 36)
+    threads, out = torch.get_num_threads(), {}
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            with torch.no_grad():
+                out[n] = (nets(x), [nets.one(x[:, agent], agent) for agent in range(3)])
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(out[1][0], out[2][0])
+    assert all(torch.equal(a, b) for a, b in zip(out[1][1], out[2][1]))
+
+
 @pytest.mark.parametrize("sharing", ["separate", "shared"])
 @pytest.mark.parametrize("reformulated", [False, True])
 def test_each_agents_logits_come_from_its_own_input(sharing, reformulated):

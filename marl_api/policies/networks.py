@@ -126,12 +126,15 @@ class AgentMLPs(nn.Module):
         return torch.baddbmm(bias.transpose(1, 2), weight.transpose(1, 2), h.transpose(1, 2)).permute(2, 0, 1)
 
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
-        """`[B, out]`: agent l's MLP alone on `inputs[B, F]` (the output layer transposed, as in `forward`)."""
+        """`[B, out]`: agent l's MLP alone on `inputs[B, F]` (equal to `forward`'s row up to rounding).
+        Its output layer stays `h W`: one transposed product `W^T h^T` rounds differently with the
+        number of torch threads, which would make an exported agent's logits depend on them."""
         h = inputs
-        for weight, bias in zip(self.weights[:-1], self.biases[:-1]):
-            h = torch.addmm(bias[agent], h, weight[agent]).relu_()
-        weight, bias = self.weights[-1][agent], self.biases[-1][agent]
-        return torch.addmm(bias.t(), weight.t(), h.t()).t()
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            h = torch.addmm(bias[agent], h, weight[agent])
+            if i < len(self.weights) - 1:
+                h = torch.relu(h)
+        return h
 
 
 class PolicyNetwork(nn.Module):
