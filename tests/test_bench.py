@@ -17,6 +17,7 @@ from marl_api.bench import SUITES
 from marl_api.bench import pursuit as pursuit_suite
 from marl_api.bench import report as bench_report
 from marl_api.bench.decision import expected_q_factors
+from marl_api.bench.measure import alternating, paired_ratio
 from marl_api.bench.report import NOTES_HEADING
 from marl_api.cli import bench as bench_cli
 from marl_api.cli import bench_schema
@@ -59,6 +60,17 @@ def test_a_bad_suite_or_thread_count_is_refused_with_its_key():
         bench_cli.suite_names(compose_bench("suite=nope"))
     with pytest.raises(ConfigError, match="threads"):
         bench_cli.set_threads(-1)
+
+
+def test_alternating_calls_each_in_turn_and_pairs_the_rounds():
+    order = []
+    calls = {"a": lambda: order.append("a") or 1, "b": lambda: order.append("b") or 2}
+    wall, cpu, results = alternating(calls, 3)
+    assert order == ["a", "b"] * 4  # one untimed call of each, then three rounds
+    assert results == {"a": 1, "b": 2} and len(wall["a"]) == len(cpu["b"]) == 3
+    assert paired_ratio("r", [2.0, 6.0], [1.0, 2.0]).values == [2.0, 3.0]
+    with pytest.raises(ValueError, match="1 and 2"):
+        paired_ratio("r", [1.0], [1.0, 2.0])
 
 
 def test_the_report_is_complete(quick_run):
@@ -109,6 +121,8 @@ def test_simulate_counts_agent_steps_exactly(quick_run):
     )
     assert engine["work"]["agent_steps"] == reference["work"]["agent_steps"] > 0
     assert engine["work"]["agent_steps"] % settings["spiders"] == 0
+    ratio = figures["engine / reference, round by round"]["values"]
+    assert ratio == pytest.approx([a / b for a, b in zip(engine["values"], reference["values"])])
 
 
 def test_decision_counts_q_factors_exactly(quick_run):
@@ -192,3 +206,12 @@ def test_the_network_suite_times_each_call_and_both_rollout_bases_at_equal_work(
     assert len(rollouts) == 2 and rollouts[0]["work"]["q_factors"] == rollouts[1]["work"]["q_factors"] > 0
     mlps = next(figure for figure in suite["figures"] if figure["name"].startswith("the agents' MLPs"))
     assert mlps["work"]["gflop"] > 0
+    figures = {figure["name"].split(",")[0]: figure for figure in suite["figures"]}
+    policy, step = figures["NetworkPolicy(x)"]["values"], figures["problem.step(x"]["values"]
+    assert figures["NetworkPolicy / problem.step"]["values"] == pytest.approx([a / b for a, b in zip(policy, step)])
+    least = figures["rollout"]["work"]  # the bound counts the base's calls: every stage after a trajectory's first
+    work = rollouts[1]["work"]
+    assert (
+        least["base_calls"] == work["agent_steps"] // least["agents"] - work["q_factors"] * suite["settings"]["samples"]
+    )
+    assert 0 < least["base_calls"] < work["agent_steps"]

@@ -129,6 +129,29 @@ def timed(fn, repeats: int, warmup: bool = True) -> tuple[list[float], list[floa
     return wall, cpu, result
 
 
+def alternating(calls: dict, repeats: int) -> tuple[dict, dict, dict]:
+    """`(wall seconds, process CPU seconds, last result)`, each a dict by the name of `calls`: one
+    untimed call of each, then `repeats` rounds that call each in turn. The host's speed drifts
+    by tens of percent within minutes; the calls of one round see the same drift, so the ratio of
+    two calls' times taken round by round (`paired_ratio`) measures the code, not the minute."""
+    results = {name: call() for name, call in calls.items()}
+    wall, cpu = {name: [] for name in calls}, {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            results[name] = call()
+            wall[name].append(time.perf_counter() - start)
+            cpu[name].append(time.process_time() - start_cpu)
+    return wall, cpu, results
+
+
+def paired_ratio(name: str, numerator: list[float], denominator: list[float]) -> Figure:
+    """The figure `numerator[i] / denominator[i]` of the rounds i of `alternating`."""
+    if len(numerator) != len(denominator):
+        raise ValueError(f"paired_ratio needs one value of each a round, got {len(numerator)} and {len(denominator)}")
+    return Figure(name, "x", [a / b for a, b in zip(numerator, denominator)])
+
+
 def _status_kib(key: str) -> int | None:
     try:
         with open("/proc/self/status") as status:

@@ -6,8 +6,10 @@ spiders and flies with random flies, in one batch until every trajectory termina
 agent-steps per second (one agent for one stage; the engine's exact count), of wall time and of
 the process's CPU time (which a loaded machine inflates less). Beside it the
 plain-Python reference (`marl_api.bench.reference`) simulates the first `reference_states` states
-one trajectory at a time; the ratio of the two rates, measured in the same run, is the speed-up
-of batching and the target (at least `target_ratio`; a rate alone differs between machines). Checks: the
+one trajectory at a time, the two in turn in each of `repeats` rounds (`alternating`); the ratio
+of the two rates, round by round, is the speed-up of batching and the target (its median at least
+`target_ratio`; a rate alone differs between machines, and the host's speed drifts between
+rounds). Checks: the
 reference's costs equal the engine's, and with the `time` cost (1 a stage) the engine's count of
 agent-steps equals spiders x samples x the total cost.
 """
@@ -18,7 +20,7 @@ from dataclasses import asdict
 
 import torch
 
-from marl_api.bench.measure import Figure, SuiteResult, Target, timed
+from marl_api.bench.measure import Figure, SuiteResult, Target, alternating, paired_ratio
 from marl_api.bench.reference import GridReference
 from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import Work, q_factors
@@ -45,18 +47,6 @@ def run(settings, quick: bool) -> SuiteResult:
         )
         return result.mean[:, 0], work
 
-    seconds, cpu_seconds, (costs, work) = timed(engine, settings.repeats)
-    engine_rate = Figure(
-        "engine: agent-steps/s",
-        "agent-steps/s",
-        [work.agent_steps / s for s in seconds],
-        work={"trajectories": settings.states * settings.samples, "agent_steps": work.agent_steps},
-    )
-    engine_cpu = Figure(
-        "engine: agent-steps per CPU second", "agent-steps/s", [work.agent_steps / s for s in cpu_seconds]
-    )
-    engine_time = Figure("engine: time of the batch", "ms", [1000 * s for s in seconds])
-
     reference = GridReference(rows, cols, settings.spiders)
     subset = x[: settings.reference_states].tolist()
 
@@ -68,15 +58,30 @@ def run(settings, quick: bool) -> SuiteResult:
             stages += sum(n for _, n in runs)
         return means, stages
 
-    ref_seconds, _, (ref_means, ref_stages) = timed(plain_python, settings.reference_repeats, warmup=False)
+    seconds, cpu_seconds, results = alternating({"engine": engine, "reference": plain_python}, settings.repeats)
+    (costs, work), (ref_means, ref_stages) = results["engine"], results["reference"]
     ref_steps = ref_stages * settings.spiders
+    engine_rate = Figure(
+        "engine: agent-steps/s",
+        "agent-steps/s",
+        [work.agent_steps / s for s in seconds["engine"]],
+        work={"trajectories": settings.states * settings.samples, "agent_steps": work.agent_steps},
+    )
+    engine_cpu = Figure(
+        "engine: agent-steps per CPU second", "agent-steps/s", [work.agent_steps / s for s in cpu_seconds["engine"]]
+    )
+    engine_time = Figure("engine: time of the batch", "ms", [1000 * s for s in seconds["engine"]])
     ref_rate = Figure(
         "plain-Python reference: agent-steps/s",
         "agent-steps/s",
-        [ref_steps / s for s in ref_seconds],
+        [ref_steps / s for s in seconds["reference"]],
         work={"trajectories": len(subset) * settings.samples, "agent_steps": ref_steps},
     )
-    ratio = Figure("engine / reference", "x", [rate / ref_rate.median for rate in engine_rate.values])
+    ratio = paired_ratio(
+        "engine / reference, round by round",
+        [work.agent_steps / s for s in seconds["engine"]],
+        [ref_steps / s for s in seconds["reference"]],
+    )
 
     total_cost = float(costs.sum()) * settings.samples
     checks = {

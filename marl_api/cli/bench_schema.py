@@ -29,7 +29,6 @@ class SimulateSettings:
     samples: int = MISSING
     max_batch: int = MISSING
     reference_states: int = MISSING
-    reference_repeats: int = MISSING
     repeats: int = MISSING
     seed: int = MISSING
     target_ratio: float = MISSING  # engine / plain-Python reference agent-steps per second, at least
