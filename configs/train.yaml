@@ -18,8 +18,8 @@ discard_newer: false  # true: resume from a checkpoint file that newer checkpoin
 progress: true   # tqdm bars per phase (shown only on a terminal)
 
 hydra:
-  run:
-    dir: ${marl_run_dir:${resume},${name},${now:%Y-%m-%d_%H-%M-%S}}
+  run:  # oc.select: `--cfg hydra` prints this node without the job's keys
+    dir: ${marl_run_dir:${oc.select:resume,null},${oc.select:name,null},${now:%Y-%m-%d_%H-%M-%S}}
   sweep:
     dir: checkpoints/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

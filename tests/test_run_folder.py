@@ -96,10 +96,12 @@ def test_an_unnamed_run_launched_in_the_same_second_as_another_gets_its_own_fold
     assert named == str(Path("checkpoints") / "grid")  # as asked
 
 
-def test_printing_the_resolved_hydra_config_leaves_no_folder(tmp_path):
-    """`marl-eval --cfg hydra --resolve` resolves the timestamped run folder, which claims it, and runs no job."""
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_printing_the_resolved_hydra_config_leaves_no_folder(tmp_path, command):
+    """`marl-eval` or `marl-train --cfg hydra --resolve` resolves the timestamped run folder, which
+    claims it, and runs no job (the hydra node alone: the run folder reads no job key)."""
     done = subprocess.run(
-        [sys.executable, "-m", "marl_api.cli.eval", "--cfg", "hydra", "--resolve"],
+        [sys.executable, "-m", f"marl_api.cli.{command}", "--cfg", "hydra", "--resolve"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
