@@ -134,7 +134,7 @@ def test_decision_counts_q_factors_exactly(quick_run):
         seen.add((kind, int(m)))
     agents = suite["settings"]["agents"]
     assert {(kind, m) for kind in ("multiagent", "optimized") for m in agents} <= seen
-    assert expected_q_factors("multiagent", 32, 5) == 160 and expected_q_factors("optimized", 32, 5) == 2640
+    assert expected_q_factors("multiagent", 32, 5) == 129 and expected_q_factors("optimized", 32, 5) == 2640
     assert expected_q_factors("standard", 4, 5) == 625
 
 
@@ -143,7 +143,7 @@ def test_evaluate_and_memory_count_q_factors_exactly(quick_run):
     evaluate = suites["evaluate"]
     work = evaluate["figures"][1]["work"]
     m = evaluate["settings"]["spiders"]
-    assert work["q_factors"] == m * 5 * work["decisions"] > 0
+    assert work["q_factors"] == (m * 4 + 1) * work["decisions"] > 0
     memory = suites["memory"]
     settings = memory["settings"]
     work = [settings["work"][-1]] * len(settings["max_batch"]) + settings["work"]

@@ -271,7 +271,7 @@ def test_example3_from_the_command_line(tmp_path):
     costs = {name: r["mean_cost"] for name, r in out["controllers"].items()}
     assert costs == {"base": 1.0, "multiagent": 0.0, "autonomous": 2.0, "standard": 0.0, "optimal": 0.0}
     assert out["controllers"]["autonomous"]["paired_diff"]["mean"] == 1.0
-    assert out["controllers"]["multiagent"]["q_factors_per_decision"] == 4.0  # m q = 2 * 2
+    assert out["controllers"]["multiagent"]["q_factors_per_decision"] == 3.0  # m (q - 1) + 1 = 2 * 1 + 1
     assert "controller" in stdout and "autonomous" in stdout
 
 

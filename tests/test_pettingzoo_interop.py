@@ -39,7 +39,7 @@ def test_episodes_in_pettingzoo_are_paired_and_pay_pettingzoos_reward():
         assert r.reward.shape == r.caught.shape == r.steps.shape == (3,)
         assert ((0 <= r.caught) & (r.caught <= 3)).all() and ((1 <= r.steps) & (r.steps <= 25)).all()
     assert report["base"].paired_diff["reward"].mean == 0
-    assert report["multiagent"].q_factors_per_decision == 4 * 5
+    assert report["multiagent"].q_factors_per_decision == 4 * (5 - 1) + 1  # the current controls carry over
     # the base policy's first episode replayed by hand: PettingZoo's reward, and minus the model's cost
     env = bridge.make_env(problem, seed=report.seeds[0])
     x, reward, cost = bridge.read_state(env, problem), 0.0, 0.0

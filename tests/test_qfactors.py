@@ -9,6 +9,7 @@ import torch
 
 from marl_api.problems import Repair, SpidersAndFlies
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout, Work, q_factors
+from marl_api.rollout.base import significant_argmin
 
 ALPHA = 0.9
 
@@ -183,11 +184,12 @@ def grid_flies():
     "make, per_decision",
     [
         (lambda p: StandardRollout(p, p.base_policy(), truncation=2), 5**3),
-        (lambda p: MultiagentRollout(p, p.base_policy(), truncation=2), 3 * 5),
-        (lambda p: MultiagentRollout(p, p.base_policy(), order=[2, 0, 1], truncation=2), 3 * 5),
+        # m (q - 1) + 1 a round: each agent after the first has its current control's Q-factor
+        (lambda p: MultiagentRollout(p, p.base_policy(), truncation=2), 3 * 4 + 1),
+        (lambda p: MultiagentRollout(p, p.base_policy(), order=[2, 0, 1], truncation=2), 3 * 4 + 1),
         (lambda p: MultiagentRollout(p, p.base_policy(), order="optimized", truncation=2), 5 * 3 * 4 // 2),
-        (lambda p: MultiagentRollout(p, p.base_policy(), passes=2, truncation=2), 2 * 3 * 5),
-        (lambda p: MultiagentRollout(p, p.base_policy(), passes=3, truncation=2), 3 * 3 * 5),
+        (lambda p: MultiagentRollout(p, p.base_policy(), passes=2, truncation=2), 2 * 3 * 4 + 1),
+        (lambda p: MultiagentRollout(p, p.base_policy(), passes=3, truncation=2), 3 * 3 * 4 + 1),
         (lambda p: AutonomousRollout(p, p.base_policy(), truncation=2), 3 * 5),
     ],
 )
@@ -211,7 +213,48 @@ def test_masks_remove_candidates_on_repair_corners():
     assert standard.work.agent_steps == standard.work.q_factors * (3 + 1) * 2  # never terminates
     multiagent = MultiagentRollout(p, p.base_policy(), truncation=3)
     multiagent(x)
-    assert multiagent.work.q_factors == (3 + 3) + (3 + 5) + (4 + 5)
+    assert multiagent.work.q_factors == (3 + 3 - 1) + (3 + 5 - 1) + (4 + 5 - 1)  # robot 2's current control carries
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"samples": 4, "truncation": 3},
+        {"samples": 1, "truncation": 6},
+        {"samples": 4, "truncation": 3, "passes": 2, "significance": 1.0},
+    ],
+    ids=["four_samples", "one_sample", "two_passes_significance"],
+)
+@pytest.mark.parametrize("make_problem", [random_flies, random_repair], ids=["flies", "repair"])
+def test_the_carried_q_factor_decides_as_simulating_every_candidate(settings, make_problem):
+    """Eq. 8 written out, every agent's q candidates simulated: the controls and each agent's
+    Q-factors equal multiagent rollout's exactly, which simulates m (q - 1) + 1 a round."""
+    p = make_problem()
+    x = p.initial_states(6, torch.Generator().manual_seed(3))
+    order = list(reversed(range(p.num_agents)))
+    controller = MultiagentRollout(p, p.base_policy(), order=order, **settings)
+    u, table = controller.decide_with_q_factors(x, 77)
+    expected_u, mask = p.base_policy()(x).clone(), p.control_mask(x)
+    expected_table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
+    for _ in range(settings.get("passes", 1)):
+        for agent in order:
+            candidates = controller.one_agent_candidates(expected_u.unsqueeze(1), torch.tensor([agent]))
+            q = q_factors(
+                p,
+                x,
+                candidates,
+                p.base_policy(),
+                samples=settings["samples"],
+                truncation=settings.get("truncation"),
+                seed=77,
+                valid=mask[:, agent],
+                reference=expected_u[:, agent],
+            )
+            expected_u[:, agent] = significant_argmin(q, expected_u[:, agent], settings.get("significance", 0.0))
+            expected_table[:, agent] = q.mean
+    assert torch.equal(u, expected_u) and torch.equal(table, expected_table)
+    rounds = settings.get("passes", 1)
+    assert controller.work.q_factors == rounds * int(mask.sum()) - (rounds * p.num_agents - 1) * len(x)
 
 
 def test_standard_rollout_refuses_too_many_candidates():

@@ -235,7 +235,8 @@ def test_multiagent_rollout_runs_with_truncation_on_a_random_grid():
     u = controller(x, torch.Generator().manual_seed(0))
     assert u.shape == (6, 3)
     assert p.control_mask(x).gather(-1, u.unsqueeze(-1)).all()
-    assert controller.work.q_factors == int(p.control_mask(x).sum())
+    # every valid control of every robot, less the current control of robots 2 and 3 (it carries over)
+    assert controller.work.q_factors == int(p.control_mask(x).sum()) - 2 * 6
     assert controller.work.decisions == 6
     with pytest.raises(ValueError, match=r"discount=0\.9 < 1"):
         MultiagentRollout(p, p.base_policy(), truncation=None)

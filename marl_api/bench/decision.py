@@ -23,7 +23,9 @@ from marl_api.rollout import MultiagentRollout, StandardRollout, Work
 
 
 def expected_q_factors(kind: str, m: int, q: int) -> int:
-    return {"multiagent": m * q, "optimized": q * m * (m + 1) // 2, "standard": q**m}[kind]
+    """Q-factors simulated a decision when all q controls are valid: multiagent rollout carries
+    each agent's current-control Q-factor over from the agent before it (`m (q - 1) + 1`)."""
+    return {"multiagent": m * (q - 1) + 1, "optimized": q * m * (m + 1) // 2, "standard": q**m}[kind]
 
 
 def _measure(controller, x, repeats: int, seed: int):

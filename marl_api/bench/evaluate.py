@@ -4,7 +4,7 @@ The base policy and multiagent rollout (eq. 8) each run all `episodes` episodes 
 and flies with stationary flies and the `moves` cost, in one batch, on the same initial states
 and disturbance streams. Figures: the total time of each controller's episodes, its mean cost,
 and the paired difference. The target is multiagent rollout's total under `target_seconds`. The
-check: multiagent rollout computes exactly m q Q-factors at every decision.
+check: multiagent rollout computes exactly m (q - 1) + 1 Q-factors at every decision.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import asdict
 
 import torch
 
+from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.measure import Figure, SuiteResult, Target, timed
 from marl_api.evaluation import interval95, run_episodes
 from marl_api.problems import SpidersAndFlies
@@ -53,9 +54,9 @@ def run(settings, quick: bool) -> SuiteResult:
         f"multiagent: {work['decisions']} decisions, {work['q_factors']} Q-factors, "
         f"{work['agent_steps']} agent-steps, terminated {results['multiagent'].terminated:.3f}",
     ]
-    q_per_decision = problem.num_agents * problem.num_controls
+    q_per_decision = expected_q_factors("multiagent", problem.num_agents, problem.num_controls)
     checks = {
-        f"multiagent: Q-factors = m q = {q_per_decision} per decision": work["q_factors"]
+        f"multiagent: Q-factors = m (q - 1) + 1 = {q_per_decision} per decision": work["q_factors"]
         == q_per_decision * work["decisions"],
         "multiagent never costs more than base on average": float(diff.mean()) <= 0.0,
     }

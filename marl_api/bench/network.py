@@ -25,6 +25,7 @@ from dataclasses import asdict
 
 import torch
 
+from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.measure import Figure, SuiteResult, Target, alternating, paired_ratio
 from marl_api.cli.train import compose_training, prepare
 from marl_api.policies.networks import BLOCK, NetworkPolicy, TerminalCost, policy_features
@@ -148,9 +149,9 @@ def run(settings, quick: bool) -> SuiteResult:
                 work={"q_factors": work.q_factors, "agent_steps": work.agent_steps},
             )
         )
-        checks[f"rollout on the {name} base: Q-factors = states m q"] = (
-            work.q_factors == len(decision_states) * problem.num_agents * problem.num_controls
-        )
+        checks[f"rollout on the {name} base: Q-factors = states (m (q - 1) + 1)"] = work.q_factors == len(
+            decision_states
+        ) * expected_q_factors("multiagent", problem.num_agents, problem.num_controls)
     rollout_ratio = paired_ratio(
         "rollout batch, network / heuristic base, round by round", seconds["network"], seconds["heuristic"]
     )

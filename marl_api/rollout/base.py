@@ -100,6 +100,7 @@ class RolloutController:
         valid: torch.Tensor,
         seed: int,
         reference: torch.Tensor | None = None,
+        known: tuple[torch.Tensor, torch.Tensor] | None = None,
     ):
         """`QFactors` of `candidates[B, C, m]` with this controller's settings (`q_factors`)."""
         return q_factors(
@@ -116,6 +117,7 @@ class RolloutController:
             max_steps=self.max_steps,
             work=self.work,
             reference=reference,
+            known=known,
         )
 
     def minimise(

@@ -3,6 +3,10 @@ and multipass (Section IV-B).
 
 Agent l minimises `Q_mu(x, (u~^1, ..., u~^{l-1}, u^l, mu^{l+1}(x), ..., mu^m(x)))`: `m q` Q-factors
 a decision where standard rollout needs `q^m`, and the cost improvement of Proposition 1 holds.
+Agent l's candidate `u^l = mu^l(x)` is the joint control `(u~^1, ..., u~^{l-1}, mu^l(x), ...)` that
+agent l-1 settled on, whose Q-factor that minimisation computed with the same samples: it carries
+over (`q_factors(known=...)`), so a round simulates `m (q - 1) + 1` Q-factors, not `m q`, and
+decides exactly as it would by simulating all of them.
 """
 
 from __future__ import annotations
@@ -50,19 +54,27 @@ class MultiagentRollout(RolloutController):
         u = self.base_policy(x).clone()
         mask = self.problem.control_mask(x)
         table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
+        settled = None
         for _ in range(self.passes):
             if self.order == "optimized":
                 self._optimized_round(x, u, mask, seed, table)
             else:
-                self._round(x, u, mask, seed, table)
+                settled = self._round(x, u, mask, seed, table, settled)
         return u, table
 
-    def _round(self, x, u, mask, seed, table):
+    def _round(self, x, u, mask, seed, table, settled):
+        """One agent at a time in `self.order`. `settled[B, n]`: the per-sample costs of the joint
+        control `u` so far (None before a decision's first minimisation), which is the next
+        agent's candidate `u[:, l]`; returns them after the round's last agent."""
+        rows = torch.arange(len(x))
         for agent in self.order:
             candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent]))
-            q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent])
+            known = None if settled is None else (u[:, agent], settled)
+            q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent], known=known)
             u[:, agent] = self.choose(q, u[:, agent])
             table[:, agent] = q.mean
+            settled = q.per_sample[rows, u[:, agent]]
+        return settled
 
     def _optimized_round(self, x, u, mask, seed, table):
         q, m = self.problem.num_controls, self.problem.num_agents

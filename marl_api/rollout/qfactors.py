@@ -55,6 +55,7 @@ class QFactors(NamedTuple):
     mean: torch.Tensor  # float64[B, C]; +inf where a candidate is not valid
     stderr: torch.Tensor  # float64[B, C]; 0 with one sample
     diff_stderr: torch.Tensor | None = None  # float64[B, C]: of the paired difference to `reference`
+    per_sample: torch.Tensor | None = None  # float64[B, C, n], with `reference`: each sample's cost (nan: not valid)
 
 
 def q_factors(
@@ -71,6 +72,7 @@ def q_factors(
     max_steps: int = 10_000,
     work: Work | None = None,
     reference: torch.Tensor | None = None,
+    known: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> QFactors:
     """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
 
@@ -80,7 +82,14 @@ def q_factors(
     compute. For a problem whose disturbance support has one element one sample is exact, and
     `samples` is taken as 1. With `reference[B]`, a candidate index a state, `diff_stderr` is
     the standard error of each candidate's per-sample difference to that candidate (common random
-    numbers make it far smaller than the two standard errors together; 0 with one sample).
+    numbers make it far smaller than the two standard errors together; 0 with one sample), and
+    `per_sample` holds each sample's cost.
+
+    `known = (index[B], costs[B, n])`: the candidate `index[b]` of state b was simulated before,
+    at the same state with the same `seed` (its trajectories would repeat exactly), with the
+    per-sample costs `costs[b]` (an earlier `per_sample` row): it is not simulated again and not
+    counted in `work`. Multiagent rollout passes the joint control that the last agent settled
+    on, which is one of the next agent's candidates (`MultiagentRollout`).
     """
     if candidates.dim() != 3 or candidates.shape[0] != x.shape[0] or candidates.shape[2] != problem.num_agents:
         raise ValueError(
@@ -104,7 +113,20 @@ def q_factors(
     if truncation is not None:
         truncation = validation.nonnegative_int("truncation", truncation)
     n = 1 if problem.is_deterministic else samples
-    pairs = (valid if valid is not None else torch.ones(B, C, dtype=torch.bool)).nonzero()
+    valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool)
+    if known is not None:
+        known_index, known_costs = known
+        if tuple(known_index.shape) != (B,) or tuple(known_costs.shape) != (B, n):
+            raise ValueError(
+                f"known must be (index[{B}], costs[{B}, {n}]), got shapes {tuple(known_index.shape)} "
+                f"and {tuple(known_costs.shape)}"
+            )
+        # nan costs: not simulated then (no valid control at that state)
+        usable = valid[torch.arange(B), known_index] & torch.isfinite(known_costs).all(1)
+        known_rows = usable.nonzero().squeeze(1)
+        valid = valid.clone()
+        valid[known_rows, known_index[known_rows]] = False
+    pairs = valid.nonzero()
     keys = streams.state_keys(x, len(problem.state_shape), seed)
     total = torch.zeros(len(pairs) * n, dtype=torch.float64)
     steps = 0
@@ -127,23 +149,26 @@ def q_factors(
         total[start:stop] = costs
         steps += chunk_steps
     per_pair = total.reshape(len(pairs), n)
+    if known is not None:
+        pairs = torch.cat([pairs, torch.stack([known_rows, known_index[known_rows]], 1)])
+        per_pair = torch.cat([per_pair, known_costs[known_rows].to(torch.float64)])
     mean = torch.full((B, C), float("inf"), dtype=torch.float64)
     stderr = torch.zeros(B, C, dtype=torch.float64)
     mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
     if n > 1:
         stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n**0.5
-    diff_stderr = None
+    diff_stderr = per_sample = None
     if reference is not None:
         diff_stderr = torch.zeros(B, C, dtype=torch.float64)
+        per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64)
+        per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
         if n > 1:
-            per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64)
-            per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
             diff = per_sample - per_sample[torch.arange(B), reference].unsqueeze(1)
             diff_stderr = (diff.std(-1) / n**0.5).nan_to_num(nan=float("inf"))
     if work is not None:
-        work.q_factors += len(pairs)
+        work.q_factors += len(total) // n
         work.agent_steps += steps * m
-    return QFactors(mean, stderr, diff_stderr)
+    return QFactors(mean, stderr, diff_stderr, per_sample)
 
 
 def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_steps):
