@@ -134,7 +134,7 @@ def test_decision_counts_q_factors_exactly(quick_run):
         seen.add((kind, int(m)))
     agents = suite["settings"]["agents"]
     assert {(kind, m) for kind in ("multiagent", "optimized") for m in agents} <= seen
-    assert expected_q_factors("multiagent", 32, 5) == 129 and expected_q_factors("optimized", 32, 5) == 2640
+    assert expected_q_factors("multiagent", 32, 5) == 129 and expected_q_factors("optimized", 32, 5) == 2113
     assert expected_q_factors("standard", 4, 5) == 625
 
 

@@ -9,7 +9,7 @@ import torch
 
 from marl_api.problems import Repair, SpidersAndFlies
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout, Work, q_factors
-from marl_api.rollout.base import significant_argmin
+from marl_api.rollout.base import argmin_prefer, significant_argmin
 
 ALPHA = 0.9
 
@@ -184,10 +184,11 @@ def grid_flies():
     "make, per_decision",
     [
         (lambda p: StandardRollout(p, p.base_policy(), truncation=2), 5**3),
-        # m (q - 1) + 1 a round: each agent after the first has its current control's Q-factor
+        # m (q - 1) + 1 a round: each agent after the first has its current control's Q-factor;
+        # optimised, (q - 1) m (m + 1) / 2 + 1: the joint control u is simulated once
         (lambda p: MultiagentRollout(p, p.base_policy(), truncation=2), 3 * 4 + 1),
         (lambda p: MultiagentRollout(p, p.base_policy(), order=[2, 0, 1], truncation=2), 3 * 4 + 1),
-        (lambda p: MultiagentRollout(p, p.base_policy(), order="optimized", truncation=2), 5 * 3 * 4 // 2),
+        (lambda p: MultiagentRollout(p, p.base_policy(), order="optimized", truncation=2), 4 * 3 * 4 // 2 + 1),
         (lambda p: MultiagentRollout(p, p.base_policy(), passes=2, truncation=2), 2 * 3 * 4 + 1),
         (lambda p: MultiagentRollout(p, p.base_policy(), passes=3, truncation=2), 3 * 3 * 4 + 1),
         (lambda p: AutonomousRollout(p, p.base_policy(), truncation=2), 3 * 5),
@@ -255,6 +256,38 @@ def test_the_carried_q_factor_decides_as_simulating_every_candidate(settings, ma
     assert torch.equal(u, expected_u) and torch.equal(table, expected_table)
     rounds = settings.get("passes", 1)
     assert controller.work.q_factors == rounds * int(mask.sum()) - (rounds * p.num_agents - 1) * len(x)
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+@pytest.mark.parametrize("make_problem", [random_flies, random_repair], ids=["flies", "repair"])
+def test_the_optimized_order_simulates_the_current_joint_control_once(passes, make_problem):
+    """Section II-E written out, every remaining agent's q candidates simulated at every step:
+    the controls and Q-factors equal the optimised order's exactly, which simulates the joint
+    control u once a step (carried over after the first), not once per remaining agent."""
+    p = make_problem()
+    x = p.initial_states(6, torch.Generator().manual_seed(5))
+    settings = {"samples": 4, "truncation": 3, "significance": 1.0}
+    controller = MultiagentRollout(p, p.base_policy(), order="optimized", passes=passes, **settings)
+    u, table = controller.decide_with_q_factors(x, 41)
+    m, q, rows = p.num_agents, p.num_controls, torch.arange(len(x))
+    expected_u, mask = p.base_policy()(x).clone(), p.control_mask(x)
+    expected_table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
+    simulated = 0
+    for _ in range(passes):
+        done = torch.zeros(len(x), m, dtype=torch.bool)
+        for _ in range(m):
+            candidates = controller.one_agent_candidates(expected_u.unsqueeze(1).expand(-1, m, -1), torch.arange(m))
+            valid = (mask & ~done.unsqueeze(-1)).reshape(len(x), m * q)
+            mean = q_factors(p, x, candidates, p.base_policy(), samples=4, truncation=3, seed=41, valid=valid).mean
+            simulated += int(valid.sum())
+            first = (~done).long().argmax(-1)
+            pick = argmin_prefer(mean, first * q + expected_u[rows, first])
+            expected_u[rows, pick // q] = pick % q
+            expected_table[rows, pick // q] = mean.view(len(x), m, q)[rows, pick // q]
+            done[rows, pick // q] = True
+    assert torch.equal(u, expected_u) and torch.equal(table, expected_table)
+    # all of u's copies but one at every step, and that one too after the first step
+    assert controller.work.q_factors == simulated - passes * m * (m + 1) // 2 * len(x) + len(x)
 
 
 def test_standard_rollout_refuses_too_many_candidates():

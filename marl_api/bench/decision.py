@@ -2,8 +2,9 @@
 Section II-E).
 
 At one state of grid spiders and flies, for each m in `agents`: Q-factors per decision (exactly
-m q for multiagent rollout, q m(m+1)/2 with the agent order optimised, q^m for standard rollout)
-and milliseconds per decision. Multiagent rollout runs m minimisations of q Q-factors each, so its
+`expected_q_factors`: m (q - 1) + 1 for multiagent rollout, (q - 1) m(m+1)/2 + 1 with the agent
+order optimised, q^m for standard rollout) and milliseconds per decision. Multiagent rollout runs
+m minimisations of q Q-factors each (one carried over from the agent before), so its
 time grows about linearly in m; the target is t(32) / t(4) <= 8. Standard rollout is run while its
 predicted time stays under `standard_limit_s`: the prediction scales the agent-steps of the last
 standard decision measured (or of multiagent rollout at the same m) by the growth of the work,
@@ -24,8 +25,9 @@ from marl_api.rollout import MultiagentRollout, StandardRollout, Work
 
 def expected_q_factors(kind: str, m: int, q: int) -> int:
     """Q-factors simulated a decision when all q controls are valid: multiagent rollout carries
-    each agent's current-control Q-factor over from the agent before it (`m (q - 1) + 1`)."""
-    return {"multiagent": m * (q - 1) + 1, "optimized": q * m * (m + 1) // 2, "standard": q**m}[kind]
+    each agent's current-control Q-factor over from the agent before it (`m (q - 1) + 1`; with the
+    optimised order `(q - 1) m (m + 1) / 2 + 1`)."""
+    return {"multiagent": m * (q - 1) + 1, "optimized": (q - 1) * m * (m + 1) // 2 + 1, "standard": q**m}[kind]
 
 
 def _measure(controller, x, repeats: int, seed: int):

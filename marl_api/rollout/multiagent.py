@@ -6,7 +6,8 @@ a decision where standard rollout needs `q^m`, and the cost improvement of Propo
 Agent l's candidate `u^l = mu^l(x)` is the joint control `(u~^1, ..., u~^{l-1}, mu^l(x), ...)` that
 agent l-1 settled on, whose Q-factor that minimisation computed with the same samples: it carries
 over (`q_factors(known=...)`), so a round simulates `m (q - 1) + 1` Q-factors, not `m q`, and
-decides exactly as it would by simulating all of them.
+decides exactly as it would by simulating all of them; with the optimised order,
+`(q - 1) m (m + 1) / 2 + 1` instead of `q m (m + 1) / 2`.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from marl_api.rollout.base import RolloutController, argmin_prefer
 
 class MultiagentRollout(RolloutController):
     """`order`: None (1..m), a permutation of the agents, or "optimized" (at each step the
-    remaining agent with the smallest Q-factor goes next: q m(m+1)/2 Q-factors). `passes=k`
+    remaining agent with the smallest Q-factor goes next: (q-1) m(m+1)/2 + 1 Q-factors). `passes=k`
     repeats the round k times, each starting from the previous round's controls."""
 
     def __init__(self, problem, base_policy, order=None, passes: int = 1, **settings):
@@ -56,10 +57,8 @@ class MultiagentRollout(RolloutController):
         table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
         settled = None
         for _ in range(self.passes):
-            if self.order == "optimized":
-                self._optimized_round(x, u, mask, seed, table)
-            else:
-                settled = self._round(x, u, mask, seed, table, settled)
+            round_ = self._optimized_round if self.order == "optimized" else self._round
+            settled = round_(x, u, mask, seed, table, settled)
         return u, table
 
     def _round(self, x, u, mask, seed, table, settled):
@@ -76,18 +75,30 @@ class MultiagentRollout(RolloutController):
             settled = q.per_sample[rows, u[:, agent]]
         return settled
 
-    def _optimized_round(self, x, u, mask, seed, table):
+    def _optimized_round(self, x, u, mask, seed, table, settled):
+        """Section II-E: each step, every remaining agent's q candidates, and the best goes next.
+        The remaining agents' current controls all give the joint control `u`: it is simulated
+        once (or carried over, `settled`) and its Q-factor copied to the others."""
         q, m = self.problem.num_controls, self.problem.num_agents
-        agents = torch.arange(m)
+        agents, rows = torch.arange(m), torch.arange(len(x))
         done = torch.zeros(len(x), m, dtype=torch.bool)
         for _ in range(m):
             candidates = self.one_agent_candidates(u.unsqueeze(1).expand(-1, m, -1), agents)
             valid = (mask & ~done.unsqueeze(-1)).reshape(len(x), m * q)
-            mean = self.q(x, candidates, valid, seed)
             first = (~done).long().argmax(-1)  # ties: keep the current controls, first remaining agent
-            pick = argmin_prefer(mean, first * q + u.gather(1, first[:, None]).squeeze(1))
+            current = first * q + u[rows, first]
+            # the other remaining agents' current controls, where u itself is a valid candidate
+            copies = (~done & (agents != first.unsqueeze(1)) & valid[rows, current].unsqueeze(1)).nonzero()
+            copy_index = copies[:, 1] * q + u[copies[:, 0], copies[:, 1]]
+            valid[copies[:, 0], copy_index] = False
+            known = None if settled is None else (current, settled)
+            factors = self.q_factors(x, candidates, valid, seed, reference=current, known=known)
+            mean = factors.mean
+            mean[copies[:, 0], copy_index] = mean[copies[:, 0], current[copies[:, 0]]]
+            pick = argmin_prefer(mean, current)
             agent, control = pick // q, pick % q
-            rows = torch.arange(len(x))
             u[rows, agent] = control
             table[rows, agent] = mean.view(len(x), m, q)[rows, agent]
             done[rows, agent] = True
+            settled = factors.per_sample[rows, pick]  # never a copy: a tie with u keeps `current`
+        return settled
