@@ -77,11 +77,7 @@ def run(settings, quick: bool) -> SuiteResult:
         [ref_steps / s for s in seconds["reference"]],
         work={"trajectories": len(subset) * settings.samples, "agent_steps": ref_steps},
     )
-    ratio = paired_ratio(
-        "engine / reference, round by round",
-        [work.agent_steps / s for s in seconds["engine"]],
-        [ref_steps / s for s in seconds["reference"]],
-    )
+    ratio = paired_ratio("engine / reference, round by round", engine_rate.values, ref_rate.values)
 
     total_cost = float(costs.sum()) * settings.samples
     checks = {
