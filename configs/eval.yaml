@@ -25,6 +25,9 @@ threads: 1
 hydra:
   run:
     dir: ${marl_fresh_folder:outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}  # Hydra's default, this command's alone (<time>_1 for a second one that second)
+  callbacks:
+    run_lock:  # the run folder's lock, taken before Hydra writes .hydra/ there (marl_api.training.run_lock)
+      _target_: marl_api.training.run_lock.LockOnRunStart
   job_logging:
     handlers:
       file:

@@ -9,7 +9,9 @@ smaller intervals than the difference of two independent means.
 A backend (`marl_api.backends`) may run each controller's episodes in chunks of
 `backend.chunk_size`: an episode's disturbances depend on its index, and a rollout controller's
 seed at stage t is the t-th draw of a generator seeded with `seed` in every chunk, so the costs are
-the same however the episodes are chunked.
+the same however the episodes are chunked. The initial states may come in batches
+(`InitialStates`): each is played and let go before the next is drawn, so memory follows the
+batch, not the number of episodes.
 """
 
 from __future__ import annotations
@@ -114,10 +116,34 @@ def interval95(values: torch.Tensor) -> tuple[float, float]:
     return (mean - half, mean + half)
 
 
+MAX_BATCH = 1 << 16  # initial states `InitialStates` draws, and `evaluate` holds, at once
+
+
+@dataclass(frozen=True)
+class InitialStates:
+    """The initial states of `episodes` episodes drawn with `seed`, iterated in batches of at most
+    `max_batch`: one draw `problem.initial_states(episodes, generator)` when `episodes <=
+    max_batch` (the states of a single draw, as ever), else draws of `max_batch` states in turn
+    from the same generator, the last one the rest. Each iteration draws them again, the same."""
+
+    problem: object
+    episodes: int
+    seed: int
+    max_batch: int = MAX_BATCH
+
+    def __post_init__(self):
+        validation.positive_int("max_batch", self.max_batch)
+
+    def __iter__(self):
+        generator = torch.Generator().manual_seed(self.seed)
+        for start in range(0, self.episodes, self.max_batch):
+            yield self.problem.initial_states(min(self.max_batch, self.episodes - start), generator)
+
+
 def evaluate(
     problem,
     controllers: dict,
-    initial_states: torch.Tensor,
+    initial_states: torch.Tensor | InitialStates,
     max_steps: int = 200,
     seed: int = 0,
     reference: str | None = None,
@@ -126,8 +152,10 @@ def evaluate(
 ) -> EvaluationReport:
     """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
     same episodes; report costs, intervals and paired differences to `reference` (default: "base"
-    when present, else the first controller). `progress(iterable, desc)`: a bar over the chunks
-    (a controller each, in-process)."""
+    when present, else the first controller). `initial_states`: a tensor, or `InitialStates`, whose
+    batches are played one after another, episode numbers running on (the costs are those of its
+    states in one tensor). `progress(iterable, desc)`: a bar over the chunks (a controller each,
+    in-process), one a batch."""
     if not controllers:
         raise ValueError("controllers is empty: give at least one")
     if max_steps < 1:
@@ -135,26 +163,35 @@ def evaluate(
     reference = reference or ("base" if "base" in controllers else next(iter(controllers)))
     if reference not in controllers:
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
-    initial_states = checked_states(problem, initial_states)
+    batches = initial_states if isinstance(initial_states, InitialStates) else [initial_states]
     backend = backend or LocalBackend()
-    shared = {
-        "problem": problem,
-        "controllers": controllers,
-        "initial_states": initial_states,
-        "max_steps": max_steps,
-        "seed": seed,
-    }
-    chunks = [(name, a, b) for name in controllers for a, b in chunk_bounds(len(initial_states), backend.chunk_size)]
-    blocks = backend.map(episodes_chunk, shared, chunks, progress, desc="eval")
-    results = {
-        name: combine([block for (chunk_name, _, _), block in zip(chunks, blocks) if chunk_name == name])
-        for name in controllers
-    }
+    blocks, episodes = {name: [] for name in controllers}, 0
+    for batch in batches:
+        batch = checked_states(problem, batch)
+        shared = {
+            "problem": problem,
+            "controllers": controllers,
+            "initial_states": batch,
+            "first": episodes,
+            "max_steps": max_steps,
+            "seed": seed,
+        }
+        chunks = [
+            (name, episodes + a, episodes + b)
+            for name in controllers
+            for a, b in chunk_bounds(len(batch), backend.chunk_size)
+        ]
+        for (name, _, _), block in zip(chunks, backend.map(episodes_chunk, shared, chunks, progress, desc="eval")):
+            blocks[name].append(block)
+        episodes += len(batch)
+    if episodes == 0:
+        raise ValueError("initial_states is empty: give at least one state")
+    results = {name: combine(blocks[name]) for name in controllers}
     base_costs = results[reference].costs
     for r in results.values():
         diff = r.costs - base_costs
         r.paired_diff = PairedDifference(reference, float(diff.mean()), interval95(diff))
-    return EvaluationReport(results, len(initial_states), seed, max_steps, reference)
+    return EvaluationReport(results, episodes, seed, max_steps, reference)
 
 
 def checked_states(problem, x) -> torch.Tensor:
@@ -179,12 +216,14 @@ def checked_states(problem, x) -> torch.Tensor:
 
 
 def episodes_chunk(shared: dict, chunk) -> dict:
-    """A backend task: the episodes `start..stop-1` of one controller (`episode_block`)."""
+    """A backend task: the episodes `start..stop-1` of one controller (`episode_block`), of the
+    batch whose first episode is `first`."""
     name, start, stop = chunk
+    first = shared["first"]
     return episode_block(
         shared["problem"],
         shared["controllers"][name],
-        shared["initial_states"][start:stop],
+        shared["initial_states"][start - first : stop - first],
         torch.arange(start, stop),
         shared["max_steps"],
         shared["seed"],

@@ -4,13 +4,15 @@ The Markdown holds the machine, the exact command, the targets, and per suite it
 (median over repeats, spread as min - max), its exactness checks, its peak resident memory and
 the load average it ran under. A hand-written section that starts with `NOTES_HEADING` (what the
 profiles showed and what each fix gained) is kept from the existing file when the report is
-rewritten.
+rewritten. Each file is replaced whole or not at all (`write_atomic`).
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+from marl_api.training.checkpoint import write_atomic
 
 NOTES_HEADING = "## Profile and fixes"
 
@@ -133,11 +135,12 @@ def kept_notes(path: Path) -> str:
 
 
 def write(path: Path, results, machine: dict, command: str, date: str, quick: bool) -> Path:
-    """Write the Markdown report to `path` (keeping its notes) and the JSON beside it; the JSON's path."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write the Markdown report to `path` (keeping its notes) and the JSON beside it; the JSON's
+    path. Its folder must exist (`marl-bench` checks it before the suites); a `WriteError` names
+    the file the file system refused and the cause (a folder gone among them)."""
     notes = kept_notes(path)
     text = markdown(results, machine, command, date, quick)
-    path.write_text(text + ("\n" + notes if notes else ""))
+    write_atomic(path, lambda tmp: tmp.write_text(text + ("\n" + notes if notes else "")))
     data = {
         "date": date,
         "command": command,
@@ -146,5 +149,5 @@ def write(path: Path, results, machine: dict, command: str, date: str, quick: bo
         "suites": {s.name: s.to_json() for s in results},
     }
     json_path = path.with_suffix(".json")
-    json_path.write_text(json.dumps(data, indent=2) + "\n")
+    write_atomic(json_path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
     return json_path

@@ -7,8 +7,10 @@
 composes `configs/bench.yaml` (group `bench`: the suites' sizes), sets the torch threads (`threads`,
 0: one a core), runs the suites, each with its peak resident memory and the load average around
 it, prints the table and writes the report to `output` (relative to the directory the command
-runs in), keeping the report's hand-written notes. It exits non-zero when an exactness check of
-a work count fails; a target that is not met is reported, not an error.
+runs in), keeping the report's hand-written notes, each file whole or not at all. It holds its
+Hydra run folder throughout (`marl_api.training.run_lock`: a second command into it is refused at
+once). It exits non-zero when an exactness check of a work count fails, or with one line when
+the file system refuses the report; a target that is not met is reported, not an error.
 
 OpenMP's idle threads sleep instead of spinning (`OMP_WAIT_POLICY=PASSIVE`, unless the
 environment sets it; it takes effect only when this module is imported before torch, as by the
@@ -36,6 +38,8 @@ from marl_api.bench import SUITES, report  # noqa: E402
 from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
 from marl_api.cli import bench_schema, refused  # noqa: E402
 from marl_api.cli.validate import ConfigError, check_keys  # noqa: E402
+from marl_api.training.checkpoint import WriteError  # noqa: E402
+from marl_api.training.run_lock import RunLocked, held  # noqa: E402
 
 bench_schema.register()
 
@@ -105,11 +109,21 @@ def run(cfg: DictConfig, command: str, say=print) -> list:
 
 @hydra.main(config_path="../configs", config_name="bench", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """The console script: a `ConfigError` or a failed exactness check exits non-zero."""
+    """The console script, holding the Hydra run folder's lock throughout: a `ConfigError` (which
+    leaves nothing), a folder held by another command, a report the file system refuses or a
+    failed exactness check exits non-zero."""
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        results = run(cfg, command_line(HydraConfig.get().overrides.task), say=lambda text: print(text, flush=True))
-    except ConfigError as err:
-        refused.discard(Path(HydraConfig.get().runtime.output_dir))
+        with held(out_dir, "marl-bench", "give another hydra.run.dir=") as lock:
+            try:
+                results = run(
+                    cfg, command_line(HydraConfig.get().overrides.task), say=lambda text: print(text, flush=True)
+                )
+            except ConfigError:
+                lock.discard()
+                refused.discard(out_dir)
+                raise
+    except (ConfigError, RunLocked, WriteError) as err:
         raise SystemExit(f"marl-bench: error: {err}") from None
     failed = [f"{r.name}: {check}" for r in results for check, ok in r.checks.items() if not ok]
     if failed:

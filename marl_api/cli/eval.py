@@ -5,7 +5,8 @@ command line.
 
 composes `configs/eval.yaml` (groups `problem`, `rollout`, `eval`), checks every value, builds
 the problem and the controllers, evaluates them on the same `eval.episodes` initial states and
-disturbance streams, prints the table and writes `eval.json` in the Hydra run folder. With
+disturbance streams, prints the table and writes `eval.json` in the Hydra run folder, which it
+holds throughout (`marl_api.training.run_lock`: a second command into it is refused at once). With
 `checkpoint=<run or file>` the problem and the controllers come from a trained run
 (`marl_api.training.load.checkpoint_controllers`), with `export=<marl-export folder>` from what a
 run deployed (`marl_api.backends.exported.export_controllers`). A bad value stops the command before any work
@@ -43,9 +44,10 @@ from marl_api.cli.validate import (
     check_rollout,
     check_rollout_for,
 )
-from marl_api.evaluation import evaluate
+from marl_api.evaluation import InitialStates, evaluate
 from marl_api.problems import Pursuit
-from marl_api.training.checkpoint import CheckpointError
+from marl_api.training.checkpoint import CheckpointError, WriteError, write_atomic
+from marl_api.training.run_lock import RunLocked, held
 
 log = logging.getLogger(__name__)
 schema.register()
@@ -108,13 +110,25 @@ def pettingzoo_evaluator(problem):
     return module.evaluate_in_env
 
 
+def build_states(initial_states: InitialStates, names) -> torch.Tensor:
+    """The states the controllers are built from (`build_controllers`): the first batch of
+    `initial_states`, all of them when it is the only one; beyond one, with `optimal` (which solves
+    the problem from them), the distinct states of every batch."""
+    batches = iter(initial_states)
+    states = next(batches)
+    if "optimal" in names:
+        for batch in batches:
+            states = torch.unique(torch.cat([states, batch]), dim=0)
+    return states
+
+
 def prepare(cfg: DictConfig, given=frozenset()) -> tuple:
-    """`(problem, controllers, initial_states, source)` for `cfg`, every check done first; `source`
-    (None without a checkpoint or an export): the checkpoint file used and the newer ones skipped,
-    or the export folder."""
+    """`(problem, controllers, initial_states, source)` for `cfg`, every check done first;
+    `initial_states`: the `eval.episodes` states, as `InitialStates` (drawn a batch at a time);
+    `source` (None without a checkpoint or an export): the checkpoint file used and the newer ones
+    skipped, or the export folder."""
     validate(cfg)
     names = list(cfg.controllers)
-    generator = torch.Generator().manual_seed(cfg.eval.seed)
     if cfg.checkpoint is not None or cfg.export is not None:
         if cfg.checkpoint is not None:
             log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
@@ -124,18 +138,21 @@ def prepare(cfg: DictConfig, given=frozenset()) -> tuple:
             problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout, given)
         if cfg.env == "pettingzoo":
             pettingzoo_evaluator(problem)
-        return problem, controllers, problem.initial_states(cfg.eval.episodes, generator), source
+        return problem, controllers, InitialStates(problem, cfg.eval.episodes, cfg.eval.seed), source
     problem = build_problem(cfg.problem)
     if cfg.env == "pettingzoo":
         pettingzoo_evaluator(problem)
-    initial_states = problem.initial_states(cfg.eval.episodes, generator)
-    controllers = build_controllers(problem, names, cfg.rollout, initial_states, seed=cfg.eval.seed)
+    initial_states = InitialStates(problem, cfg.eval.episodes, cfg.eval.seed)
+    controllers = build_controllers(
+        problem, names, cfg.rollout, build_states(initial_states, names), seed=cfg.eval.seed
+    )
     return problem, controllers, initial_states, None
 
 
 def run(cfg: DictConfig, out_dir: Path, given=frozenset()):
     """Evaluate (on the model, or in PettingZoo with `env=pettingzoo`), print the table and write
-    `out_dir/eval.json`; the report is an `EvaluationReport` or an `EnvReport`."""
+    `out_dir/eval.json` (whole or not at all: a `WriteError` names the file and the cause); the
+    report is an `EvaluationReport` or an `EnvReport`."""
     if cfg.threads < 0:
         raise ConfigError(f"threads must be an integer >= 0, got {cfg.threads!r}")
     if cfg.threads > 0:
@@ -180,7 +197,7 @@ def run(cfg: DictConfig, out_dir: Path, given=frozenset()):
     data = report.to_json(problem.config())
     if source is not None:  # the checkpoint file (and the newer ones skipped as unreadable) or the export
         data["source"] = source
-    path.write_text(json.dumps(data, indent=2) + "\n")
+    write_atomic(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
     log.info("wrote %s", path)
     return report
 
@@ -193,14 +210,21 @@ def rollout_keys_given(overrides) -> frozenset:
 
 @hydra.main(config_path="../configs", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """The console script: `run` in the Hydra run folder; a bad config or an unreadable or missing
-    checkpoint exits with its message."""
+    """The console script: `run` in the Hydra run folder, holding its lock (taken before Hydra
+    wrote there: `hydra.callbacks.run_lock`); a bad config or an unreadable or missing checkpoint
+    exits with its message and leaves nothing, a folder held by another command or an `eval.json`
+    the file system refuses with one line."""
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        run(cfg, out_dir, rollout_keys_given(HydraConfig.get().overrides.task))
-    except (ConfigError, CheckpointError, FileNotFoundError) as err:
-        refused.discard(out_dir)
+        with held(out_dir, "marl-eval", "give another hydra.run.dir=") as lock:
+            try:
+                run(cfg, out_dir, rollout_keys_given(HydraConfig.get().overrides.task))
+            except (ConfigError, CheckpointError, FileNotFoundError):
+                lock.discard()
+                refused.discard(out_dir)
+                raise
+    except (ConfigError, CheckpointError, FileNotFoundError, RunLocked, WriteError) as err:
         raise SystemExit(f"marl-eval: error: {err}") from None
 
 
