@@ -1,5 +1,5 @@
 """The distilled policies mu^{k+1} of several checkpoints, evaluated paired on the same episodes
-(the README's experiments behind the trainer's defaults): mean cost, 95% interval and the paired
+(the experiments behind the trainer's defaults, docs/results.md): mean cost, 95% interval and the paired
 difference to the first checkpoint's policy, with the problem's heuristic beside them. A policy is named
 `<run folder>/<checkpoint>`.
 

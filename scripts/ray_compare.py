@@ -1,5 +1,5 @@
-"""One training iteration on the local backend against Ray with 2 workers (README, "Scaling out on
-Ray"): two runs of the same small config, one a backend, then iteration 1's phase times from each
+"""One training iteration on the local backend against Ray with 2 workers (docs/results.md, "Ray"):
+two runs of the same small config, one a backend, then iteration 1's phase times from each
 run's `metrics.jsonl` as a Markdown table, after checking that the two runs' metrics are the same.
 
     .venv/bin/python scripts/ray_compare.py [--out checkpoints]
