@@ -14,24 +14,39 @@ stay, the single-key `overrides` apply as `marl-train resume=` applies them (e.g
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import fcntl
+import glob
 import importlib.util
+import json
 import logging
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
-from omegaconf import OmegaConf
 
 from marl_api.problems.registry import build_problem, problem_record
-from marl_api.cli.train import GROUPS, compose_training, problem_node, resumed_config, typed_config, validate
+from marl_api.cli.train import (
+    GROUPS,
+    compose_training,
+    problem_node,
+    resumed_config,
+    stop_early,
+    typed_config,
+    validate,
+)
 from marl_api.cli.validate import ConfigError, check_rollout_for
-from marl_api.training import checkpoint, loop, state
+from marl_api.training import checkpoint, loop, run_config, state
 from marl_api.training.export import export_run
 from marl_api.training.checkpoint import CheckpointError
 from marl_api.training.load import trained
-from marl_api.training.run_lock import run_lock
+from marl_api.training.run_lock import LOCK, run_lock
 
 log = logging.getLogger(__name__)
+
+AT_FDCWD, RENAME_EXCHANGE = -100, 2  # renameat2(2): the working folder, swap the two paths
 
 
 def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
@@ -49,7 +64,7 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
             f"leave problem, resume and name out of the overrides"
         )
     record = problem_record(problem)
-    cfg = compose_training("train", overrides)
+    cfg = composed = compose_training("train", overrides)
     cfg.problem = problem_node(record)
     validate(cfg)
     check_rollout_for(problem, cfg.rollout)
@@ -66,23 +81,143 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
                     raise ConfigError(
                         f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir"
                     )
+                run_config.read(run_dir)  # refused when edited by hand, so that no edit is silently overwritten
                 keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
-                cfg = resumed_config(typed_config(saved["config"], cfg), cfg, keys)
+                cfg = resumed_config(typed_config(saved["config"], cfg), composed, keys)
                 trainer_state = state.from_checkpoint(problem, cfg, saved)
         except (ConfigError, CheckpointError):
             if not existed:
                 shutil.rmtree(run_dir, ignore_errors=True)
             raise
-        checkpoint.write_atomic(run_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
-        return loop.train(cfg, problem, run_dir, trainer_state, say)
+        run_config.write(run_dir, cfg)
+        stop = stop_early(composed.trainer.iterations, cfg)
+        return loop.train(cfg, problem, run_dir, trainer_state, say, stop=stop)
+
+
+# The file that marks a folder as a `marl-export`'s temporary one (`.<out>.marl-export-<pid>-<random>`
+# beside `out`): its writer holds an `flock` on it while it lives, so a folder whose marker is free
+# is a killed export's leftover, which the next export into `out` removes.
+MARKER = ".marl-export-temporary"
+
+
+def holds_run(folder: Path) -> str | None:
+    """What makes `folder` no place for an export, or None: a command's lock held by a running
+    process, checkpoints, `latest`, or a run's lock."""
+    lock = folder / LOCK
+    holder = locked_by(lock)
+    if holder:
+        return f"in use by the running {holder}"
+    try:
+        if (folder / "latest").is_file() or any(checkpoint.NAME.match(p.name) for p in folder.iterdir()):
+            return "a run folder (it holds checkpoints)"
+        if lock.is_file() and lock.read_text(errors="replace").split()[1:2] == ["marl-train"]:
+            return f"a run folder (it holds marl-train's {LOCK})"
+    except OSError:  # a folder this user cannot list holds none of theirs
+        pass
+    return None
+
+
+def lock_holder(path: Path) -> tuple[str, str]:
+    """`(process id, command)` written in the lock file `path` (`marl_api.training.run_lock`)."""
+    words = path.read_text(errors="replace").split()
+    return (words[0] if words else "unknown", words[1] if len(words) > 1 else "marl-train")
+
+
+def locked_by(path: Path) -> str | None:
+    """`<command> (process <id>)` of the process that holds the `flock` of `path`, or None."""
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        pid, command = lock_holder(path)
+        return f"{command} (process {pid})"
+    finally:
+        os.close(descriptor)
+    return None
+
+
+def check_out(out: Path, replace: bool) -> None:
+    """`ConfigError` unless an export may be written to `out`: not inside a run folder; empty, or
+    with `replace` an export that holds no run folder."""
+    full = out.exists() and (not out.is_dir() or any(out.iterdir()))
+    if full and not replace:
+        raise ConfigError(f"out={out} is not an empty folder: choose another, or replace=true to replace it whole")
+    for folder in out.resolve().parents:
+        what = holds_run(folder)
+        if what:
+            raise ConfigError(
+                f"out={out} lies inside {folder}, {what}: write exports outside runs, e.g. exports/<name>"
+            )
+    if not full:
+        return
+    for folder in (out, *(p for p in out.rglob("*") if p.is_dir())) if out.is_dir() else ():
+        what = holds_run(folder)
+        if what:
+            where = "is" if folder == out else f"holds {folder},"
+            raise ConfigError(f"out={out} {where} {what}: replace=true replaces only an export")
+    try:
+        form = json.loads((out / "metadata.json").read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        form = None
+    if not (isinstance(form, str) and form.startswith("marl_api.export/")):
+        raise ConfigError(
+            f"out={out} is not a marl-export folder (it has no export's metadata.json): replace=true replaces "
+            f"only an export; choose another out, or remove {out} yourself"
+        )
+
+
+@contextlib.contextmanager
+def temporary_folder(out: Path):
+    """A new hidden folder beside `out`, marked as this command's and held (`MARKER`) while the
+    block runs, then removed; `ConfigError` naming the process if another `marl-export` is writing
+    `out`. The leftovers of killed exports into `out` are removed first."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=f".{out.name}.marl-export-{os.getpid()}-", dir=out.parent))
+    descriptor = os.open(folder / MARKER, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a new file: free
+        os.pwrite(descriptor, f"{os.getpid()} marl-export writes {out.name} here\n".encode(), 0)
+        for other in out.parent.glob(f".{glob.escape(out.name)}.marl-export-*"):
+            if other == folder or not (other / MARKER).is_file():
+                continue
+            holder = locked_by(other / MARKER)
+            if holder:
+                raise ConfigError(f"out={out} is being written by another {holder}; wait for it to end")
+            shutil.rmtree(other)
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+        os.close(descriptor)
+
+
+def swap(fresh: Path, out: Path) -> None:
+    """Put the folder `fresh` at `out` in one step, `out`'s old folder at `fresh` if there is one:
+    at any moment `out` is the old folder or the new."""
+    if not out.exists() or not any(out.iterdir()):
+        os.replace(fresh, out)  # onto nothing or an empty folder: one rename
+        return
+    renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if renameat2 is None:
+        raise ConfigError(
+            f"replace=true needs an atomic swap of two folders (Linux's renameat2), which this system lacks: "
+            f"remove out={out} yourself and export again"
+        )
+    if renameat2(AT_FDCWD, os.fsencode(fresh), AT_FDCWD, os.fsencode(out), RENAME_EXCHANGE) != 0:
+        error = ctypes.get_errno()
+        raise OSError(error, f"cannot swap {fresh} and {out}: {os.strerror(error)}")
 
 
 def export(target, out, format: str = "torch", replace: bool = False) -> dict:
     """`marl-export` from Python: the run or checkpoint `target` as `torch.export` programs and
     `metadata.json` in the folder `out` (`format="onnx"`: also ONNX files); the metadata, with the
     checkpoint file it came from under `checkpoint`. A non-empty `out` is refused unless
-    `replace`, and then replaced whole: the export is written beside it and swapped in, so no file
-    of an older export stays and a failed export leaves the old one."""
+    `replace` and it is an export, which is then replaced whole; a run folder, or a folder inside
+    or holding one, is refused. The export is written in a hidden folder beside `out`, marked as
+    this command's (a second export into `out` meanwhile is refused), and swapped in at once, so
+    that `out` is always the old export or the new one, and a failed export leaves the old."""
     if format not in ("torch", "onnx"):
         raise ConfigError(f"format must be 'torch' or 'onnx', got {format!r}")
     if format == "onnx" and not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript")):
@@ -91,28 +226,14 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
             "format=torch needs nothing more"
         )
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not replace:
-        raise ConfigError(f"out={out} is not an empty folder: choose another, or replace=true to replace it whole")
+    check_out(out, replace)
     _, path, saved = checkpoint.resolve(target, say=log.warning)
     if saved is None:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
     run = trained(saved)
-    fresh = out.with_name(out.name + ".exporting")
-    shutil.rmtree(fresh, ignore_errors=True)
-    try:
-        metadata = export_run(run.problem, run.policy_net, run.base, run.value_net, saved, fresh, onnx=format == "onnx")
-    except BaseException:
-        shutil.rmtree(fresh, ignore_errors=True)
-        raise
-    if out.exists():
-        old = out.with_name(out.name + ".replaced")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(fresh, out)
-        if old.is_dir():
-            shutil.rmtree(old)
-        else:
-            old.unlink()
-    else:
-        os.replace(fresh, out)
+    with temporary_folder(out) as folder:
+        metadata = export_run(
+            run.problem, run.policy_net, run.base, run.value_net, saved, folder / "export", onnx=format == "onnx"
+        )
+        swap(folder / "export", out)
     return {**metadata, "checkpoint": str(path)}

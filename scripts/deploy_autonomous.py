@@ -38,6 +38,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import re
+import zipfile
 from pathlib import Path
 
 import torch
@@ -47,6 +50,12 @@ LINE_MOVES = {False: [(-1,), (1,)], True: [(0,), (-1,), (1,)]}
 LINE_FLY_MOVES = [(0,), (-1,), (1,)]
 DISTURBANCE_LEVELS = 60  # a fly's disturbance is an integer in [0, 60), its move w % (number of moves)
 FAR = 1 << 14
+# What a program's archive must not hold: pickles (a legacy weights or constants `.pt`, an object
+# constant), which torch would unpickle; and the only names its guards (Python that `.module()`
+# runs) and symbolic shapes (sympy that loading evaluates) may use: size arithmetic.
+PICKLES = re.compile(r"[^/]+/data/(weights|constants)/[^/]+\.pt|[^/]+/data/constants/(custom|opaque)_obj_\d+")
+CODE_NAMES = {"L", "size", "stride", "storage_offset", "and", "or", "not", "True", "False"}
+CODE_NAMES |= {"Symbol", "Integer", "Add", "Mul", "positive", "integer"}
 
 
 class SpidersFlies:
@@ -167,13 +176,51 @@ def verified(folder: Path) -> dict:
     return metadata
 
 
+def code(value):
+    """The guards and symbolic shapes anywhere in a program's JSON `value`."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if key == "expr_str" or key == "guards_code":
+                yield from item if isinstance(item, list) else [item]
+            else:
+                yield from code(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from code(item)
+
+
+def program(path: Path):
+    """The program of `path`, refused if its archive holds a pickle or code beyond size arithmetic;
+    every `torch.load` of torch's held to tensors meanwhile (`TORCH_FORCE_WEIGHTS_ONLY_LOAD`)."""
+    with zipfile.ZipFile(path) as archive:
+        for entry in archive.namelist():
+            data = json.loads(archive.read(entry)) if entry.endswith(".json") else None
+            payloads = data["config"].values() if entry.endswith("_config.json") else ()
+            if PICKLES.fullmatch(entry) or any(payload.get("use_pickle") is not False for payload in payloads):
+                raise SystemExit(f"{path}: {entry} holds a pickle, which a marl-export never writes; not loaded")
+            for text in code(data):
+                bare = re.sub(r"'\w*'", "", str(text))
+                names = set(re.findall(r"\b[A-Za-z_]\w*", bare))
+                if not re.fullmatch(r"[\w\s\[\]().,<>=!+\-*/%]*", bare) or not names <= CODE_NAMES:
+                    raise SystemExit(f"{path}: {entry} holds code beyond size arithmetic ({text!r}); not loaded")
+    saved = os.environ.get("TORCH_FORCE_WEIGHTS_ONLY_LOAD")
+    os.environ["TORCH_FORCE_WEIGHTS_ONLY_LOAD"] = "1"
+    try:
+        return torch.export.load(path).module()
+    finally:
+        if saved is None:
+            del os.environ["TORCH_FORCE_WEIGHTS_ONLY_LOAD"]
+        else:
+            os.environ["TORCH_FORCE_WEIGHTS_ONLY_LOAD"] = saved
+
+
 def load(folder: Path):
     """`(metadata, programs, model, example)`; the files checked against their checksums, the
     model against the trainer's features."""
     metadata = verified(folder)
     if metadata["problem"].get("name") != "spiders_flies":
         raise SystemExit(f"this example carries the spiders-and-flies model, not {metadata['problem']!r}")
-    programs = {name: torch.export.load(folder / spec["file"]).module() for name, spec in metadata["programs"].items()}
+    programs = {name: program(folder / f"{name}.pt2") for name in metadata["programs"]}
     example = torch.load(folder / "example.pt", weights_only=True)
     model = SpidersFlies(metadata["problem"])
     if not torch.equal(policy_features(metadata, model, example["states"]), example["policy_features"]):

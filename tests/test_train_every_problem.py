@@ -53,13 +53,13 @@ def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(nam
 def test_export_refuses_a_non_empty_folder_and_replaces_it_whole_when_told(tmp_path):
     run, out = tmp_path / "run", tmp_path / "export"
     train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
-    out.mkdir()
-    (out / "base_policy.pt2").write_text("an older export's file")
+    marl_api.export(run, out)
+    (out / "stray.pt2").write_text("an older export's file")
     with pytest.raises(ConfigError, match=r"out=.*export is not an empty folder.*replace=true"):
         marl_api.export(run, out)
-    assert (out / "base_policy.pt2").read_text() == "an older export's file"
+    assert (out / "stray.pt2").read_text() == "an older export's file"
     marl_api.export(run, out, replace=True)
-    assert not (out / "base_policy.pt2").exists() and (out / "metadata.json").is_file()
+    assert not (out / "stray.pt2").exists() and (out / "metadata.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["export", "run"]
 
 

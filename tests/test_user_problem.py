@@ -93,8 +93,10 @@ def test_a_problem_class_that_cannot_be_imported_by_its_path_is_refused(Pickers)
 
 
 def test_a_target_that_is_not_a_problem_is_refused():
-    with pytest.raises(ConfigError, match=r"problem._target_='collections.OrderedDict' built a OrderedDict"):
+    with pytest.raises(ConfigError, match=r"problem._target_='collections.OrderedDict' names the standard library"):
         build_problem({"_target_": "collections.OrderedDict"})
+    with pytest.raises(ConfigError, match=r"problem._target_='torch.load' names a function, not a marl_api"):
+        build_problem({"_target_": "torch.load", "f": "x.pt", "weights_only": False})
     with pytest.raises(ConfigError, match=r"problem._target_='nowhere.Nothing'"):
         build_problem({"_target_": "nowhere.Nothing"})
 

@@ -45,6 +45,12 @@ def check_backend(backend) -> None:
     if backend.chunk_size is not None and (isinstance(backend.chunk_size, bool) or backend.chunk_size < 1):
         raise ConfigError(f"backend.chunk_size must be null or an integer >= 1, got {backend.chunk_size!r}")
     if backend.name == "ray":
+        unset = [key for key in ("address", "num_workers", "max_retries", "start_seconds") if backend[key] is None]
+        if unset:
+            raise ConfigError(
+                f"backend.name=ray leaves {', '.join(f'backend.{key}' for key in unset)} null (the local backend's "
+                f"settings): choose the group with backend=ray, which sets them (on resume too)"
+            )
         for key, low in (("num_workers", 1), ("max_retries", 0)):
             value = backend[key]
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:

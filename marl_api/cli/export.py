@@ -26,7 +26,8 @@ log = logging.getLogger(__name__)
 @dataclass
 class ExportConfig:
     """`checkpoint`: a run folder (its newest good checkpoint) or a checkpoint file; `out`: the
-    folder to write, refused when not empty unless `replace` (then replaced whole); `format`:
+    folder to write, never a run folder nor inside one, refused when not empty unless `replace` and
+    it is an export (then replaced whole), and while another marl-export writes it; `format`:
     `torch` (`.pt2` programs) or `onnx` (also `.onnx` files)."""
 
     checkpoint: str = MISSING

@@ -18,6 +18,7 @@ given with it apply on top, except those that change the problem or the networks
 from __future__ import annotations
 
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from marl_api.cli import backend_schema, refused, schema, train_schema
 from marl_api.cli.build import build_problem
 from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
-from marl_api.training import checkpoint, state
+from marl_api.training import checkpoint, run_config, state
 from marl_api.training.checkpoint import CheckpointError, WriteError
 from marl_api.backends import BackendError
 from marl_api.training.loop import TrainingDiverged, kept_checkpoint, train
@@ -147,6 +148,11 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
                 f"shapes); start a new run instead"
             )
         before, after = OmegaConf.select(saved, key), OmegaConf.select(composed, key)
+        if key == "trainer.iterations" and isinstance(after, int) and isinstance(before, int) and after < before:
+            log.info(
+                "resume: this command stops after iteration %d; the run keeps trainer.iterations=%d", after - 1, before
+            )
+            continue  # `stop_early`: fewer iterations stop this command, never rewrite the run's config
         if key in SAME_RUN_ON_RESUME and after != before:
             raise ConfigError(
                 f"resume: {key}={after} changes the run's {key}={before}: its learning curve would mix "
@@ -166,16 +172,17 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
             raise ConfigError(
                 f"{out_dir} already holds a run: continue it with resume={out_dir}, or choose another name="
             )
-        checkpoint.write_atomic(out_dir / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(cfg)))
+        run_config.write(out_dir, cfg)
         return cfg, problem, out_dir, state.fresh(problem, cfg)
     check_keys(cfg)
     folder, path, saved = checkpoint.resolve(cfg.resume, say=log.warning)
+    written = run_config.read(folder)  # refused when edited by hand, so that no edit is silently overwritten
     later = []
     if saved is None:
-        if not (folder / "config.yaml").is_file():
+        if written is None:
             raise CheckpointError(f"resume={cfg.resume}: {folder} has no checkpoint and no config.yaml")
         log.info("resume: %s has no checkpoint yet; starting it from iteration 0", folder)
-        run_cfg = typed_config(OmegaConf.to_container(OmegaConf.load(folder / "config.yaml")), cfg)
+        run_cfg = typed_config(written, cfg)
     else:
         later = checkpoint.newer(path) if Path(cfg.resume).is_file() else []  # a folder's newer ones are unreadable
         if later and not cfg.discard_newer:
@@ -191,9 +198,15 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
     for discarded in later:  # discard_newer=true, and every check passed
         discarded.unlink()
         log.warning("resume: discarded %s, newer than %s (discard_newer=true)", discarded, path.name)
-    checkpoint.write_atomic(folder / "config.yaml", lambda tmp: tmp.write_text(OmegaConf.to_yaml(run_cfg)))
+    run_config.write(folder, run_cfg)
     trainer_state = state.fresh(problem, run_cfg) if saved is None else state.from_checkpoint(problem, run_cfg, saved)
     return run_cfg, problem, folder, trainer_state
+
+
+def stop_early(asked: int, run_cfg: DictConfig) -> int | None:
+    """`asked`, the iteration count this command was given, when it is fewer than the run's own
+    (a resume: `resumed_config` keeps the run's); this command stops there. None otherwise."""
+    return asked if asked < run_cfg.trainer.iterations else None
 
 
 def is_new_run(folder: Path) -> bool:
@@ -201,11 +214,30 @@ def is_new_run(folder: Path) -> bool:
     return not (folder / "config.yaml").exists() and not checkpoint.checkpoints(folder)
 
 
+class Stopped(Exception):
+    """SIGINT (Ctrl-C) or SIGTERM reached the run."""
+
+
+def stop_on_signal(signum, frame) -> None:
+    raise Stopped(signal.Signals(signum).name)
+
+
+def stopped_message(err: Stopped, folder: Path, iteration: int) -> str:
+    """One line: which signal stopped the run, in which iteration, what it resumes from, and how."""
+    return (
+        f"marl-train: stopped by {err} during iteration {iteration}; {kept_checkpoint(folder)}; "
+        f"go on with: marl-train resume={folder}"
+    )
+
+
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """The console script, holding the run folder's lock (`run_lock`) throughout; a config,
     checkpoint, lock or divergence error exits with its message, and a launch refused before any
-    work removes the folder it would have made."""
+    work removes the folder it would have made. SIGINT and SIGTERM stop the run at once with one
+    line saying where it stopped and how to resume it (exit status 128 + the signal's number)."""
+    signal.signal(signal.SIGINT, stop_on_signal)
+    signal.signal(signal.SIGTERM, stop_on_signal)
     hydra_cfg = HydraConfig.get()
     out_dir = Path(hydra_cfg.runtime.output_dir)
     made = [out_dir / name for name in (LOCK, "train.log") if not (out_dir / name).exists()]
@@ -213,7 +245,7 @@ def main(cfg: DictConfig) -> None:
         with run_lock(out_dir):
             new = is_new_run(out_dir)
             try:
-                cfg, problem, folder, trainer_state = start(cfg, out_dir, list(hydra_cfg.overrides.task))
+                run_cfg, problem, folder, trainer_state = start(cfg, out_dir, list(hydra_cfg.overrides.task))
             except (ConfigError, CheckpointError):
                 for path in made:  # this command's lock and log, in a folder that is not its own
                     path.unlink(missing_ok=True)
@@ -222,7 +254,13 @@ def main(cfg: DictConfig) -> None:
                 raise
             log.info("training on %r in %s", problem, folder)
             try:
-                train(cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True))
+                stop = stop_early(cfg.trainer.iterations, run_cfg)
+                train(run_cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True), stop=stop)
+            except Stopped as err:
+                message = stopped_message(err, folder, trainer_state.iteration + 1)
+                log.error("%s", message)
+                print(message, file=sys.stderr, flush=True)
+                raise SystemExit(128 + signal.Signals[str(err)].value) from None
             except WriteError as err:
                 err = WriteError(f"{err}; {kept_checkpoint(folder)}")
                 log.error("%s", err)  # into train.log, while the folder exists
@@ -232,6 +270,9 @@ def main(cfg: DictConfig) -> None:
                 raise
     except (ConfigError, CheckpointError, TrainingDiverged, BackendError, RunLocked, WriteError) as err:
         raise SystemExit(f"marl-train: error: {err}") from None
+    except Stopped as err:  # before the training started
+        print(f"marl-train: stopped by {err} before the run started", file=sys.stderr, flush=True)
+        raise SystemExit(128 + signal.Signals[str(err)].value) from None
 
 
 def console() -> None:
@@ -244,8 +285,10 @@ def console() -> None:
             given[key] = value
     key = "resume" if "resume" in given else "name"
     try:
+        if "name" in given and "resume" not in given:
+            train_schema.check_name(given["name"].strip("'\""))
         refused.creatable(run_dir(given.get("resume"), given.get("name"), "now"), key, given.get(key))
-    except ValueError as err:
+    except (ValueError, ConfigError) as err:
         raise SystemExit(f"marl-train: error: {err}") from None
     main()
 

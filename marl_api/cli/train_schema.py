@@ -9,6 +9,8 @@ Ranges and choices that types cannot express are checked by `check_training`.
 
 from __future__ import annotations
 
+import os
+
 import numbers
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
@@ -146,6 +148,16 @@ def _unit(key: str, value) -> None:
         raise ConfigError(f"{key} must lie in [0, 1], got {value!r}")
 
 
+def check_name(name) -> None:
+    """`ConfigError` unless `name` can be a run folder's name under `checkpoints/`: not empty, no
+    '/', not '.' or '..', at most 255 bytes (a file system's limit for one name)."""
+    name = str(name)
+    if not name.strip() or "/" in name or name in (".", ".."):
+        raise ConfigError(f"name must be a folder name (not empty, no '/'), got {name!r}")
+    if len(os.fsencode(name)) > 255:
+        raise ConfigError(f"name must be a folder name of at most 255 bytes, got one of {len(os.fsencode(name))}")
+
+
 def check_training(cfg) -> None:
     """Ranges and choices of the `policy`, `value` and `trainer` groups, and what they need of
     `rollout`."""
@@ -187,8 +199,8 @@ def check_training(cfg) -> None:
     _integer("trainer.policy_episodes", t.policy_episodes, 2)  # a paired interval needs two episodes
     _integer("trainer.threads", t.threads, 0)
     check_seed("trainer.seed", t.seed)
-    if cfg.get("name") is not None and (not cfg.name.strip() or "/" in cfg.name or cfg.name in (".", "..")):
-        raise ConfigError(f"name must be a folder name (not empty, no '/'), got {cfg.name!r}")
+    if cfg.get("name") is not None:
+        check_name(cfg.name)
     _unit("trainer.exploration", t.exploration)
     if len(t.improve_samples) == 0:
         raise ConfigError("trainer.improve_samples is empty: give the samples of iteration 0 (and later ones)")

@@ -11,12 +11,25 @@ as if the process had never stopped (format `FORMAT`):
   random state;
 - `metrics`: one entry an iteration so far; `versions`: marl_api and torch;
 - `checksum`: the SHA-256 of everything else (`digest`): a file whose bytes changed after it was
-  written, in a weight as much as in the config, is refused by `load`, never used.
+  written, in a weight as much as in the config, is refused by `load`, never used. The checksum
+  detects accidents (a truncated copy, a flipped bit, an edit by hand); it is not a signature:
+  whoever edits a file can write a matching checksum. What makes a checkpoint from someone else
+  safe to load is that loading runs no code from it: `torch.load(weights_only=True)`, a config of
+  plain data (no interpolations), and a problem record that only names a shipped family or a
+  `Problem` subclass (`marl_api.problems.registry`).
+
+A file of an older format, written before checksums, is refused unless the caller opts in
+(`marl_api.trust`: `allow_unchecked=True`, or `MARL_API_ALLOW_UNCHECKED=1` for any command); a file that
+says it is of that format but carries a checksum, the mark of the current one, is refused always.
 
 A checkpoint is written to `iter_NNNN.tmp.pt` and renamed with `os.replace`, then `latest` (a text file
 naming it) is replaced the same way, and only then are checkpoints beyond `keep_last` removed, so
 the last good checkpoint never goes before the new one is complete. Everything loads with
 `torch.load(weights_only=True)`.
+
+The newest checkpoint of a run is the one with the highest iteration recorded inside it: a file's
+name is not trusted (a renamed file is said to disagree with its content), and a name that is not a
+regular file (a FIFO, a folder) is skipped with a warning, never opened.
 """
 
 from __future__ import annotations
@@ -32,17 +45,26 @@ from pathlib import Path
 import torch
 
 import marl_api
+from marl_api import trust
+from marl_api.problems.registry import check_record
+from marl_api.problems.validation import ConfigError
 
 log = logging.getLogger(__name__)
 
 FORMAT = "marl_api.train/3"
-UNCHECKED = "marl_api.train/2"  # the format before checksums: still read, said to have none
+UNCHECKED = "marl_api.train/2"  # the format before checksums: read only when the caller opts in (`marl_api.trust`)
 KEYS = ("format", "iteration", "config", "networks", "optimizers", "generators", "metrics", "versions")
 NAME = re.compile(r"^iter_(\d{4,})\.pt$")
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be read (truncated, corrupt, or not a marl_api checkpoint)."""
+
+
+class RefusedCheckpoint(CheckpointError):
+    """A checkpoint that reads, but whose contents are refused: a problem record or config that is
+    not plain data, a relabelled format, or a format without checksums not opted into. A run never
+    falls back past one to an older checkpoint: the command stops, naming it."""
 
 
 def checkpoint_name(iteration: int) -> str:
@@ -99,6 +121,11 @@ def _cause(error: BaseException, folder: Path) -> str:
     return f"{first} ({free / 2**20:.0f} MiB free on its disk)"  # torch's writer gives no errno
 
 
+def write_error(path: Path, error: BaseException) -> WriteError:
+    """The `WriteError` for `path`, which the file system refused with `error`."""
+    return WriteError(f"could not write {path}: {_cause(error, Path(path).parent)}")
+
+
 def write_atomic(path: Path, write) -> None:
     """`write(tmp_path)`, then rename over `path`; a `WriteError` naming `path` and the cause
     when the file system refuses, with the temporary file removed and `path` as it was."""
@@ -111,7 +138,7 @@ def write_atomic(path: Path, write) -> None:
             tmp.unlink(missing_ok=True)
         except OSError:
             pass
-        raise WriteError(f"could not write {path}: {_cause(error, path.parent)}") from error
+        raise write_error(path, error) from error
 
 
 def save(run_dir: Path, state: dict, keep_last: int) -> Path:
@@ -129,16 +156,43 @@ def number(path: Path) -> int:
     return int(NAME.match(path.name).group(1))
 
 
-def prune(run_dir: Path, keep_last: int, iteration: int) -> None:
+def prune(run_dir: Path, keep_last: int, iteration: int, say=log.debug) -> list[Path]:
     """Remove the checkpoints before the newest `keep_last` of iterations up to `iteration` (the
-    run's current one). Files of later iterations, unreadable ones that a resume skipped, are
-    left for the run to overwrite: they never push a good checkpoint out."""
-    for old in [p for p in checkpoints(run_dir) if number(p) <= iteration][:-keep_last]:
+    run's current one), saying each with `say`; the removed files. Files of later iterations,
+    unreadable ones that a resume skipped, are left for the run to overwrite: they never push a
+    good checkpoint out."""
+    removed = [p for p in checkpoints(run_dir) if number(p) <= iteration][:-keep_last]
+    for old in removed:
         old.unlink()
+        say(f"removed {old} (trainer.keep_last={keep_last} keeps the newest {keep_last})")
+    return removed
 
 
-def load(path: Path) -> dict:
-    """The checkpoint at `path`; `CheckpointError` naming it when it is unreadable."""
+def plain_config(node, path: Path, key: str = "config") -> None:
+    """`RefusedCheckpoint` unless a checkpoint's config is plain data with no OmegaConf
+    interpolation (`${...}`), which would run a resolver when the config is read."""
+    if isinstance(node, dict):
+        for name, value in node.items():
+            if not isinstance(name, str):
+                raise RefusedCheckpoint(f"checkpoint {path}: {key} has a key {name!r} that is not a string")
+            plain_config(value, path, f"{key}.{name}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            plain_config(value, path, f"{key}[{i}]")
+    elif isinstance(node, str):
+        if "${" in node:
+            raise RefusedCheckpoint(f"checkpoint {path}: {key}={node!r} is an interpolation, not plain data")
+    elif node is not None and not isinstance(node, (bool, int, float)):
+        raise RefusedCheckpoint(f"checkpoint {path}: {key} is a {type(node).__name__}, not plain data")
+
+
+def load(path: Path, allow_unchecked: bool | None = None) -> dict:
+    """The checkpoint at `path`; `CheckpointError` naming it when it is unreadable, not a regular
+    file, edited after it was written, or of the format before checksums without `allow_unchecked`
+    (None: the environment variable `MARL_API_ALLOW_UNCHECKED`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a regular file")
     try:
         state = torch.load(path, weights_only=True)
     except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... on a bad file
@@ -147,26 +201,66 @@ def load(path: Path) -> dict:
     if not isinstance(state, dict) or any(k not in state for k in KEYS) or state["format"] not in (FORMAT, UNCHECKED):
         raise CheckpointError(f"checkpoint {path} is not a {FORMAT} checkpoint")
     if state["format"] == UNCHECKED:
+        if "checksum" in state:
+            raise RefusedCheckpoint(
+                f"checkpoint {path} says format {UNCHECKED} but carries a checksum, which only {FORMAT} has: "
+                f"its format was relabelled"
+            )
+        if not trust.unchecked_allowed(allow_unchecked):
+            raise RefusedCheckpoint(
+                f"checkpoint {path} is of the format {UNCHECKED}, which has no checksum: its contents cannot be "
+                f"verified; {trust.HOW}"
+            )
         log.warning("checkpoint %s has no checksum (format %s): its contents cannot be verified", path, UNCHECKED)
     elif state.get("checksum") != digest(state):
         raise CheckpointError(f"checkpoint {path} is corrupt: its contents do not match the checksum written with it")
+    if not isinstance(state["iteration"], int) or isinstance(state["iteration"], bool):
+        raise RefusedCheckpoint(f"checkpoint {path}: iteration is {state['iteration']!r}, not an integer")
+    plain_config(state["config"], path)
+    try:
+        check_record(state["config"].get("problem"))
+    except ConfigError as err:
+        raise RefusedCheckpoint(f"checkpoint {path}: its problem record is refused: {err}") from None
     return state
 
 
-def checkpoints(run_dir: Path) -> list[Path]:
-    """The run's checkpoint files, oldest first."""
-    found = [p for p in Path(run_dir).iterdir() if NAME.match(p.name)]
+def checkpoints(run_dir: Path, say=log.warning) -> list[Path]:
+    """The run's checkpoint files, by the iteration of their names; a name that is not a regular
+    file is skipped, saying so, and never opened."""
+    found = []
+    for path in Path(run_dir).iterdir():
+        if not NAME.match(path.name):
+            continue
+        if path.is_file():
+            found.append(path)
+        else:
+            say(f"{path} is not a regular file; skipped")
     return sorted(found, key=number)
 
 
 def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
-    """The newest readable checkpoint of a run, saying which newer ones were skipped and why."""
-    for path in reversed(checkpoints(run_dir)):
+    """The readable checkpoint of a run with the highest iteration recorded inside it, saying
+    which files were skipped and why; a file whose name disagrees with its iteration ranks by its
+    content, and `latest` naming another file is said too."""
+    good = []
+    for path in reversed(checkpoints(run_dir, say)):
         try:
-            return path, load(path)
+            state = load(path)
+        except RefusedCheckpoint:
+            raise
         except CheckpointError as error:
             say(f"{error}; falling back to an older checkpoint")
-    return None
+            continue
+        if state["iteration"] != number(path):
+            say(f"checkpoint {path} holds iteration {state['iteration']}, not the {number(path)} of its name")
+        good.append((state["iteration"], state["iteration"] == number(path), path, state))
+    if not good:
+        return None
+    _, _, path, state = max(good, key=lambda found: found[:2])
+    latest = Path(run_dir) / "latest"
+    if latest.is_file() and latest.read_text().strip() != path.name:
+        say(f"{latest} names {latest.read_text().strip()!r}, but the newest good checkpoint is {path.name}")
+    return path, state
 
 
 def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, dict | None]:
@@ -179,7 +273,7 @@ def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, di
     if target.is_dir():
         found = newest_good(target, say)
         return (target, *found) if found else (target, None, None)
-    if not target.is_file():
+    if not target.exists():
         raise FileNotFoundError(f"no run folder or checkpoint at {target}")
     return target.parent, target, load(target)
 

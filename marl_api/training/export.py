@@ -37,12 +37,10 @@ import torch
 from torch import nn
 from torch.export import Dim
 
-from marl_api.backends.exported import metadata_digest, sha256
+from marl_api.backends.exported import FORMAT, metadata_digest, sha256
 from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
-
-FORMAT = "marl_api.export/3"
 
 
 class SignalingAgent(nn.Module):

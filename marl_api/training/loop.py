@@ -30,7 +30,6 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
-from torch.utils.tensorboard import SummaryWriter
 
 from marl_api.backends import BackendError, make_backend
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
@@ -56,7 +55,10 @@ def kept_checkpoint(run_dir: Path) -> str:
     """Where the run can resume from: its newest readable checkpoint."""
     if not Path(run_dir).is_dir():
         return f"the run folder {run_dir} is gone, with its checkpoints"
-    good = checkpoint.newest_good(run_dir, say=lambda text: None)
+    try:
+        good = checkpoint.newest_good(run_dir, say=lambda text: None)
+    except checkpoint.RefusedCheckpoint as error:
+        return str(error)
     return f"the last good checkpoint is {good[0]}" if good else "no checkpoint was written yet"
 
 
@@ -251,57 +253,58 @@ def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
     )
 
 
-def repair(run_dir: Path, state: TrainerState, cfg, writer) -> None:
+def repair(run_dir: Path, state: TrainerState, cfg, events: outputs.Events) -> None:
     """Bring a resumed run's folder in line with its checkpoint, whatever moment the last process
     was killed at: the TensorBoard events from the checkpoint's iteration on (the writer purged
     them), `metrics.jsonl` and the learning curve are rewritten from its metrics, checkpoints
     beyond `keep_last` and temporary files of interrupted writes are removed (the GIF is written
     again at the end of `train`)."""
     if state.iteration <= 0:  # step 0 was purged with the rest
-        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
+        events.config(cfg)
     if state.metrics:
-        outputs.log_iteration(writer, state.metrics[-1])
+        events.iteration(state.metrics[-1])
         outputs.write_metrics(run_dir, state.metrics)
         outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
-    checkpoint.prune(run_dir, cfg.trainer.keep_last, state.iteration)
+    checkpoint.prune(run_dir, cfg.trainer.keep_last, state.iteration, say=log.warning)
     for partial in [*run_dir.glob("*.tmp"), *run_dir.glob("*.tmp.*")]:
         partial.unlink()
 
 
-def train(cfg, problem, run_dir: Path, state: TrainerState, say=print) -> list[dict]:
-    """Run iterations `state.iteration + 1 .. trainer.iterations - 1` in `run_dir`; the metrics."""
+def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int | None = None) -> list[dict]:
+    """Run iterations `state.iteration + 1 .. trainer.iterations - 1` in `run_dir` (`stop`: at most
+    `stop - 1`, for a command that stops early, the run's config unchanged); the metrics."""
     run_dir = Path(run_dir)
     if cfg.trainer.threads > 0:
         torch.set_num_threads(cfg.trainer.threads)
     first = state.iteration + 1
     resumed = first > 0 or (run_dir / "tensorboard").is_dir()  # a run killed before its first checkpoint too
-    writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=max(state.iteration, 0) if resumed else None)
-    if resumed:
-        repair(run_dir, state, cfg, writer)
-    else:
-        writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0)
+    last = cfg.trainer.iterations if stop is None else min(stop, cfg.trainer.iterations)
     bar = outputs.progress_bars(cfg.progress)
     eval_states = evaluation_states(problem, cfg.eval)
     policy_states = evaluation_states(problem, cfg.eval, cfg.trainer.policy_episodes)
-    if first >= cfg.trainer.iterations:
-        say(f"all {cfg.trainer.iterations} iterations are done; raise trainer.iterations to go on")
-    backend = make_backend(cfg.backend)
-    try:
-        for k in range(first, cfg.trainer.iterations):
-            try:
-                entry = run_iteration(k, problem, cfg, state, eval_states, policy_states, run_dir, bar, backend)
-            except BackendError as err:
-                raise BackendError(f"{err}; iteration {k} stopped ({kept_checkpoint(run_dir)})") from err
-            state.iteration = k
-            state.metrics.append(entry)
-            outputs.log_iteration(writer, entry)
-            checkpoint.save(run_dir, to_checkpoint(state, cfg), cfg.trainer.keep_last)
-            outputs.write_metrics(run_dir, state.metrics)
-            outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
-            say(outputs.iteration_table(entry))
-    finally:
-        backend.close()
-        writer.close()
+    with outputs.Events(run_dir / "tensorboard", purge_step=max(state.iteration, 0) if resumed else None) as events:
+        if resumed:
+            repair(run_dir, state, cfg, events)
+        else:
+            events.config(cfg)
+        if first >= last:
+            say(f"all {last} iterations are done; raise trainer.iterations to go on")
+        backend = make_backend(cfg.backend)
+        try:
+            for k in range(first, last):
+                try:
+                    entry = run_iteration(k, problem, cfg, state, eval_states, policy_states, run_dir, bar, backend)
+                except BackendError as err:
+                    raise BackendError(f"{err}; iteration {k} stopped ({kept_checkpoint(run_dir)})") from err
+                state.iteration = k
+                state.metrics.append(entry)
+                checkpoint.save(run_dir, to_checkpoint(state, cfg), cfg.trainer.keep_last)
+                events.iteration(entry)
+                outputs.write_metrics(run_dir, state.metrics)
+                outputs.plot_learning_curve(state.metrics, run_dir / "learning_curve.png")
+                say(outputs.iteration_table(entry))
+        finally:
+            backend.close()
     if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is not None:
         controllers = state_controllers(problem, cfg, state, problem.base_policy())
         episodes = {

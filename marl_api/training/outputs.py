@@ -18,17 +18,22 @@ config.
 
 from __future__ import annotations
 
+import errno
 import json
+import math
 import sys
+import threading
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+from torch.utils.tensorboard import SummaryWriter  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from marl_api.training.checkpoint import write_atomic  # noqa: E402
+from marl_api.training.checkpoint import WriteError, write_atomic, write_error  # noqa: E402
 
 
 def without_timing(entry: dict) -> dict:
@@ -53,6 +58,53 @@ def progress_bars(enabled: bool):
         return tqdm(iterable, desc=desc, disable=quiet, leave=False)
 
     return bar
+
+
+class Events:
+    """The run's TensorBoard events in `<run>/tensorboard`, a context manager that closes them. A write that the file system refuses
+    (the folder deleted, the disk full) is one `WriteError` naming the folder, like every other file
+    of the run; the event writer's background thread, which meets the fault first, prints no
+    traceback of its own (its error reaches the run at the next flush)."""
+
+    def __init__(self, folder: Path, purge_step: int | None):
+        self.folder = Path(folder)
+        self.writer = self._guard(lambda: SummaryWriter(str(self.folder), purge_step=purge_step))
+        self.previous_hook = threading.excepthook
+        threading.excepthook = self._quiet_writer_thread
+
+    def _quiet_writer_thread(self, args) -> None:
+        if not type(args.thread).__module__.startswith("tensorboard."):
+            self.previous_hook(args)
+
+    def _guard(self, action):
+        try:
+            if hasattr(self, "writer") and not self.folder.is_dir():
+                raise FileNotFoundError(errno.ENOENT, "the folder was removed", str(self.folder))
+            return action()
+        except (OSError, RuntimeError) as error:
+            raise write_error(self.folder, error) from error
+
+    def config(self, cfg) -> None:
+        """The composed config as text, at step 0."""
+        self._guard(lambda: self.writer.add_text("config", "```\n" + OmegaConf.to_yaml(cfg) + "\n```", 0))
+
+    def iteration(self, entry: dict) -> None:
+        """One iteration's scalars (`log_iteration`), flushed."""
+        self._guard(lambda: log_iteration(self.writer, entry))
+
+    def __enter__(self) -> "Events":
+        return self
+
+    def __exit__(self, error_type, error, traceback) -> None:
+        """Close the writer; a fault in closing is the `WriteError` of the block only when the block
+        raised nothing (the first fault is the one to report)."""
+        try:
+            self._guard(self.writer.close)
+        except WriteError:
+            if error_type is None:
+                raise
+        finally:
+            threading.excepthook = self.previous_hook
 
 
 def log_iteration(writer, entry: dict) -> None:
@@ -83,9 +135,22 @@ def log_iteration(writer, entry: dict) -> None:
     writer.flush()
 
 
+def strict_json(node):
+    """`node` with every NaN or infinite float as None, so that it is strict JSON (RFC 8259 has no
+    NaN): a statistic that is undefined, such as the explained variance of constant targets."""
+    if isinstance(node, dict):
+        return {key: strict_json(value) for key, value in node.items()}
+    if isinstance(node, (list, tuple)):
+        return [strict_json(value) for value in node]
+    if isinstance(node, float) and not math.isfinite(node):
+        return None
+    return node
+
+
 def write_metrics(run_dir: Path, metrics: list[dict]) -> None:
-    """`metrics.jsonl`, one line an iteration, rewritten whole (so a resumed run never repeats one)."""
-    lines = "".join(json.dumps(entry) + "\n" for entry in metrics)
+    """`metrics.jsonl`, one line an iteration, rewritten whole (so a resumed run never repeats one),
+    in strict JSON (`strict_json`)."""
+    lines = "".join(json.dumps(strict_json(entry), allow_nan=False) + "\n" for entry in metrics)
     write_atomic(run_dir / "metrics.jsonl", lambda tmp: tmp.write_text(lines))
 
 
