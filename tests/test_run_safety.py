@@ -285,3 +285,32 @@ def test_run_config_round_trips_and_detects_an_edit(tmp_path):
     )
     with pytest.raises(ConfigError, match="was edited after marl-train wrote it"):
         run_config.read(tmp_path)
+
+
+def test_ctrl_c_during_marl_eval_is_one_line_and_writes_no_eval_json(tmp_path):
+    out = tmp_path / "eval"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "marl_api.cli.eval",
+            "problem=spiders_flies_grid",
+            "controllers=[base,standard]",
+            "eval.episodes=2000",
+            f"hydra.run.dir={out}",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / ".hydra").exists():  # the command is under way
+        assert process.poll() is None and time.monotonic() < deadline, process.stdout.read()
+        time.sleep(0.02)
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    text, _ = process.communicate(timeout=60)
+    assert process.returncode == 130 and "Traceback" not in text, text
+    assert "marl-eval: stopped by SIGINT; no eval.json was written" in text
+    assert not (out / "eval.json").exists()

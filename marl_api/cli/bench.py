@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from marl_api.bench import SUITES, report  # noqa: E402
 from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
-from marl_api.cli import bench_schema, refused  # noqa: E402
+from marl_api.cli import bench_schema, refused, signals  # noqa: E402
 from marl_api.cli.validate import ConfigError, check_keys  # noqa: E402
 from marl_api.training.checkpoint import WriteError  # noqa: E402
 from marl_api.training.run_lock import RunLocked, held  # noqa: E402
@@ -114,7 +114,10 @@ def main(cfg: DictConfig) -> None:
     failed exactness check exits non-zero."""
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        with held(out_dir, "marl-bench", "give another hydra.run.dir=") as lock:
+        with (
+            signals.stopped("marl-bench", "no report was written"),
+            held(out_dir, "marl-bench", "give another hydra.run.dir=") as lock,
+        ):
             try:
                 results = run(
                     cfg, command_line(HydraConfig.get().overrides.task), say=lambda text: print(text, flush=True)

@@ -31,7 +31,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import refused, schema
+from marl_api.cli import refused, schema, signals
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
 from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers, export_files
 from marl_api.cli.validate import (
@@ -217,7 +217,10 @@ def main(cfg: DictConfig) -> None:
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        with held(out_dir, "marl-eval", "give another hydra.run.dir=") as lock:
+        with (
+            signals.stopped("marl-eval", "no eval.json was written"),
+            held(out_dir, "marl-eval", "give another hydra.run.dir=") as lock,
+        ):
             try:
                 run(cfg, out_dir, rollout_keys_given(HydraConfig.get().overrides.task))
             except (ConfigError, CheckpointError, FileNotFoundError):

@@ -16,7 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import MISSING, DictConfig
 
 from marl_api.api import export
-from marl_api.cli import refused
+from marl_api.cli import refused, signals
 from marl_api.cli.validate import ConfigError
 from marl_api.training.checkpoint import CheckpointError
 
@@ -51,7 +51,8 @@ def run(cfg: DictConfig) -> dict:
 @hydra.main(config_path="../configs", config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
-        run(cfg)
+        with signals.stopped("marl-export", "out is as it was"):
+            run(cfg)
     except (ConfigError, CheckpointError, FileNotFoundError) as err:
         refused.discard(Path(HydraConfig.get().runtime.output_dir))  # the out folder Hydra made, if still empty
         raise SystemExit(f"marl-export: error: {err}") from None

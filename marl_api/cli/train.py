@@ -18,7 +18,6 @@ given with it apply on top, except those that change the problem or the networks
 from __future__ import annotations
 
 import logging
-import signal
 import sys
 from pathlib import Path
 
@@ -29,7 +28,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import backend_schema, refused, schema, train_schema
+from marl_api.cli import backend_schema, refused, schema, signals, train_schema
+from marl_api.cli.signals import Stopped
 from marl_api.cli.build import build_problem
 from marl_api.cli.validate import ConfigError, check_eval, check_keys, check_problem, check_rollout, check_rollout_for
 from marl_api.training import checkpoint, run_config, state
@@ -214,14 +214,6 @@ def is_new_run(folder: Path) -> bool:
     return not (folder / "config.yaml").exists() and not checkpoint.checkpoints(folder)
 
 
-class Stopped(Exception):
-    """SIGINT (Ctrl-C) or SIGTERM reached the run."""
-
-
-def stop_on_signal(signum, frame) -> None:
-    raise Stopped(signal.Signals(signum).name)
-
-
 def stopped_message(err: Stopped, folder: Path, iteration: int) -> str:
     """One line: which signal stopped the run, in which iteration, what it resumes from, and how."""
     return (
@@ -236,8 +228,7 @@ def main(cfg: DictConfig) -> None:
     checkpoint, lock or divergence error exits with its message, and a launch refused before any
     work removes the folder it would have made. SIGINT and SIGTERM stop the run at once with one
     line saying where it stopped and how to resume it (exit status 128 + the signal's number)."""
-    signal.signal(signal.SIGINT, stop_on_signal)
-    signal.signal(signal.SIGTERM, stop_on_signal)
+    signals.stop_on_signals()
     hydra_cfg = HydraConfig.get()
     out_dir = Path(hydra_cfg.runtime.output_dir)
     made = [out_dir / name for name in (LOCK, "train.log") if not (out_dir / name).exists()]
@@ -260,7 +251,7 @@ def main(cfg: DictConfig) -> None:
                 message = stopped_message(err, folder, trainer_state.iteration + 1)
                 log.error("%s", message)
                 print(message, file=sys.stderr, flush=True)
-                raise SystemExit(128 + signal.Signals[str(err)].value) from None
+                raise SystemExit(err.exit_status()) from None
             except WriteError as err:
                 err = WriteError(f"{err}; {kept_checkpoint(folder)}")
                 log.error("%s", err)  # into train.log, while the folder exists
@@ -272,7 +263,7 @@ def main(cfg: DictConfig) -> None:
         raise SystemExit(f"marl-train: error: {err}") from None
     except Stopped as err:  # before the training started
         print(f"marl-train: stopped by {err} before the run started", file=sys.stderr, flush=True)
-        raise SystemExit(128 + signal.Signals[str(err)].value) from None
+        raise SystemExit(err.exit_status()) from None
 
 
 def console() -> None:
