@@ -156,8 +156,34 @@ def test_untruncated_trajectories_that_do_not_terminate_are_reported():
     def outward(y):  # both spiders push against their ends of the line
         return torch.tensor([0, 1]).repeat(len(y), 1)
 
-    with pytest.raises(RuntimeError, match="did not terminate within max_steps=50"):
-        q_factors(p, p.initial_states(1), torch.tensor([[[0, 1]]]), outward, max_steps=50)
+    work = Work()
+    q = q_factors(p, p.initial_states(1), torch.tensor([[[0, 1]]]), outward, max_steps=50, work=work)
+    assert work.unfinished == 1 and q.mean.item() == 50.0  # cut at max_steps: the cost so far, 1 a stage
+    cut = q_factors(
+        p,
+        p.initial_states(1),
+        torch.tensor([[[0, 1]]]),
+        outward,
+        max_steps=50,
+        terminal_cost=lambda y: torch.full(y.shape[:1], 7.0),
+    )
+    assert cut.mean.item() == 57.0  # with a terminal cost, J~ where the trajectory was cut
+
+
+def test_a_rollout_of_a_base_that_loops_warns_once_naming_the_controller(caplog):
+    p = stationary_line()
+
+    def outward(y):
+        return torch.tensor([0, 1]).repeat(len(y), 1)
+
+    controller = MultiagentRollout(p, outward, samples=1, max_steps=40)
+    x = p.initial_states(3)
+    with caplog.at_level("WARNING", logger="marl_api.rollout.base"):
+        controller(x, torch.Generator().manual_seed(0))
+        controller(x, torch.Generator().manual_seed(1))
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1 and said[0].startswith("MultiagentRollout(base_policy=") and "max_steps=40" in said[0]
+    assert controller.work.unfinished > 0
 
 
 def test_stderr_is_the_sample_standard_deviation_over_root_n():

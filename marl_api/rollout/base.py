@@ -3,12 +3,15 @@ and the tie rule (ties go to the base policy's control)."""
 
 from __future__ import annotations
 
+import logging
 from typing import Callable
 
 import torch
 
 from marl_api.problems import validation
 from marl_api.rollout.qfactors import Work, q_factors
+
+log = logging.getLogger(__name__)
 
 
 def argmin_prefer(mean: torch.Tensor, preferred: torch.Tensor, tolerance: float = 0.0) -> torch.Tensor:
@@ -83,9 +86,24 @@ class RolloutController:
         is an error naming it and the state."""
         seed = int(torch.randint(1 << 31, (1,), generator=generator))
         validation.nonempty_controls(x, self.problem.control_mask(x), self.problem.is_terminal(x))
+        unfinished = self.work.unfinished
         u = self.decide(x, seed)
         self.work.decisions += len(x)
+        if self.work.unfinished > unfinished and not unfinished:  # said once a controller
+            log.warning(
+                "%r: %d trajectories of its base policy did not terminate within max_steps=%d and were cut "
+                "there (a base policy that loops?); their Q-factors count the cost so far",
+                self,
+                self.work.unfinished - unfinished,
+                self.max_steps,
+            )
         return u
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(base_policy={self.base_policy!r}, samples={self.samples}, "
+            f"truncation={self.truncation})"
+        )
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         raise NotImplementedError

@@ -27,11 +27,13 @@ class Work:
     and what the one-agent minimisations found: `minimisations` (one agent at one state),
     `departures` (those whose control differs from the base policy's) and `significant` (the
     departures whose Q-factor is below the base control's by more than twice the standard error
-    of their paired difference)."""
+    of their paired difference); `unfinished`: untruncated trajectories that were still running
+    after `max_steps` stages and were cut there."""
 
     q_factors: int = 0
     agent_steps: int = 0
     decisions: int = 0
+    unfinished: int = 0  # trajectories cut at `max_steps` before termination (no truncation)
     minimisations: int = 0
     departures: int = 0
     significant: int = 0
@@ -77,8 +79,9 @@ def q_factors(
     """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
 
     `truncation=T` simulates T base-policy stages after the first and adds `alpha^(T+1) J~`
-    (`terminal_cost`, zero if None); `truncation=None` simulates until termination and raises if a
-    trajectory is still running after `max_steps` stages. `valid[B, C]` marks the candidates to
+    (`terminal_cost`, zero if None); `truncation=None` simulates until termination, and a trajectory
+    still running after `max_steps` stages (a base policy that loops) is cut there: its cost is the
+    cost so far (plus `alpha^max_steps J~` with a terminal cost), counted in `work.unfinished`. `valid[B, C]` marks the candidates to
     compute. For a problem whose disturbance support has one element one sample is exact, and
     `samples` is taken as 1. With `reference[B]`, a candidate index a state, `diff_stderr` is
     the standard error of each candidate's per-sample difference to that candidate (common random
@@ -129,14 +132,14 @@ def q_factors(
     pairs = valid.nonzero()
     keys = streams.state_keys(x, len(problem.state_shape), seed)
     total = torch.zeros(len(pairs) * n, dtype=torch.float64)
-    steps = 0
+    steps = unfinished = 0
     for start in range(0, len(total), max_batch):
         stop = min(start + max_batch, len(total))
         rows = torch.arange(start, stop)
         pair, sample = pairs[rows // n], rows % n
         state = pair[:, 0]
         chunk_keys = streams.combine(keys.index_select(0, state), sample)
-        costs, chunk_steps = _simulate(
+        costs, chunk_steps, chunk_unfinished = _simulate(
             problem,
             x.index_select(0, state),
             candidates[state, pair[:, 1]],
@@ -148,6 +151,7 @@ def q_factors(
         )
         total[start:stop] = costs
         steps += chunk_steps
+        unfinished += chunk_unfinished
     per_pair = total.reshape(len(pairs), n)
     if known is not None:
         pairs = torch.cat([pairs, torch.stack([known_rows, known_index[known_rows]], 1)])
@@ -168,11 +172,13 @@ def q_factors(
     if work is not None:
         work.q_factors += len(total) // n
         work.agent_steps += steps * m
+        work.unfinished += unfinished
     return QFactors(mean, stderr, diff_stderr, per_sample)
 
 
 def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_steps):
-    """Costs of trajectories that apply `u` first and then the base policy; and stages simulated."""
+    """Costs of trajectories that apply `u` first and then the base policy; the stages simulated;
+    and how many untruncated ones were cut at `max_steps`."""
     deterministic = problem.is_deterministic
     if deterministic:
         values, _ = problem.disturbance_support()
@@ -200,13 +206,11 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
             running = (~terminal).nonzero().squeeze(1)
             x, keys, index = x.index_select(0, running), keys.index_select(0, running), index.index_select(0, running)
         if len(x) == 0:
-            return cost, steps
-    if truncation is None:
-        raise RuntimeError(f"{len(x)} trajectories of the base policy did not terminate within max_steps={max_steps}")
+            return cost, steps, 0
     if terminal_cost is not None:
         value = terminal_cost(x).to(torch.float64)
         if not bool(torch.isfinite(value).all()):
             state = x[~torch.isfinite(value)][0].tolist()
             raise ValueError(f"terminal_cost returned {value[~torch.isfinite(value)][0].item()} at the state {state}")
         cost.index_add_(0, index, value * alpha**horizon)
-    return cost, steps
+    return cost, steps, len(x) if truncation is None else 0
