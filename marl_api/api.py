@@ -91,7 +91,34 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
             raise
         run_config.write(run_dir, cfg)
         stop = stop_early(composed.trainer.iterations, cfg)
-        return loop.train(cfg, problem, run_dir, trainer_state, say, stop=stop)
+        with train_log(run_dir):
+            return loop.train(cfg, problem, run_dir, trainer_state, say, stop=stop)
+
+
+@contextlib.contextmanager
+def train_log(run_dir: Path):
+    """`<run_dir>/train.log` as `marl-train` writes it (its lines and format) for the block: the
+    library's INFO lines and everything above. Warnings still reach stderr where the program has
+    no logging of its own (as they did before the file's handler was added)."""
+    library = logging.getLogger("marl_api")
+    handlers = [logging.FileHandler(run_dir / "train.log")]
+    handlers[0].setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+    handlers[0].setLevel(logging.INFO)
+    if not logging.getLogger().handlers:
+        handlers.append(logging.StreamHandler())
+        handlers[1].setLevel(logging.WARNING)
+    level = library.level
+    if library.getEffectiveLevel() > logging.INFO:
+        library.setLevel(logging.INFO)
+    for handler in handlers:
+        library.addHandler(handler)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            library.removeHandler(handler)
+            handler.close()
+        library.setLevel(level)
 
 
 # The file that marks a folder as a `marl-export`'s temporary one (`.<out>.marl-export-<pid>-<random>`

@@ -137,6 +137,14 @@ BROKEN = [
         "base_policy: controls must lie in [0, 2), got 2",
     ),
     (lambda: line(config=lambda self: ["size", 8]), "config: must return a dict"),
+    (
+        lambda: line(config=lambda self: {**SpidersAndFlies.config(self), "speed": 2}),
+        "config: BrokenLine(**config()) raised TypeError",
+    ),
+    (
+        lambda: line(config=lambda self: {k: v for k, v in SpidersAndFlies.config(self).items() if k != "fly_motion"}),
+        "config: BrokenLine(**config()) draws other initial states or steps otherwise",
+    ),
 ]
 
 
@@ -145,6 +153,10 @@ def test_a_broken_rule_is_reported_naming_the_method(make, message):
     with pytest.raises(ContractError) as caught:
         check_problem(make())
     assert message in str(caught.value)
+
+
+def test_a_problem_shows_its_class_and_config():
+    assert Problem.__repr__(line(config=lambda self: {"size": 8, "spiders": 2})) == "BrokenLine(size=8, spiders=2)"
 
 
 def test_every_failure_is_reported_at_once():

@@ -111,7 +111,8 @@ def compose_eval(overrides: list[str]):
 
 def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     run, out = tmp_path / "run", tmp_path / "export"
-    train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1"])
+    # keep_better=false: the checkpoint's policy is its network mu^1, which the export carries
+    train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1", "trainer.keep_better=false"])
     marl_api.export(run, out)
     names = list(EXPORT_CONTROLLERS)
     cfg = compose_eval(

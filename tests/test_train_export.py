@@ -43,7 +43,8 @@ torch.save(out, outputs)
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
-    train_in_process(root / "run", [*TINY, "trainer.gif=false"])
+    # keep_better=false: mu^1 is the base of iteration 1 (a network), whatever it costs
+    train_in_process(root / "run", [*TINY, "trainer.gif=false", "trainer.keep_better=false"])
     saved = checkpoint.load(root / "run" / "iter_0001.pt")
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, root / "export")
@@ -181,7 +182,9 @@ def test_onnx_runtime_runs_the_exported_files_as_the_torch_programs(onnx_export)
 def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     from test_train_reformulated import EXAMPLE_5
 
-    train_in_process(tmp_path / "run", ["policy=reformulated", "policy.sharing=shared", *EXAMPLE_5])
+    train_in_process(
+        tmp_path / "run", ["policy=reformulated", "policy.sharing=shared", *EXAMPLE_5, "trainer.keep_better=false"]
+    )
     saved = checkpoint.load(tmp_path / "run" / "iter_0001.pt")
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")

@@ -19,7 +19,7 @@ CONTROLLERS = {"base", "multiagent", "policy", "autonomous", "autonomous_base"}
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     cwd = tmp_path_factory.mktemp("smoke")
-    done = run_cli([*TINY, "name=smoke"], cwd)
+    done = run_cli([*TINY, "name=smoke", "trainer.keep_better=false"], cwd)  # mu^1 the base of iteration 1
     assert done.returncode == 0, done.stdout
     return cwd / "checkpoints" / "smoke", done.stdout
 

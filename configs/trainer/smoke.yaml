@@ -30,6 +30,7 @@ trainer:
   improve_significance: [0.0]
   terminal_cost: true
   policy_episodes: 400
+  keep_better: true
   seed: 0
   keep_last: 3
   threads: 1

@@ -77,6 +77,15 @@ class Problem(abc.ABC):
     def config(self) -> dict:
         """Constructor arguments that rebuild this problem (used in reports and checkpoints)."""
 
+    def __repr__(self) -> str:
+        """The class and its config, `Couriers(size=5, couriers=2)`, so that an error shows which
+        problem it is about."""
+        try:
+            args = ", ".join(f"{key}={value!r}" for key, value in self.config().items() if key != "name")
+        except Exception:  # a config() that fails (check_problem reports it) leaves the plain form
+            return object.__repr__(self)
+        return f"{type(self).__name__}({args})"
+
     def disturbance_support(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """`(values[W, *disturbance_shape], probabilities[W])` when the support is finite, else None."""
         return None

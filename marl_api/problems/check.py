@@ -66,10 +66,44 @@ def check_problem(problem, states: int = 64, seed: int = 0, samples: int = 4096)
         config = problem.config()
         if not isinstance(config, dict):
             failures.append(f"config: must return a dict of constructor arguments, got {type(config).__name__}")
+        else:
+            _check_rebuild(problem, config, x, seed, failures)
     except Exception as err:
         failures.append(f"config: raised {type(err).__name__}: {err}")
     if failures:
         raise ContractError(problem, list(dict.fromkeys(failures)))
+
+
+def _check_rebuild(problem, config: dict, x, seed: int, failures: list[str]) -> None:
+    """`type(problem)(**config)` (without a shipped family's `name`) must build the same problem:
+    the same `config()` and the same initial states, as checkpoints and `marl-eval` rebuild it."""
+    name = config.get("name")
+    args = {k: v for k, v in config.items() if not (k == "name" and isinstance(name, str))}
+    try:
+        rebuilt = type(problem)(**args)
+    except Exception as err:
+        failures.append(
+            f"config: {type(problem).__name__}(**config()) raised {type(err).__name__}: {err}; config() must "
+            f"return the constructor's arguments"
+        )
+        return
+    if rebuilt.config() != config:
+        failures.append(f"config: {type(problem).__name__}(**config()) has another config(): {rebuilt.config()}")
+    elif x is not None:
+        generator = torch.Generator().manual_seed(seed)
+        again = rebuilt.initial_states(len(x), torch.Generator().manual_seed(seed))
+        u = problem.base_policy()(x)
+        uniform = torch.rand((len(x), *problem.disturbance_shape), generator=generator)
+        same = isinstance(again, torch.Tensor) and again.shape == x.shape and torch.equal(again, x)
+        if same:  # each draws its disturbances from the same uniforms, as the engine's streams do
+            y, g = problem.step(x, u, problem.disturbance_from_uniform(uniform))
+            y_again, g_again = rebuilt.step(x, u, rebuilt.disturbance_from_uniform(uniform))
+            same = torch.equal(y, y_again) and torch.equal(g, g_again)
+        if not same:
+            failures.append(
+                f"config: {type(problem).__name__}(**config()) draws other initial states or steps otherwise: "
+                f"config() misses a constructor argument that changes the problem"
+            )
 
 
 def _call(failures: list[str], method: str, fn, *args):

@@ -33,10 +33,10 @@ class Work:
     q_factors: int = 0
     agent_steps: int = 0
     decisions: int = 0
-    unfinished: int = 0  # trajectories cut at `max_steps` before termination (no truncation)
     minimisations: int = 0
     departures: int = 0
     significant: int = 0
+    unfinished: int = 0
 
     def add(self, other: "Work") -> None:
         for key, value in vars(other).items():
@@ -81,8 +81,8 @@ def q_factors(
     `truncation=T` simulates T base-policy stages after the first and adds `alpha^(T+1) J~`
     (`terminal_cost`, zero if None); `truncation=None` simulates until termination, and a trajectory
     still running after `max_steps` stages (a base policy that loops) is cut there: its cost is the
-    cost so far (plus `alpha^max_steps J~` with a terminal cost), counted in `work.unfinished`. `valid[B, C]` marks the candidates to
-    compute. For a problem whose disturbance support has one element one sample is exact, and
+    cost so far (plus `alpha^max_steps J~` with a terminal cost), counted in `work.unfinished`.
+    `valid[B, C]` marks the candidates to compute. For a problem whose disturbance support has one element one sample is exact, and
     `samples` is taken as 1. With `reference[B]`, a candidate index a state, `diff_stderr` is
     the standard error of each candidate's per-sample difference to that candidate (common random
     numbers make it far smaller than the two standard errors together; 0 with one sample), and

@@ -44,7 +44,8 @@ NAMES = (
 
 class Trained(NamedTuple):
     """A checkpoint's problem and policies: mu^0 (`heuristic`), mu^k (`base`), mu^{k+1} (`policy`,
-    its network `policy_net`), J~_k (`value_net`, `terminal_cost` when the run used it)."""
+    its network `policy_net`; the heuristic itself when the iteration kept it, its network being
+    no better), J~_k (`value_net`, `terminal_cost` when the run used it)."""
 
     problem: object
     config: dict
@@ -73,9 +74,12 @@ def trained(saved: dict) -> Trained:
         base_net.load_state_dict(saved["networks"]["base"])
         base = NetworkPolicy(problem, base_net)
     terminal_cost = TerminalCost(problem, value_net) if cfg["trainer"]["terminal_cost"] else None
-    return Trained(
-        problem, cfg, heuristic, base, NetworkPolicy(problem, policy_net), policy_net, value_net, terminal_cost
-    )
+    policy = NetworkPolicy(problem, policy_net)
+    last = saved["metrics"][-1] if saved["metrics"] else {}
+    if base is heuristic and last.get("policies", {}).get("kept") == "base":
+        log.info("iteration %d kept the heuristic: its distilled network was not better", saved["iteration"])
+        policy = heuristic
+    return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)
 
 
 def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:

@@ -89,8 +89,9 @@ def run_iteration(
         clock = time.perf_counter()
         log.info("iteration %d: %s phase done in %.1f s", k, phase, seconds[phase])
 
-    state.base = None if k == 0 else copy.deepcopy(state.policy)
-    base = heuristic if k == 0 else NetworkPolicy(problem, state.base)
+    if k == 0 or not kept_the_heuristic(state):
+        state.base = None if k == 0 else copy.deepcopy(state.policy)
+    base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
     x = sample_states(
         problem,
         base,
@@ -184,6 +185,7 @@ def run_iteration(
     _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
     lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
+    policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
     lap("policies")
     entry = {
         "iteration": k,
@@ -203,6 +205,35 @@ def run_iteration(
         "time": seconds,
     }
     return entry
+
+
+def keep_the_better(state: TrainerState, policies: dict, k: int) -> str:
+    """Which policy goes on as the base of iteration k + 1 (`trainer.keep_better`): `"policy"`,
+    mu^{k+1}, unless it costs more than mu^k on the policy episodes (the mean of the paired step
+    is above 0; a step of exactly 0, such as policy iteration's moves between policies of equal
+    cost on a deterministic problem, is taken), else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
+    the checkpoint's policy is never worse than its base (while mu^k is the heuristic, the next
+    iteration's base stays the heuristic: `kept_the_heuristic`)."""
+    step = policies["controllers"]["policy"]["paired_diff"]
+    if step["mean"] <= 0:
+        return "policy"
+    log.warning(
+        "iteration %d: mu^(k+1) costs more than mu^k on the %d policy episodes (step %+.3f [%+.3f, %+.3f]); "
+        "mu^k stays the base policy",
+        k,
+        policies["episodes"],
+        step["mean"],
+        *step["ci95"],
+    )
+    if state.base is not None:
+        state.policy.load_state_dict(state.base.state_dict())
+    return "base"
+
+
+def kept_the_heuristic(state: TrainerState) -> bool:
+    """True when the last iteration kept its base and that base was the heuristic mu^0."""
+    last = state.metrics[-1] if state.metrics else {}
+    return state.base is None and last.get("policies", {}).get("kept") == "base"
 
 
 def improvement_settings(cfg, k: int):
@@ -305,7 +336,9 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int
                 say(outputs.iteration_table(entry))
         finally:
             backend.close()
-    if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is not None:
+    if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is None:
+        say(f"no episode.gif: {type(problem).__name__} has no scene() to draw (trainer.gif=false says nothing)")
+    elif state.iteration >= 0 and cfg.trainer.gif:
         controllers = state_controllers(problem, cfg, state, problem.base_policy())
         episodes = {
             name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)

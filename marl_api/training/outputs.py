@@ -10,8 +10,9 @@ did so by more than twice the standard error of the paired Q-factor difference (
 and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_factors`, `agent_steps`
 of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`),
 `policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
-`trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; absent in
-runs of older versions) and `time` (seconds a phase, the two evaluations `eval` and `policies`).
+`trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; `kept`:
+`policy` when mu^{k+1} is the next base (the step's mean is at most 0, or `trainer.keep_better` is
+false), else `base`, mu^k stays; absent in runs of older versions) and `time` (seconds a phase, the two evaluations `eval` and `policies`).
 `time` and `*.ms_per_decision` are the only fields that differ between two runs with the same
 config.
 """
@@ -197,10 +198,13 @@ def iteration_table(entry: dict) -> str:
     if "policies" in entry:
         p = entry["policies"]["controllers"]
         d = p["policy"]["paired_diff"]
+        kept = {"policy": "", "base": "; mu^(k+1) costs more: mu^k stays the base"}[
+            entry["policies"].get("kept", "policy")
+        ]
         rows.append(
             f"the policies alone on {entry['policies']['episodes']} paired episodes: "
             f"mu^k {p['base']['mean_cost']:.3f}, mu^(k+1) {p['policy']['mean_cost']:.3f}, "
-            f"step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+            f"step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]{kept}"
         )
     t = entry["train"]
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
