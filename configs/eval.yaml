@@ -8,9 +8,11 @@ defaults:
   - _self_
 
 # Controllers to evaluate, in table order: random, base, standard, multiagent, multiagent_ordered,
-# autonomous, optimal; with a checkpoint, also those of the trained run.
+# autonomous, optimal; with a checkpoint or an export, those of the trained run (not given here:
+# the run's own set, marl_api/cli/eval.py CHECKPOINT_DEFAULT, or every controller of the export).
 controllers: [base, multiagent, standard]
-# A trained run (folder or checkpoint file) whose controllers to evaluate; null: none.
+# A trained run (folder or checkpoint file) whose controllers to evaluate, with the run's own rollout
+# settings but for the rollout.* keys given on the command line; null: none.
 checkpoint: null
 # A marl-export folder whose deployed policies to evaluate (controllers heuristic, base, signaling,
 # autonomous, autonomous_base), with the rollout settings it deploys with (its metadata.json) but

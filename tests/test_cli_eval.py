@@ -203,7 +203,7 @@ def test_missing_trainer_is_refused_clearly(monkeypatch):
 def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     calls = []
 
-    def checkpoint_controllers(checkpoint, names, rollout_cfg):
+    def checkpoint_controllers(checkpoint, names, rollout_cfg, given=None):
         calls.append((checkpoint, names, rollout_cfg.samples))
         problem = TeamGame([[1, 0], [0, 2]])
         return (

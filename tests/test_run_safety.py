@@ -1,7 +1,34 @@
 """Checkpoints and run folders under a hostile or careless hand: a crafted checkpoint runs no code in
 any command that loads it, no downgrade to the format without checksums, the newest checkpoint is
 the one its content says, a run folder refuses edits it would ignore, metrics are strict JSON, and
-signals, names and a vanished TensorBoard folder end in one line."""
+signals, names and a vanished TensorBoard folder end in one line.
+
+The probes of the hostile trial and where each is tested (this file unless named):
+
+| probe | test |
+|---|---|
+| checkpoint problem record: torch.load of BytesIO, base64 chain, nested object; in marl-eval, marl-export, resume | test_a_crafted_checkpoint_runs_no_code_in_eval_export_or_resume |
+| checkpoint config with an interpolation | test_a_checkpoint_config_with_an_interpolation_is_refused |
+| relabelled to format /2, an old /2 without opt-in, checksum deleted | test_no_downgrade_to_the_format_without_checksums |
+| iter_0000 renamed iter_0009, a FIFO named iter_0007.pt | test_the_newest_checkpoint_is_the_one_its_content_says_and_a_fifo_is_never_opened |
+| hand-edited and unparsable config.yaml | test_an_edited_or_unparsable_config_yaml_is_refused_not_overwritten |
+| resume trainer.iterations=<fewer> | test_resume_with_fewer_iterations_stops_early_and_keeps_the_run_config |
+| resume trainer.keep_last=1 | test_a_resume_says_which_checkpoints_keep_last_removes |
+| NaN in metrics.jsonl | test_metrics_are_strict_json_when_a_statistic_is_undefined |
+| tensorboard/ deleted mid-run | test_a_vanished_tensorboard_folder_is_one_write_error |
+| SIGINT, SIGTERM during training; Ctrl-C in marl-eval | test_a_signal_stops_the_run_with_one_line_saying_how_to_resume, test_ctrl_c_during_marl_eval_is_one_line_and_writes_no_eval_json |
+| name=.., a 300-character name | test_a_bad_name_is_one_line_and_makes_no_folder |
+| resume backend.name=ray | test_resume_with_backend_name_ray_names_the_group_to_choose |
+| marl-eval checkpoint= with no controllers | test_marl_eval_of_a_checkpoint_evaluates_its_own_controllers_with_its_own_rollout_settings |
+| .pt2 with legacy weights/constants, pickled payload, object constants, extra file, code in guards or shapes, another function | test_export_safety.py: test_a_crafted_program_is_refused_naming_its_file_and_runs_nothing |
+| metadata.json problem chain | test_export_safety.py: test_the_problem_record_of_a_crafted_metadata_runs_nothing |
+| export checksums deleted, format relabelled, unknown format; an old format | test_export_safety.py: test_an_export_without_its_formats_checksums_is_refused_even_when_asked, test_an_export_from_before_checksums_loads_only_when_asked |
+| user's <out>.exporting / <out>.replaced; out= the run, checkpoints/, inside a run; a locked folder; replace of a non-export | test_export_safety.py: test_export_keeps_the_users_folders_beside_out, test_export_never_replaces_a_run_nor_writes_into_one, test_export_refuses_a_folder_a_running_process_holds, test_export_replaces_only_an_export |
+| two exports into one out; SIGKILL during export | test_export_safety.py: test_a_second_export_into_one_out_is_refused_naming_the_first, test_a_killed_export_leaves_the_old_export_or_the_new_one, test_export_removes_only_killed_exports_marked_leftovers |
+| two marl-eval into one folder; marl-bench into a held one | test_output_folders.py: test_a_second_marl_eval_into_a_held_folder_is_refused_at_once_and_touches_none_of_its_files, test_marl_bench_into_a_folder_held_by_marl_eval_is_refused_before_any_suite |
+| full disk, read-only, deleted folder at eval.json and the bench report | test_output_folders.py: test_a_file_system_fault_at_eval_json_is_one_line_and_leaves_no_partial_file, test_a_file_system_fault_at_the_bench_report_is_one_line_and_keeps_the_last_report |
+| eval.episodes=1e8 | test_output_folders.py: test_marl_eval_of_a_hundred_million_episodes_draws_no_more_than_a_batch |
+"""
 
 from __future__ import annotations
 
@@ -314,3 +341,18 @@ def test_ctrl_c_during_marl_eval_is_one_line_and_writes_no_eval_json(tmp_path):
     assert process.returncode == 130 and "Traceback" not in text, text
     assert "marl-eval: stopped by SIGINT; no eval.json was written" in text
     assert not (out / "eval.json").exists()
+
+
+def test_marl_eval_of_a_checkpoint_evaluates_its_own_controllers_with_its_own_rollout_settings(run, tmp_path):
+    out = tmp_path / "eval"
+    done = command(
+        "eval", [f"checkpoint={run}", "eval.episodes=6", "rollout.samples=3", f"hydra.run.dir={out}"], tmp_path
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((out / "eval.json").read_text())
+    names = ["base", "multiagent", "trained_base", "policy", "policy_multiagent", "autonomous"]
+    assert list(report["controllers"]) == names
+    settings = report["source"]["rollout"]
+    own = checkpoint.load(run / "iter_0001.pt")["config"]["rollout"]
+    assert settings["samples"] == 3  # the command line's
+    assert {k: v for k, v in settings.items() if k != "samples"} == {k: v for k, v in own.items() if k != "samples"}

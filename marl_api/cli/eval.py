@@ -68,15 +68,17 @@ def validate(cfg: DictConfig) -> None:
         check_problem(cfg.problem)
 
 
-def checkpoint_controllers(checkpoint: str, names: list[str], rollout) -> tuple:
-    """`(problem, controllers, source)` of a trained run, from the trainer's loader."""
+def checkpoint_controllers(checkpoint: str, names: list[str], rollout, given=None) -> tuple:
+    """`(problem, controllers, source)` of a trained run, from the trainer's loader; with `given`
+    (the rollout keys set on the command line) its rollouts take the run's own rollout settings
+    but for those keys."""
     try:
         load = importlib.import_module("marl_api.training.load")
     except ModuleNotFoundError as err:
         raise ConfigError(
             f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), which is not installed: {err}"
         ) from err
-    return load.checkpoint_controllers(checkpoint, names, rollout)
+    return load.checkpoint_controllers(checkpoint, names, rollout, given)
 
 
 def exported_controllers(folder: str, names: list[str], rollout, given=frozenset()) -> tuple:
@@ -122,20 +124,21 @@ def build_states(initial_states: InitialStates, names) -> torch.Tensor:
     return states
 
 
-def prepare(cfg: DictConfig, given=frozenset()) -> tuple:
+def prepare(cfg: DictConfig, given=None) -> tuple:
     """`(problem, controllers, initial_states, source)` for `cfg`, every check done first;
     `initial_states`: the `eval.episodes` states, as `InitialStates` (drawn a batch at a time);
     `source` (None without a checkpoint or an export): the checkpoint file used and the newer ones
-    skipped, or the export folder."""
+    skipped, or the export folder. `given`, the rollout keys set on the command line (None: all
+    of `cfg.rollout`'s), keep their values; the others come from the run or export evaluated."""
     validate(cfg)
     names = list(cfg.controllers)
     if cfg.checkpoint is not None or cfg.export is not None:
         if cfg.checkpoint is not None:
             log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
-            problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout)
+            problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout, given)
         else:
             log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
-            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout, given)
+            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout, given or frozenset())
         if cfg.env == "pettingzoo":
             pettingzoo_evaluator(problem)
         return problem, controllers, InitialStates(problem, cfg.eval.episodes, cfg.eval.seed), source
@@ -149,7 +152,7 @@ def prepare(cfg: DictConfig, given=frozenset()) -> tuple:
     return problem, controllers, initial_states, None
 
 
-def run(cfg: DictConfig, out_dir: Path, given=frozenset()):
+def run(cfg: DictConfig, out_dir: Path, given=None):
     """Evaluate (on the model, or in PettingZoo with `env=pettingzoo`), print the table and write
     `out_dir/eval.json` (whole or not at all: a `WriteError` names the file and the cause); the
     report is an `EvaluationReport` or an `EnvReport`."""
@@ -202,6 +205,22 @@ def run(cfg: DictConfig, out_dir: Path, given=frozenset()):
     return report
 
 
+def own_controllers(cfg: DictConfig, overrides) -> None:
+    """With `checkpoint=` or `export=` and no `controllers` on the command line, the source's own
+    set (`CHECKPOINT_DEFAULT` or every controller of an export) in place of the config's."""
+    if any(o.split("=", 1)[0].lstrip("+~") == "controllers" for o in overrides):
+        return
+    if cfg.checkpoint is not None:
+        cfg.controllers = list(CHECKPOINT_DEFAULT)
+    elif cfg.export is not None:
+        cfg.controllers = list(EXPORT_CONTROLLERS)
+
+
+# What `marl-eval checkpoint=<run>` evaluates unless told: mu^0 and its rollout, the run's base
+# mu^k and its distilled mu^{k+1}, the rollout of mu^{k+1} and autonomous rollout with it as signal.
+CHECKPOINT_DEFAULT = ("base", "multiagent", "trained_base", "policy", "policy_multiagent", "autonomous")
+
+
 def rollout_keys_given(overrides) -> frozenset:
     """The `rollout` keys set on the command line (`rollout.samples=4` gives `samples`)."""
     keys = (override.split("=", 1)[0].lstrip("+~") for override in overrides)
@@ -222,7 +241,9 @@ def main(cfg: DictConfig) -> None:
             held(out_dir, "marl-eval", "give another hydra.run.dir=") as lock,
         ):
             try:
-                run(cfg, out_dir, rollout_keys_given(HydraConfig.get().overrides.task))
+                overrides = HydraConfig.get().overrides.task
+                own_controllers(cfg, overrides)
+                run(cfg, out_dir, rollout_keys_given(overrides))
             except (ConfigError, CheckpointError, FileNotFoundError):
                 lock.discard()
                 refused.discard(out_dir)

@@ -96,9 +96,11 @@ def _check_rebuild(problem, config: dict, x, seed: int, failures: list[str]) -> 
         uniform = torch.rand((len(x), *problem.disturbance_shape), generator=generator)
         same = isinstance(again, torch.Tensor) and again.shape == x.shape and torch.equal(again, x)
         if same:  # each draws its disturbances from the same uniforms, as the engine's streams do
-            y, g = problem.step(x, u, problem.disturbance_from_uniform(uniform))
+            w = problem.disturbance_from_uniform(uniform)
+            (y, g), (y_twice, g_twice) = problem.step(x, u, w), problem.step(x, u, w)
             y_again, g_again = rebuilt.step(x, u, rebuilt.disturbance_from_uniform(uniform))
-            same = torch.equal(y, y_again) and torch.equal(g, g_again)
+            repeatable = torch.equal(y, y_twice) and torch.equal(g, g_twice)  # else `step` reports it
+            same = not repeatable or (torch.equal(y, y_again) and torch.equal(g, g_again))
         if not same:
             failures.append(
                 f"config: {type(problem).__name__}(**config()) draws other initial states or steps otherwise: "

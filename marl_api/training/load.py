@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 from typing import NamedTuple
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
 from marl_api.problems.registry import build_problem
@@ -82,10 +82,12 @@ def trained(saved: dict) -> Trained:
     return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)
 
 
-def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
+def checkpoint_controllers(target: str, names: list[str], rollout_cfg, given=None) -> tuple:
     """`(problem, {name: controller}, source)` of the run at `target`, the controllers in the order
     of `names`; `source`: the checkpoint file they came from and the newer ones skipped as
-    unreadable (each also logged as a warning)."""
+    unreadable (each also logged as a warning), and the rollout settings used. With `given` (the
+    rollout keys the caller set), the rollouts take the run's own rollout settings (its config's
+    `rollout`) but for those keys; None: `rollout_cfg` whole."""
     check_controllers(names, NAMES)
     check_rollout(rollout_cfg)
     skipped = []
@@ -99,6 +101,10 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
     run = trained(saved)
     problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
+    if given is not None:
+        own = {key: setting for key, setting in saved["config"]["rollout"].items() if key not in given}
+        rollout_cfg = OmegaConf.merge(rollout_cfg, own)
+        check_rollout(rollout_cfg)
     check_rollout_for(problem, rollout_cfg)
     build = {
         "base": lambda: run.heuristic,
@@ -117,4 +123,6 @@ def checkpoint_controllers(target: str, names: list[str], rollout_cfg) -> tuple:
         "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value),
     }
     log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])
-    return problem, {name: build[name]() for name in names}, {"checkpoint": str(path), "skipped": skipped}
+    settings = OmegaConf.to_container(rollout_cfg) if isinstance(rollout_cfg, DictConfig) else dict(rollout_cfg)
+    source = {"checkpoint": str(path), "skipped": skipped, "rollout": settings}
+    return problem, {name: build[name]() for name in names}, source
