@@ -1,5 +1,5 @@
 # marl-eval: paired evaluation of controllers on common episodes (marl_api/cli/eval.py).
-# Each group holds one concern; every file is checked against its schema (marl_api/cli/schema.py).
+# Each group holds one concern; every file is checked against its schema (marl_api/config/schema.py).
 defaults:
   - /schema/marl_eval@_here_
   - problem: spiders_flies_grid

@@ -1,6 +1,6 @@
 # marl-train: approximate multiagent policy iteration (marl_api/cli/train.py).
-# Each group holds one concern; every file is checked against its schema (marl_api/cli/schema.py,
-# marl_api/cli/train_schema.py). `trainer` comes last: a preset (trainer=smoke) may set any key.
+# Each group holds one concern; every file is checked against its schema (marl_api/config/schema.py,
+# marl_api/config/train_schema.py). `trainer` comes last: a preset (trainer=smoke) may set any key.
 defaults:
   - /schema/marl_train@_here_
   - problem: spiders_flies_grid

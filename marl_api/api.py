@@ -1,7 +1,7 @@
 """The trainer from Python: `marl_api.train(problem, run_dir, overrides)` and
 `marl_api.export(checkpoint, out)`.
 
-The same loop, config, checks and run folder as `marl-train` (`marl_api.cli.train`), on a problem
+The same loop, config, checks and run folder as `marl-train` (`marl_api.training.setup`), on a problem
 object instead of a `problem` config group: the trainer's config is `configs/train.yaml` with
 `overrides` (the command line's syntax, e.g. `["trainer=smoke", "trainer.iterations=3"]`), its
 `problem` node the problem's record (`marl_api.problems.registry.problem_record`: a shipped family's
@@ -28,7 +28,7 @@ from pathlib import Path
 
 
 from marl_api.problems.registry import build_problem, problem_record
-from marl_api.cli.train import (
+from marl_api.training.setup import (
     GROUPS,
     compose_training,
     problem_node,
@@ -37,7 +37,7 @@ from marl_api.cli.train import (
     typed_config,
     validate,
 )
-from marl_api.cli.validate import ConfigError, check_rollout_for
+from marl_api.config.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, run_config, state
 from marl_api.training.export import export_run
 from marl_api.training.checkpoint import CheckpointError

@@ -25,7 +25,7 @@ from scipy import stats
 
 from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.rollout.base import RolloutController
 
 

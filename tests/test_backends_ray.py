@@ -32,7 +32,7 @@ from marl_api.backends import ray as ray_backend  # noqa: E402
 from marl_api.backends.ray import RayBackend  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
 from marl_api.backends.shared import SharedPickles  # noqa: E402
-from marl_api.cli import train as train_cli  # noqa: E402
+from marl_api.training import setup, loop  # noqa: E402
 from marl_api.cli.build import build_problem  # noqa: E402
 from marl_api.evaluation import evaluate  # noqa: E402
 from marl_api.policies.networks import NetworkPolicy, PolicyNetwork, TerminalCost, ValueNetwork  # noqa: E402
@@ -301,9 +301,9 @@ def test_a_lost_cluster_connection_stops_with_a_clear_error_and_keeps_the_checkp
     overrides = [*RUN, "backend=ray"]
     cfg = compose_train(overrides)
     (tmp_path / "run").mkdir()
-    cfg, problem, folder, state = train_cli.start(cfg, tmp_path / "run", overrides)
+    cfg, problem, folder, state = setup.start(cfg, tmp_path / "run", overrides)
     with pytest.raises(BackendError, match=r"lost the connection .* iteration 1 stopped .*iter_0000\.pt"):
-        train_cli.train(cfg, problem, folder, state, say=lambda text: monkeypatch.setattr(ray, "wait", lose_connection))
+        loop.train(cfg, problem, folder, state, say=lambda text: monkeypatch.setattr(ray, "wait", lose_connection))
     assert [path.name for path in checkpoint.checkpoints(folder)] == ["iter_0000.pt"]
     assert checkpoint.load(folder / "iter_0000.pt")["iteration"] == 0
 

@@ -16,7 +16,7 @@ from marl_api.cli import export as export_cli
 from marl_api.cli import train as train_cli
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.check import ContractError
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 from train_helpers import TINY, train_in_process
 
 BIG = str(2**70)

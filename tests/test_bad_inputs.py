@@ -6,8 +6,8 @@ import re
 import pytest
 import torch
 
-from marl_api.cli.backend_schema import check_backend
-from marl_api.cli.validate import ConfigError
+from marl_api.config.backend_schema import check_backend
+from marl_api.config.validate import ConfigError
 from marl_api.problems import Repair, SpidersAndFlies, TeamGame
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout, q_factors
 from train_helpers import compose_train

@@ -21,7 +21,7 @@ from marl_api.bench.measure import alternating, paired_ratio
 from marl_api.bench.report import NOTES_HEADING
 from marl_api.cli import bench as bench_cli
 from marl_api.cli import bench_schema
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 
 CONFIG_DIR = Path(marl_api.__file__).parent / "configs"
 NOTES = f"{NOTES_HEADING}\n\nHand-written notes that a rewrite keeps.\n"

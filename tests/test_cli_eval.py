@@ -17,10 +17,11 @@ from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
 import marl_api
-from marl_api.cli import build, eval as eval_cli, schema
+from marl_api.cli import build, eval as eval_cli
+from marl_api.config import schema
 from marl_api.cli.build import CONTROLLER_NAMES, PROBLEMS, build_controllers, build_problem
 from marl_api.cli.optimal import optimal_policy
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 from marl_api.evaluation import evaluate
 from marl_api.policies import ConstantPolicy
 from marl_api.problems import TeamGame

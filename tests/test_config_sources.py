@@ -10,7 +10,8 @@ from hydra import compose, initialize_config_dir
 from omegaconf import MISSING, OmegaConf
 
 import marl_api
-from marl_api.cli import backend_schema, bench_schema, schema, train_schema
+from marl_api.cli import bench_schema
+from marl_api.config import backend_schema, schema, train_schema
 from marl_api.cli.export import ExportConfig
 
 CONFIGS = Path(marl_api.__file__).resolve().parent / "configs"

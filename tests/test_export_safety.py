@@ -25,7 +25,7 @@ import torch
 import marl_api
 from marl_api import api
 from marl_api.backends.exported import ExportError, load_export, metadata_digest, sha256
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 from marl_api.training.run_lock import run_lock
 from train_helpers import TINY, train_in_process
 

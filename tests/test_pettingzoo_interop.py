@@ -11,7 +11,7 @@ pytest.importorskip(
 )
 
 from marl_api.cli import eval as eval_cli  # noqa: E402
-from marl_api.cli.validate import ConfigError  # noqa: E402
+from marl_api.config.validate import ConfigError  # noqa: E402
 from marl_api.pettingzoo import bridge  # noqa: E402
 from marl_api.pettingzoo.adapter import ParallelEnvProblem  # noqa: E402
 from marl_api.pettingzoo.evaluate import evaluate_in_env, pettingzoo_seeds  # noqa: E402

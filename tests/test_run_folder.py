@@ -15,7 +15,7 @@ import torch
 import marl_api
 from marl_api.cli import refused
 from marl_api.cli import train as train_cli
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 from marl_api.problems import SpidersAndFlies
 from marl_api.training import checkpoint
 from marl_api.training.run_lock import RunLocked, run_lock

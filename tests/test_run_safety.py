@@ -48,11 +48,11 @@ import pytest
 import torch
 
 from marl_api import trust
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 from marl_api.training import checkpoint, run_config
 from marl_api.training.checkpoint import CheckpointError, WriteError
 from train_helpers import TINY, cli, compose_train, run_cli, train_in_process
-from marl_api.cli import train as train_cli
+from marl_api.training import setup
 
 RUN = [*TINY, "trainer.iterations=2", "trainer.gif=false"]
 
@@ -298,7 +298,7 @@ def test_resume_with_backend_name_ray_names_the_group_to_choose(run, tmp_path):
     with pytest.raises(
         ConfigError, match="backend.name=ray leaves .*backend.num_workers.* choose the group with backend=ray"
     ):
-        train_cli.start(
+        setup.start(
             compose_train([f"resume={folder}", "backend.name=ray"]), folder, [f"resume={folder}", "backend.name=ray"]
         )
 

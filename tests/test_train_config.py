@@ -9,8 +9,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 import torch
 
-from marl_api.cli import train as train_cli
-from marl_api.cli.validate import ConfigError
+from marl_api.training import setup
+from marl_api.config.validate import ConfigError
 from train_helpers import TINY, compose_train, run_cli, train_in_process
 
 BAD = [  # (override, what the error must name)
@@ -62,14 +62,14 @@ BAD = [  # (override, what the error must name)
 def test_bad_override_is_refused_naming_the_key(override, key, tmp_path):
     with pytest.raises((ConfigError, ConfigCompositionException, OmegaConfBaseException)) as error:
         cfg = compose_train([override])
-        train_cli.prepare(cfg)
+        setup.prepare(cfg)
     text = str(error.value) + str(error.value.__cause__ or "")
     assert key in text, text
 
 
 def test_reformulated_with_an_agent_order_is_refused():
     with pytest.raises(ConfigError, match="rollout.order"):
-        train_cli.prepare(compose_train(["policy=reformulated", "rollout.order=optimized"]))
+        setup.prepare(compose_train(["policy=reformulated", "rollout.order=optimized"]))
 
 
 def test_the_command_refuses_before_any_work(tmp_path):
@@ -88,8 +88,8 @@ def test_resume_refuses_overrides_that_change_the_problem(tmp_path):
         ("problem=spiders_flies_line", "problem"),
     ):
         with pytest.raises(ConfigError, match=key):
-            train_cli.start(compose_train([f"resume={run_dir}", override]), run_dir, [f"resume={run_dir}", override])
-    cfg, _, _, state = train_cli.start(
+            setup.start(compose_train([f"resume={run_dir}", override]), run_dir, [f"resume={run_dir}", override])
+    cfg, _, _, state = setup.start(
         compose_train([f"resume={run_dir}", "trainer.iterations=2"]),
         run_dir,
         [f"resume={run_dir}", "trainer.iterations=2"],

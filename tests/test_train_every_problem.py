@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 import marl_api
 from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
 from marl_api.cli import eval as eval_cli
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 from marl_api.evaluation import evaluate
 from marl_api.training.load import checkpoint_controllers
 from train_helpers import CONFIGS, compose_train, metrics, train_in_process

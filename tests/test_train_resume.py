@@ -12,7 +12,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from marl_api.cli import train as train_cli
+from marl_api.training import setup, loop
 from marl_api.training import checkpoint
 from marl_api.training.loop import TrainingDiverged
 from train_helpers import (
@@ -119,8 +119,8 @@ def test_nothing_draws_from_the_global_generator(uninterrupted, tmp_path):
     (run_dir / "iter_0002.pt").unlink()
     torch.manual_seed(987654321)
     cfg = compose_train([*RUN, f"resume={run_dir}"])
-    cfg, problem, folder, state = train_cli.start(cfg, run_dir, [f"resume={run_dir}"])
-    train_cli.train(cfg, problem, folder, state, say=lambda text: None)
+    cfg, problem, folder, state = setup.start(cfg, run_dir, [f"resume={run_dir}"])
+    loop.train(cfg, problem, folder, state, say=lambda text: None)
     assert_same_state(checkpoint.load(run_dir / "iter_0002.pt"), checkpoint.load(uninterrupted / "iter_0002.pt"))
 
 
@@ -141,9 +141,9 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     train_in_process(run_dir, [*TINY, "trainer.iterations=1", "trainer.gif=false"])
     overrides = ["trainer.iterations=2", "value.lr=1e30"]
     cfg = compose_train([*TINY, f"resume={run_dir}", *overrides])
-    cfg, problem, folder, state = train_cli.start(cfg, run_dir, [f"resume={run_dir}", *overrides])
+    cfg, problem, folder, state = setup.start(cfg, run_dir, [f"resume={run_dir}", *overrides])
     with pytest.raises(TrainingDiverged, match=r"value loss became (nan|inf) at iteration 1.*iter_0000.pt"):
-        train_cli.train(cfg, problem, folder, state, say=lambda text: None)
+        loop.train(cfg, problem, folder, state, say=lambda text: None)
     assert [p.name for p in checkpoint.checkpoints(run_dir)] == ["iter_0000.pt"]
     assert checkpoint.load(run_dir / "iter_0000.pt")["iteration"] == 0
 

@@ -18,7 +18,7 @@ import torch
 import marl_api
 from marl_api import check_problem
 from marl_api.cli.build import build_problem, problem_record
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 from marl_api.training import checkpoint
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "extending.md"

@@ -12,10 +12,10 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from marl_api.cli import train as train_cli
+from marl_api.training import setup, loop
 from marl_api.training import outputs
 
-CONFIGS = str(Path(train_cli.__file__).resolve().parents[1] / "configs")
+CONFIGS = str(setup.CONFIG_DIR)
 # A run of seconds: the smoke preset, smaller still, on one thread (bit-for-bit comparisons).
 TINY = [
     "problem=spiders_flies_small",
@@ -38,8 +38,8 @@ def train_in_process(run_dir: Path, overrides: list[str]) -> list[dict]:
     """A new run of `marl-train` with `overrides`, in `run_dir`, in this process."""
     cfg = compose_train(overrides)
     run_dir.mkdir(parents=True, exist_ok=True)
-    cfg, problem, folder, state = train_cli.start(cfg, run_dir, overrides)
-    return train_cli.train(cfg, problem, folder, state, say=lambda text: None)
+    cfg, problem, folder, state = setup.start(cfg, run_dir, overrides)
+    return loop.train(cfg, problem, folder, state, say=lambda text: None)
 
 
 def cli(args: list[str], cwd: Path, **kwargs) -> subprocess.Popen:

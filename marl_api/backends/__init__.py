@@ -48,7 +48,7 @@ def cluster_endpoint(address: str) -> tuple[str, int] | None:
 
 
 def make_backend(settings):
-    """The backend of a `backend` config group (`marl_api.cli.backend_schema.BackendConfig`)."""
+    """The backend of a `backend` config group (`marl_api.config.backend_schema.BackendConfig`)."""
     if settings.name == "local":
         return LocalBackend(chunk_size=settings.chunk_size)
     from marl_api.backends.ray import RayBackend

@@ -27,7 +27,7 @@ import torch
 
 from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.measure import Figure, SuiteResult, Target, alternating, paired_ratio
-from marl_api.cli.train import compose_training, prepare
+from marl_api.training.setup import compose_training, prepare
 from marl_api.policies.networks import BLOCK, NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout import MultiagentRollout, Work
 from marl_api.training import checkpoint, state

@@ -2,7 +2,7 @@
 Fig. 7), phase by phase.
 
 It composes the trainer's config (`configs/<config>.yaml` with `overrides`), checks it and builds
-the problem as `marl-train` does (`marl_api.cli.train.prepare`), and runs iteration 0 from fresh
+the problem as `marl-train` does (`marl_api.training.setup.prepare`), and runs iteration 0 from fresh
 networks (`marl_api.training.loop.run_iteration`) in a temporary run folder, without progress
 bars. Figures: the iteration's total time and the time of each of its phases (sampling, value
 targets and fit, improvement, distillation, evaluation), as the trainer measures them. The
@@ -17,7 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from marl_api.bench.measure import Figure, SuiteResult, Target
-from marl_api.cli.train import compose_training, prepare
+from marl_api.training.setup import compose_training, prepare
 from marl_api.training import outputs, state
 from marl_api.training.assess import evaluation_states
 from marl_api.training.loop import run_iteration

@@ -37,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from marl_api.bench import SUITES, report  # noqa: E402
 from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
 from marl_api.cli import bench_schema, refused, signals  # noqa: E402
-from marl_api.cli.validate import ConfigError, check_keys  # noqa: E402
+from marl_api.config.validate import ConfigError, check_keys  # noqa: E402
 from marl_api.training.checkpoint import WriteError  # noqa: E402
 from marl_api.training.run_lock import RunLocked, held  # noqa: E402
 

@@ -1,5 +1,5 @@
 """Dataclass schemas of `marl-bench`'s config (`configs/bench.yaml`, group `configs/bench/`),
-registered in Hydra's ConfigStore like those of `marl_api.cli.schema`.
+registered in Hydra's ConfigStore like those of `marl_api.config.schema`.
 
 One schema a suite, typing its sizes, repeats and target, whose values are in
 `configs/bench/default.yaml` (the schemas give types and docs only). A size written `${pick:FULL,QUICK}` in

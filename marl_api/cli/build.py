@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import torch
 
 from marl_api.cli.optimal import optimal_policy
-from marl_api.cli.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
+from marl_api.config.validate import ConfigError, check_controllers, check_rollout, check_rollout_for
 from marl_api.policies import RandomControls
 from marl_api.problems import Problem
 from marl_api.problems.registry import PROBLEMS, build_problem, problem_record  # noqa: F401 (the CLI's names)

@@ -31,10 +31,11 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli import refused, schema, signals
+from marl_api.cli import refused, signals
+from marl_api.config import schema
 from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
 from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers, export_files
-from marl_api.cli.validate import (
+from marl_api.config.validate import (
     ConfigError,
     check_controllers,
     check_env,

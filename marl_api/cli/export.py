@@ -17,7 +17,7 @@ from omegaconf import MISSING, DictConfig
 
 from marl_api.api import export
 from marl_api.cli import refused, signals
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 from marl_api.training.checkpoint import CheckpointError
 
 log = logging.getLogger(__name__)

@@ -18,7 +18,7 @@ import itertools
 import numpy as np
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 
 
 class TabularModel:

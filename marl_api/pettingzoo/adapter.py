@@ -43,7 +43,7 @@ from typing import Callable
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.problems.base import Problem
 
 SEED_LEVELS = 1 << 24  # the disturbance, a seed, from one float32 uniform's 24 bits

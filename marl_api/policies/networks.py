@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from marl_api.problems import validation
+from marl_api import validation
 
 BLOCK = 2048  # states a network policy evaluates at once
 

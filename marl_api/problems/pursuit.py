@@ -50,7 +50,7 @@ import numbers
 import torch
 
 from marl_api.policies.pursuit import GreedyPursuitPolicy, SurroundPursuitPolicy, grid_paths
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.problems.base import Problem
 from marl_api.problems.scene import Scene
 from marl_api.tables import lookup

@@ -3,7 +3,7 @@
 `build_problem` takes a problem config (a node of the `problem` config group, or a plain dict
 such as `problem.config()` or a checkpoint's record) and calls the constructor of the family named
 by `name`, or of the class a config of your own names by `_target_`, with the other fields;
-`problem_record` is the config that rebuilds a problem. The config store (`marl_api.cli.schema`),
+`problem_record` is the config that rebuilds a problem. The config store (`marl_api.config.schema`),
 the command line, checkpoint and export loading read the families from here.
 
 A record may come from someone else's checkpoint or export, so building one never runs what the
@@ -27,7 +27,7 @@ from marl_api.problems.pursuit import Pursuit
 from marl_api.problems.repair import Repair
 from marl_api.problems.spiders_flies import SpidersAndFlies
 from marl_api.problems.team_game import TeamGame
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 
 PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": Repair, "pursuit": Pursuit}
 

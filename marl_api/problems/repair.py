@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import torch
 
 from marl_api.policies.nearest_damage import NearestDamagePolicy
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.problems.base import Problem
 from marl_api.problems.scene import Scene
 

@@ -27,7 +27,7 @@ import itertools
 import torch
 
 from marl_api.policies.nearest_fly import NearestFlyPolicy
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.problems.base import Problem
 from marl_api.problems.scene import Scene
 

@@ -11,7 +11,7 @@ import numbers
 import torch
 
 from marl_api.policies.base import ConstantPolicy
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.problems.base import Problem
 
 

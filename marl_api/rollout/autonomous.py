@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.rollout.base import RolloutController
 
 

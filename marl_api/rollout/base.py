@@ -8,7 +8,7 @@ from typing import Callable
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.rollout.qfactors import Work, q_factors
 
 log = logging.getLogger(__name__)

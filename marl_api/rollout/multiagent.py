@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.rollout.base import RolloutController, argmin_prefer
 
 

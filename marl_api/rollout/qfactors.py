@@ -18,7 +18,7 @@ from typing import Callable, NamedTuple
 import torch
 
 from marl_api import streams
-from marl_api.problems import validation
+from marl_api import validation
 
 
 @dataclass

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numbers
 from collections.abc import Sequence
 
-from marl_api.problems.validation import ConfigError, config_at_least as _at_least
+from marl_api.validation import ConfigError, config_at_least as _at_least
 
 
 def check_rollout(rollout, key: str = "rollout") -> None:

@@ -6,7 +6,7 @@ import itertools
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 from marl_api.rollout.base import RolloutController, argmin_prefer
 
 

@@ -47,7 +47,7 @@ import torch
 import marl_api
 from marl_api import trust
 from marl_api.problems.registry import check_record
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 
 log = logging.getLogger(__name__)
 

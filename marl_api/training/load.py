@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
 from marl_api.problems.registry import build_problem
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 from marl_api.rollout.factory import rollout_controller
 from marl_api.rollout.settings import check_controllers, check_rollout, check_rollout_for
 from marl_api.training import checkpoint

@@ -17,7 +17,7 @@ from pathlib import Path
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.problems.validation import ConfigError
+from marl_api.validation import ConfigError
 from marl_api.training.checkpoint import write_atomic
 
 log = logging.getLogger(__name__)

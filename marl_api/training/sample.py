@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from marl_api.problems import validation
+from marl_api import validation
 
 
 def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

@@ -83,7 +83,7 @@ def from_checkpoint(problem, cfg, saved: dict) -> TrainerState:
     state.policy_optimizer.load_state_dict(saved["optimizers"]["policy"])
     state.value_optimizer.load_state_dict(saved["optimizers"]["value"])
     for optimizer, group_cfg in ((state.policy_optimizer, cfg.policy), (state.value_optimizer, cfg.value)):
-        for group in optimizer.param_groups:  # a resumed run may change these (marl_api.cli.train)
+        for group in optimizer.param_groups:  # a resumed run may change these (marl_api.training.setup)
             group["lr"], group["weight_decay"] = group_cfg.lr, group_cfg.weight_decay
     if saved["networks"]["base"] is not None:
         state.base = policy_network(problem, cfg.policy)

@@ -1,7 +1,7 @@
 """Dataclass schemas of `marl-train`, registered in Hydra's ConfigStore.
 
 The groups `policy`, `value` and `trainer` are defined here; `problem`, `rollout` and `eval` reuse
-the schemas of `marl_api.cli.schema`, `backend` that of `marl_api.cli.backend_schema`. As every
+the schemas of `marl_api.config.schema`, `backend` that of `marl_api.config.backend_schema`. As every
 schema here, they give types and docs only (each field is MISSING): the values live in one place,
 the YAML files of `configs/` (the default run: `configs/trainer/default.yaml` and its siblings).
 Ranges and choices that types cannot express are checked by `check_training`.
@@ -18,9 +18,9 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from marl_api.cli.backend_schema import BackendConfig
-from marl_api.cli.schema import EvalSettings, RolloutConfig
-from marl_api.cli.validate import ConfigError, check_seed
+from marl_api.config.backend_schema import BackendConfig
+from marl_api.config.schema import EvalSettings, RolloutConfig
+from marl_api.config.validate import ConfigError, check_seed
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Checks of composed configs that types cannot express, run first thing: each refuses a value
 with a `ConfigError` that names its key (`eval.episodes must be an integer >= 1, got 0`).
 
-Composition already refuses unknown keys and wrong types (the schemas of `marl_api.cli.schema`);
+Composition already refuses unknown keys and wrong types (the schemas of `marl_api.config.schema`);
 `check_keys` also refuses keys that `+key=value` appended outside any schema.
 """
 
@@ -12,8 +12,8 @@ import numbers
 
 from omegaconf import DictConfig, OmegaConf
 
-from marl_api.cli.schema import PROBLEM_SCHEMAS
-from marl_api.problems.validation import ConfigError, config_at_least as _at_least
+from marl_api.config.schema import PROBLEM_SCHEMAS
+from marl_api.validation import ConfigError, config_at_least as _at_least
 from marl_api.rollout.settings import check_controllers, check_rollout, check_rollout_for  # noqa: F401 (the CLI's checks)
 
 

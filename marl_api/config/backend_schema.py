@@ -11,7 +11,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from marl_api.backends import cluster_endpoint
-from marl_api.cli.validate import ConfigError
+from marl_api.config.validate import ConfigError
 
 
 @dataclass

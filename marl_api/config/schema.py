@@ -7,7 +7,7 @@ discriminator), one for the rollout settings, one for the evaluation settings an
 `marl-eval` command. The schemas give types and docs only (each field is MISSING, but for the
 family `name` and nested schemas): every value lives in one place, the YAML files of `configs/`
 (tested by composing every config). Values a type cannot express (ranges, choices) are checked by
-`marl_api.cli.validate`.
+`marl_api.config.validate`.
 
 Schemas are stored under the group `schema/<group>`, outside the groups users select from:
 `problem/spiders_flies_grid.yaml` begins with `defaults: [/schema/problem/spiders_flies@_here_, _self_]`.
