@@ -19,6 +19,7 @@ def drawn(name: str) -> Problem:
     return build_problem(compose_train([f"problem={name}"]).problem)
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("name", PROBLEM_CONFIGS)
 def test_every_state_of_an_episode_is_a_scene_inside_its_grid(name):
     problem = drawn(name)

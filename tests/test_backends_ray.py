@@ -180,6 +180,7 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
     assert torch.equal(u_ray, u_local)
 
 
+@pytest.mark.quick
 def test_using_a_problem_on_large_batches_leaves_its_pickle_unchanged():
     """Spiders and flies keeps scratch buffers of at least 65,536 entries between stages; they stay
     out of its pickle, so a backend does not send the problem again after the driver used it."""

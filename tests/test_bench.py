@@ -55,6 +55,7 @@ def test_quick_sizes_are_picked_and_overrides_win():
     assert compose_bench("quick=true", "bench.evaluate.episodes=7").bench.evaluate.episodes == 7
 
 
+@pytest.mark.quick
 def test_a_bad_suite_or_thread_count_is_refused_with_its_key():
     with pytest.raises(ConfigError, match="suite"):
         bench_cli.suite_names(compose_bench("suite=nope"))

@@ -201,6 +201,7 @@ def test_missing_trainer_is_refused_clearly(monkeypatch):
         eval_cli.prepare(compose_eval("checkpoint=runs/x", "controllers=[base,policy]"))
 
 
+@pytest.mark.quick
 def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     calls = []
 

@@ -68,3 +68,16 @@ def test_a_step_that_is_not_better_restores_the_base_networks_weights():
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
     assert loop.keep_the_better(s, policies(0.11), 1) == "base"
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
+
+
+def test_an_export_of_a_run_that_kept_the_heuristic_signals_with_it(tmp_path, monkeypatch):
+    import marl_api
+    from marl_api.backends.exported import load_export
+
+    monkeypatch.setattr(loop, "distil", sabotaged_distil)
+    train_in_process(tmp_path / "run", [*TINY, "trainer.iterations=1", "trainer.gif=false"])
+    marl_api.export(tmp_path / "run", tmp_path / "export")
+    exported = load_export(tmp_path / "export")
+    assert exported.metadata["signaling_policy"] == "heuristic"
+    x = exported.problem.initial_states(32, torch.Generator().manual_seed(0))
+    assert torch.equal(exported.signaling_policy(x), exported.problem.base_policy()(x))

@@ -75,6 +75,7 @@ FAMILIES = {
 DETERMINISTIC = {"team_game": team_games(), "spiders_flies": spider_lines(fly_motion=st.just("stationary"))}
 
 
+@pytest.mark.quick
 # -- Proposition 1 ------------------------------------------------------------------------------
 @pytest.mark.parametrize("family", FAMILIES)
 @PROPERTY

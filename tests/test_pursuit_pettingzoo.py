@@ -196,6 +196,7 @@ def test_deepcopy_of_the_parallel_env_is_a_fresh_env_but_the_inner_simulator_cop
     assert bridge.pursuit_of(copy.deepcopy(env)).frames == 0  # EzPickle rebuilt it from its arguments
 
 
+@pytest.mark.quick
 def test_bridge_refuses_mismatched_envs_and_states_it_cannot_write():
     problem = Pursuit(x_size=8, y_size=8, n_evaders=3, n_pursuers=3)
     env = bridge.make_env(problem, seed=0)

@@ -153,6 +153,7 @@ def test_a_crafted_checkpoint_runs_no_code_in_eval_export_or_resume(run, tmp_pat
         one_line_error(done, "iter_0001.pt")
 
 
+@pytest.mark.quick
 def test_a_checkpoint_config_with_an_interpolation_is_refused(run, tmp_path):
     path = tmp_path / "iter_0001.pt"
     shutil.copy(run / "iter_0001.pt", path)
@@ -303,6 +304,7 @@ def test_resume_with_backend_name_ray_names_the_group_to_choose(run, tmp_path):
         )
 
 
+@pytest.mark.quick
 def test_run_config_round_trips_and_detects_an_edit(tmp_path):
     cfg = compose_train(RUN)
     run_config.write(tmp_path, cfg)

@@ -58,6 +58,7 @@ BAD = [  # (override, what the error must name)
 ]
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("override, key", BAD, ids=[o for o, _ in BAD])
 def test_bad_override_is_refused_naming_the_key(override, key, tmp_path):
     with pytest.raises((ConfigError, ConfigCompositionException, OmegaConfBaseException)) as error:

@@ -222,6 +222,7 @@ def drop_program(folder):
     (folder / "value.pt2").unlink()
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize(
     "edit, message",
     [

@@ -112,6 +112,7 @@ def test_flipped_bytes_in_a_weight_are_refused_and_never_named_the_last_good_che
     assert_same_state(checkpoint.load(newest), checkpoint.load(uninterrupted / "iter_0002.pt"))
 
 
+@pytest.mark.quick
 def test_nothing_draws_from_the_global_generator(uninterrupted, tmp_path):
     """A resume in a process whose global torch generator is anywhere equals the uninterrupted run."""
     run_dir = tmp_path / "run"

@@ -5,7 +5,8 @@ without the folder, such as a Ray actor on another node, loads the export from t
 
 - `base_policy`: mu^k, the `base_policy.pt2` program, or the problem's heuristic at iteration 0;
 - `signaling_policy`: mu^{k+1}, each agent's argmax of its `signaling_agent_<l>.pt2` logits (on
-  the reformulated input agent l reads the signaling controls of the agents before it);
+  the reformulated input agent l reads the signaling controls of the agents before it), or the
+  heuristic when the run kept it (metadata `signaling_policy`);
 - `terminal_cost`: J~_k from `value.pt2`, zero at terminal states, when the run used it.
 
 An export may come from someone else, so loading one runs nothing it holds: each program's archive
@@ -308,6 +309,8 @@ def load_export(export: Path | dict[str, bytes], allow_unchecked: bool | None = 
     )
     agents = [programs[f"signaling_agent_{l}"] for l in range(metadata["num_agents"])]
     signaling = SignalingPolicy(problem, agents, inputs, metadata["controls"]["reformulated"])
+    if metadata.get("signaling_policy") == "heuristic":  # the run kept the heuristic: its networks cost more
+        signaling = problem.base_policy()
     terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
     return Exported(problem, base, signaling, terminal_cost, metadata)
 

@@ -41,6 +41,7 @@ from marl_api.backends.exported import FORMAT, metadata_digest, sha256
 from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
+from marl_api.training.load import kept_the_heuristic
 
 
 class SignalingAgent(nn.Module):
@@ -154,6 +155,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
         },
         "controls": {"encoding": control_names(problem), "reformulated": policy_net.reformulated},
         "base_policy": "heuristic" if saved["networks"]["base"] is None else "network",
+        "signaling_policy": "heuristic" if kept_the_heuristic(saved) else "network",
         "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation", "significance", "fallback")},
         "terminal_cost": cfg["trainer"]["terminal_cost"],
         "programs": signatures,

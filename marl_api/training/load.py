@@ -57,6 +57,13 @@ class Trained(NamedTuple):
     terminal_cost: object
 
 
+def kept_the_heuristic(saved: dict) -> bool:
+    """True when a checkpoint's last iteration kept its base, the heuristic: its distilled network
+    cost more, and the run's policy is the heuristic (`marl_api.training.loop.keep_the_better`)."""
+    last = saved["metrics"][-1] if saved["metrics"] else {}
+    return saved["networks"]["base"] is None and last.get("policies", {}).get("kept") == "base"
+
+
 def trained(saved: dict) -> Trained:
     """Rebuild the problem and the networks of a loaded checkpoint."""
     cfg = saved["config"]
@@ -75,8 +82,7 @@ def trained(saved: dict) -> Trained:
         base = NetworkPolicy(problem, base_net)
     terminal_cost = TerminalCost(problem, value_net) if cfg["trainer"]["terminal_cost"] else None
     policy = NetworkPolicy(problem, policy_net)
-    last = saved["metrics"][-1] if saved["metrics"] else {}
-    if base is heuristic and last.get("policies", {}).get("kept") == "base":
+    if kept_the_heuristic(saved):
         log.info("iteration %d kept the heuristic: its distilled network was not better", saved["iteration"])
         policy = heuristic
     return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)
