@@ -41,7 +41,7 @@ def test_a_failed_distillation_never_becomes_the_base(tmp_path, monkeypatch, cap
     # iteration 1's base is still the heuristic: the same cost on the same evaluation episodes
     assert entries[1]["eval"]["base"]["mean_cost"] == entries[0]["eval"]["base"]["mean_cost"]
     assert sum("mu^k stays the base policy" in r.getMessage() for r in caplog.records) == 2
-    assert "mu^(k+1) costs more: mu^k stays the base" in outputs.iteration_table(entries[1])
+    assert "mu^(k+1) costs more or finishes fewer: mu^k stays the base" in outputs.iteration_table(entries[1])
     saved = checkpoint.load(run_dir / "iter_0001.pt")
     assert saved["networks"]["base"] is None
     run = trained(saved)
@@ -58,14 +58,18 @@ def test_a_step_that_is_not_better_restores_the_base_networks_weights():
             parameter.add_(1.0)
     changed = copy.deepcopy(s.policy.state_dict())
 
-    def policies(upper):
+    def policies(upper, finished=1.0):
+        step = {"mean": upper - 0.1, "ci95": [upper - 0.2, upper]}
         return {
             "episodes": 100,
-            "controllers": {"policy": {"paired_diff": {"mean": upper - 0.1, "ci95": [upper - 0.2, upper]}}},
+            "controllers": {"base": {"terminated": 1.0}, "policy": {"paired_diff": step, "terminated": finished}},
         }
 
     assert loop.keep_the_better(s, policies(0.1), 1) == "policy"  # the mean step is exactly 0: taken
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
+    assert loop.keep_the_better(s, policies(-1.0, finished=0.99), 1) == "base"  # cheaper, but some never finish
+    assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
+    s.policy.load_state_dict(changed)
     assert loop.keep_the_better(s, policies(0.11), 1) == "base"
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
 

@@ -13,7 +13,7 @@ trainer:
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval; 2 to 5 s)
-  keep_better: true    # mu^k stays the base when mu^{k+1} costs more on those episodes (false: always mu^{k+1}, Fig. 7)
+  keep_better: true    # mu^k stays the base when mu^{k+1} costs more or finishes fewer there (false: always mu^{k+1}, Fig. 7)
   seed: 0
   keep_last: 3         # checkpoints kept
   threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count on one CPU model

@@ -81,9 +81,9 @@ class TrainerConfig:
     like the evaluation's) on which the policies alone, mu^k and mu^{k+1}, are compared besides the
     evaluation: with no lookahead they are cheap, and an iteration's step of a few hundredths
     needs tens of thousands of episodes to resolve; `keep_better`: mu^k stays the base policy of
-    the next iteration when mu^{k+1} costs more than it there (false: mu^{k+1} always, as in
-    Fig. 7); every phase's randomness comes from `seed`
-    (with the iteration and the phase); `keep_last` checkpoints are kept; `threads`: torch
+    the next iteration when mu^{k+1} costs more than it there or finishes fewer episodes (false:
+    mu^{k+1} always, as in Fig. 7); every phase's randomness comes from `seed` (with the iteration
+    and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count and CPU model: float kernels differ between CPUs); `gif`:
     animate one evaluation episode at the end."""

@@ -211,19 +211,24 @@ def keep_the_better(state: TrainerState, policies: dict, k: int) -> str:
     """Which policy goes on as the base of iteration k + 1 (`trainer.keep_better`): `"policy"`,
     mu^{k+1}, unless it costs more than mu^k on the policy episodes (the mean of the paired step
     is above 0; a step of exactly 0, such as policy iteration's moves between policies of equal
-    cost on a deterministic problem, is taken), else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
+    cost on a deterministic problem, is taken) or finishes fewer of them (episodes stop at
+    `eval.max_steps`, so a policy that never terminates from some states can look cheap there),
+    else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
     the checkpoint's policy is never worse than its base (while mu^k is the heuristic, the next
     iteration's base stays the heuristic: `kept_the_heuristic`)."""
-    step = policies["controllers"]["policy"]["paired_diff"]
-    if step["mean"] <= 0:
+    base, policy = policies["controllers"]["base"], policies["controllers"]["policy"]
+    step = policy["paired_diff"]
+    if step["mean"] <= 0 and policy["terminated"] >= base["terminated"]:
         return "policy"
     log.warning(
-        "iteration %d: mu^(k+1) costs more than mu^k on the %d policy episodes (step %+.3f [%+.3f, %+.3f]); "
-        "mu^k stays the base policy",
+        "iteration %d: mu^(k+1) costs more than mu^k or finishes fewer of the %d policy episodes (step %+.3f "
+        "[%+.3f, %+.3f], finished %.4f against %.4f); mu^k stays the base policy",
         k,
         policies["episodes"],
         step["mean"],
         *step["ci95"],
+        policy["terminated"],
+        base["terminated"],
     )
     if state.base is not None:
         state.policy.load_state_dict(state.base.state_dict())

@@ -11,8 +11,8 @@ and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_fac
 of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`),
 `policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
 `trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; `kept`:
-`policy` when mu^{k+1} is the next base (the step's mean is at most 0, or `trainer.keep_better` is
-false), else `base`, mu^k stays; absent in runs of older versions) and `time` (seconds a phase, the two evaluations `eval` and `policies`).
+`policy` when mu^{k+1} is the next base (the step's mean is at most 0 and it finishes as many
+episodes, or `trainer.keep_better` is false), else `base`, mu^k stays; absent in runs of older versions) and `time` (seconds a phase, the two evaluations `eval` and `policies`).
 `time` and `*.ms_per_decision` are the only fields that differ between two runs with the same
 config.
 """
@@ -198,7 +198,7 @@ def iteration_table(entry: dict) -> str:
     if "policies" in entry:
         p = entry["policies"]["controllers"]
         d = p["policy"]["paired_diff"]
-        kept = {"policy": "", "base": "; mu^(k+1) costs more: mu^k stays the base"}[
+        kept = {"policy": "", "base": "; mu^(k+1) costs more or finishes fewer: mu^k stays the base"}[
             entry["policies"].get("kept", "policy")
         ]
         rows.append(
