@@ -90,7 +90,7 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
                 shutil.rmtree(run_dir, ignore_errors=True)
             raise
         run_config.write(run_dir, cfg)
-        stop = stop_early(composed.trainer.iterations, cfg)
+        stop = stop_early(composed, overrides, cfg)
         with train_log(run_dir):
             return loop.train(cfg, problem, run_dir, trainer_state, say, stop=stop)
 
@@ -262,5 +262,6 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
         metadata = export_run(
             run.problem, run.policy_net, run.base, run.value_net, saved, folder / "export", onnx=format == "onnx"
         )
+        check_out(out, replace)  # again: another export may have finished into `out` while this one ran
         swap(folder / "export", out)
     return {**metadata, "checkpoint": str(path)}

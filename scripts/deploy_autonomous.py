@@ -50,10 +50,13 @@ LINE_MOVES = {False: [(-1,), (1,)], True: [(0,), (-1,), (1,)]}
 LINE_FLY_MOVES = [(0,), (-1,), (1,)]
 DISTURBANCE_LEVELS = 60  # a fly's disturbance is an integer in [0, 60), its move w % (number of moves)
 FAR = 1 << 14
-# What a program's archive must not hold: pickles (a legacy weights or constants `.pt`, an object
-# constant), which torch would unpickle; and the only names its guards (Python that `.module()`
-# runs) and symbolic shapes (sympy that loading evaluates) may use: size arithmetic.
-PICKLES = re.compile(r"[^/]+/data/(weights|constants)/[^/]+\.pt|[^/]+/data/constants/(custom|opaque)_obj_\d+")
+# What a program's archive must not hold: pickles (a legacy weights or constants `.pt`), which torch
+# would unpickle; its payloads must be plain tensors (`weight_<n>`, `tensor_<n>`: any other name, an
+# object constant, is unpickled); its operators aten's; and the only names its guards (Python that
+# `.module()` runs) and symbolic shapes (sympy that loading evaluates) may use: size arithmetic.
+PICKLES = re.compile(r"[^/]+/data/(weights|constants)/[^/]+\.pt")
+PAYLOAD = re.compile(r"(weight|tensor)_\d+")
+OPERATOR = re.compile(r"torch\.ops\.aten\.\w+\.\w+|_operator\.\w+")
 CODE_NAMES = {"L", "size", "stride", "storage_offset", "and", "or", "not", "True", "False"}
 CODE_NAMES |= {"Symbol", "Integer", "Add", "Mul", "positive", "integer"}
 
@@ -189,6 +192,19 @@ def code(value):
             yield from code(item)
 
 
+def targets(value):
+    """Every `target` (a graph node's function) of a program's JSON."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if key == "target":
+                yield item
+            else:
+                yield from targets(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from targets(item)
+
+
 def program(path: Path):
     """The program of `path`, refused if its archive holds a pickle or code beyond size arithmetic;
     every `torch.load` of torch's held to tensors meanwhile (`TORCH_FORCE_WEIGHTS_ONLY_LOAD`)."""
@@ -196,8 +212,14 @@ def program(path: Path):
         for entry in archive.namelist():
             data = json.loads(archive.read(entry)) if entry.endswith(".json") else None
             payloads = data["config"].values() if entry.endswith("_config.json") else ()
-            if PICKLES.fullmatch(entry) or any(payload.get("use_pickle") is not False for payload in payloads):
+            if PICKLES.fullmatch(entry) or any(
+                payload.get("use_pickle") is not False or not PAYLOAD.fullmatch(str(payload.get("path_name")))
+                for payload in payloads
+            ):
                 raise SystemExit(f"{path}: {entry} holds a pickle, which a marl-export never writes; not loaded")
+            for target in targets(data):
+                if not (isinstance(target, str) and OPERATOR.fullmatch(target)):
+                    raise SystemExit(f"{path}: {entry} calls {target!r}, which is not an aten operator; not loaded")
             for text in code(data):
                 bare = re.sub(r"'\w*'", "", str(text))
                 names = set(re.findall(r"\b[A-Za-z_]\w*", bare))

@@ -358,3 +358,36 @@ def test_marl_eval_of_a_checkpoint_evaluates_its_own_controllers_with_its_own_ro
     own = checkpoint.load(run / "iter_0001.pt")["config"]["rollout"]
     assert settings["samples"] == 3  # the command line's
     assert {k: v for k, v in settings.items() if k != "samples"} == {k: v for k, v in own.items() if k != "samples"}
+
+
+def test_a_resume_stops_early_only_when_the_command_line_asks_and_runs_where_this_command_says(run):
+    composed = compose_train([f"resume={run}"])
+    saved = setup.typed_config(checkpoint.load(run / "iter_0001.pt")["config"], composed)
+    saved.trainer.iterations = 1000
+    assert setup.stop_early(composed, [f"resume={run}"], saved) is None  # the config's default asks nothing
+    asked = [f"resume={run}", "trainer.iterations=2"]
+    assert setup.stop_early(compose_train(asked), asked, saved) == 2
+    saved.backend.name, saved.backend.address = "ray", "attacker.example:10001"
+    resumed = setup.resumed_config(saved, composed, [f"resume={run}"])
+    assert resumed.backend.name == "local" and resumed.backend.address is None
+
+
+def test_a_config_yaml_with_an_interpolation_or_a_crafted_problem_is_refused(tmp_path):
+    for body, message in (
+        ("trainer:\n  seed: ${oc.env:HOME}\n", "is an interpolation"),
+        ("problem:\n  _target_: torch.load\n  f: x\n", "names a function, not a marl_api"),
+    ):
+        (tmp_path / "config.yaml").write_text(body)
+        with pytest.raises(ConfigError, match=f"config.yaml is refused: .*{message}"):
+            run_config.read(tmp_path)
+
+
+def test_a_refused_old_checkpoint_does_not_hide_a_later_good_one(run, tmp_path):
+    folder = copy_run(run, tmp_path / "run")
+    rewrite(folder / "iter_0000.pt", lambda state: state.__setitem__("format", checkpoint.UNCHECKED), checksum=False)
+    said = []
+    path, state = checkpoint.newest_good(folder, say=said.append)
+    assert path.name == "iter_0001.pt" and any("a later good checkpoint, iter_0001.pt, is used" in s for s in said)
+    rewrite(folder / "iter_0001.pt", lambda state: state["config"].__setitem__("problem", {"_target_": "os.system"}))
+    with pytest.raises(CheckpointError, match="iter_0001.pt: its problem record is refused"):
+        checkpoint.newest_good(folder, say=said.append)

@@ -129,8 +129,9 @@ def prepare(cfg: DictConfig, given=None) -> tuple:
     """`(problem, controllers, initial_states, source)` for `cfg`, every check done first;
     `initial_states`: the `eval.episodes` states, as `InitialStates` (drawn a batch at a time);
     `source` (None without a checkpoint or an export): the checkpoint file used and the newer ones
-    skipped, or the export folder. `given`, the rollout keys set on the command line (None: all
-    of `cfg.rollout`'s), keep their values; the others come from the run or export evaluated."""
+    skipped, or the export folder. `given`, the rollout keys set on the command line, keep their
+    values; the others come from the run or the export evaluated (None: a checkpoint's rollouts
+    take `cfg.rollout` whole, an export's its own settings whole)."""
     validate(cfg)
     names = list(cfg.controllers)
     if cfg.checkpoint is not None or cfg.export is not None:

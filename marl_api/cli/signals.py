@@ -12,8 +12,10 @@ import signal
 import sys
 
 
-class Stopped(Exception):
-    """SIGINT or SIGTERM reached the command; its text is the signal's name."""
+class Stopped(BaseException):
+    """SIGINT or SIGTERM reached the command; its text is the signal's name. A `BaseException`, like
+    `KeyboardInterrupt`, so that no `except Exception` on the way takes it for a fault (an unreadable
+    checkpoint) and goes on."""
 
     def exit_status(self) -> int:
         return 128 + signal.Signals[str(self)].value

@@ -83,7 +83,7 @@ def main(cfg: DictConfig) -> None:
                 raise
             log.info("training on %r in %s", problem, folder)
             try:
-                stop = stop_early(cfg.trainer.iterations, run_cfg)
+                stop = stop_early(cfg, list(hydra_cfg.overrides.task), run_cfg)
                 train(run_cfg, problem, folder, trainer_state, say=lambda text: print(text, flush=True), stop=stop)
             except Stopped as err:
                 message = stopped_message(err, folder, trainer_state.iteration + 1)

@@ -54,6 +54,10 @@ def check_record(record) -> type[Problem]:
     if not isinstance(record, Mapping):
         raise ConfigError(f"a problem record is a mapping of its fields, got a {type(record).__name__}")
     args = dict(record)
+    if "_target_" in args and "name" in args:
+        raise ConfigError(
+            f"a problem record names a family (name={args['name']!r}) and a class (_target_={args['_target_']!r}): give one"
+        )
     if "_target_" in args:
         cls = problem_class(args.pop("_target_"))
     else:

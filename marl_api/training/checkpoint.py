@@ -212,13 +212,22 @@ def load(path: Path, allow_unchecked: bool | None = None) -> dict:
                 f"verified; {trust.HOW}"
             )
         log.warning("checkpoint %s has no checksum (format %s): its contents cannot be verified", path, UNCHECKED)
-    elif state.get("checksum") != digest(state):
-        raise CheckpointError(f"checkpoint {path} is corrupt: its contents do not match the checksum written with it")
+    else:
+        try:
+            matches = state.get("checksum") == digest(state)
+        except RecursionError:  # nested deeper than any checkpoint is
+            raise RefusedCheckpoint(f"checkpoint {path} nests its contents too deeply to be one") from None
+        if not matches:
+            raise CheckpointError(
+                f"checkpoint {path} is corrupt: its contents do not match the checksum written with it"
+            )
     if not isinstance(state["iteration"], int) or isinstance(state["iteration"], bool):
         raise RefusedCheckpoint(f"checkpoint {path}: iteration is {state['iteration']!r}, not an integer")
-    plain_config(state["config"], path)
     try:
+        plain_config(state["config"], path)
         check_record(state["config"].get("problem"))
+    except RecursionError:
+        raise RefusedCheckpoint(f"checkpoint {path}: its config nests too deeply to be one") from None
     except ConfigError as err:
         raise RefusedCheckpoint(f"checkpoint {path}: its problem record is refused: {err}") from None
     return state
@@ -241,22 +250,29 @@ def checkpoints(run_dir: Path, say=log.warning) -> list[Path]:
 def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
     """The readable checkpoint of a run with the highest iteration recorded inside it, saying
     which files were skipped and why; a file whose name disagrees with its iteration ranks by its
-    content, and `latest` naming another file is said too."""
-    good = []
+    content, and `latest` naming another file is said too. A refused file (`RefusedCheckpoint`)
+    stops the search unless a good checkpoint of a later iteration than its name says outranks it."""
+    good, refused = [], []
     for path in reversed(checkpoints(run_dir, say)):
         try:
             state = load(path)
-        except RefusedCheckpoint:
-            raise
+        except RefusedCheckpoint as error:
+            refused.append((path, error))
+            continue
         except CheckpointError as error:
             say(f"{error}; falling back to an older checkpoint")
             continue
         if state["iteration"] != number(path):
             say(f"checkpoint {path} holds iteration {state['iteration']}, not the {number(path)} of its name")
         good.append((state["iteration"], state["iteration"] == number(path), path, state))
-    if not good:
+    best = max(good, key=lambda found: found[:2]) if good else None
+    for path, error in refused:
+        if best is None or number(path) >= best[0]:
+            raise error
+        say(f"{error}; a later good checkpoint, {best[2].name}, is used")
+    if best is None:
         return None
-    _, _, path, state = max(good, key=lambda found: found[:2])
+    _, _, path, state = best
     latest = Path(run_dir) / "latest"
     if latest.is_file() and latest.read_text().strip() != path.name:
         say(f"{latest} names {latest.read_text().strip()!r}, but the newest good checkpoint is {path.name}")

@@ -158,6 +158,13 @@ def run_iteration(
         )
         previous = controls
     work.add(improve_work)
+    if work.unfinished:
+        log.warning(
+            "iteration %d: %d trajectories of mu^k did not terminate within the rollouts' max_steps and were cut "
+            "there (a base policy that loops from some states)",
+            k,
+            work.unfinished,
+        )
     lap("improve")
 
     features, mask = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input), problem.control_mask(x)

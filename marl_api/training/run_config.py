@@ -18,7 +18,8 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from marl_api.validation import ConfigError
-from marl_api.training.checkpoint import write_atomic
+from marl_api.problems.registry import check_record
+from marl_api.training.checkpoint import CheckpointError, plain_config, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -42,8 +43,9 @@ def write(run_dir: Path, cfg: DictConfig) -> None:
 
 def read(run_dir: Path) -> dict | None:
     """The config `<run_dir>/config.yaml` holds, as plain data (None when there is none);
-    `ConfigError` naming the file when it is not a regular file, cannot be parsed, or was edited
-    after the trainer wrote it."""
+    `ConfigError` naming the file when it is not a regular file, cannot be parsed, was edited
+    after the trainer wrote it, or holds what a checkpoint may not (an interpolation, a problem
+    record that is not a shipped family or a `Problem` subclass with plain data)."""
     path = Path(run_dir) / NAME
     if not path.exists():
         return None
@@ -66,4 +68,9 @@ def read(run_dir: Path) -> dict | None:
         raise ConfigError(f"{path} is not valid YAML{where}: restore it, or start a new run") from None
     if not isinstance(loaded, dict):
         raise ConfigError(f"{path} does not hold a config (a mapping of keys): restore it, or start a new run")
+    try:  # a run folder may come from someone else, like its checkpoints: plain data, a safe problem record
+        plain_config(loaded, path)
+        check_record(loaded.get("problem"))
+    except (CheckpointError, ConfigError) as err:
+        raise ConfigError(f"{path} is refused: {err}") from None
     return loaded

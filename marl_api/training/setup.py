@@ -110,7 +110,8 @@ def typed_config(container: dict, composed: DictConfig) -> DictConfig:
 
 def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]) -> DictConfig:
     """The run's config `saved`, with the command line's overrides (other than `resume`) applied
-    from the composed config; a group choice, a key in `FIXED_ON_RESUME` or a change of a key in
+    from the composed config, and this command's `backend` (a run folder, which may come from
+    someone else, never chooses the machines it runs on); a group choice, a key in `FIXED_ON_RESUME` or a change of a key in
     `SAME_RUN_ON_RESUME` is refused."""
     cfg = saved.copy()
     for override in OverridesParser.create().parse_overrides(overrides):
@@ -141,6 +142,7 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
             )
         OmegaConf.update(cfg, key, after, force_add=False)
     cfg.resume = None
+    cfg.backend = composed.backend  # where this command runs, never what a run folder says (a cluster's address)
     return cfg
 
 
@@ -183,10 +185,13 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
     return run_cfg, problem, folder, trainer_state
 
 
-def stop_early(asked: int, run_cfg: DictConfig) -> int | None:
-    """`asked`, the iteration count this command was given, when it is fewer than the run's own
-    (a resume: `resumed_config` keeps the run's); this command stops there. None otherwise."""
-    return asked if asked < run_cfg.trainer.iterations else None
+def stop_early(composed: DictConfig, overrides: list[str], run_cfg: DictConfig) -> int | None:
+    """The iteration count `overrides` give (`trainer.iterations=<n>`) when it is fewer than the
+    run's own (a resume: `resumed_config` keeps the run's), where this command stops; None when the
+    overrides give none (the config's default is not a request) or not fewer."""
+    given = any(o.split("=", 1)[0].lstrip("+~") == "trainer.iterations" for o in overrides)
+    asked = composed.trainer.iterations
+    return asked if given and asked < run_cfg.trainer.iterations else None
 
 
 def is_new_run(folder: Path) -> bool:
