@@ -135,7 +135,9 @@ def holds_run(folder: Path) -> str | None:
     if holder:
         return f"in use by the running {holder}"
     try:
-        if (folder / "latest").is_file() or any(checkpoint.NAME.match(p.name) for p in folder.iterdir()):
+        latest = folder / "latest"
+        names_checkpoint = latest.is_file() and checkpoint.NAME.match(latest.read_text(errors="replace").strip())
+        if names_checkpoint or any(checkpoint.NAME.match(p.name) for p in folder.iterdir()):
             return "a run folder (it holds checkpoints)"
         if lock.is_file() and lock.read_text(errors="replace").split()[1:2] == ["marl-train"]:
             return f"a run folder (it holds marl-train's {LOCK})"

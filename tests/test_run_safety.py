@@ -391,3 +391,11 @@ def test_a_refused_old_checkpoint_does_not_hide_a_later_good_one(run, tmp_path):
     rewrite(folder / "iter_0001.pt", lambda state: state["config"].__setitem__("problem", {"_target_": "os.system"}))
     with pytest.raises(CheckpointError, match="iter_0001.pt: its problem record is refused"):
         checkpoint.newest_good(folder, say=said.append)
+
+
+def test_a_rollout_group_choice_on_marl_eval_gives_every_rollout_key():
+    from marl_api.cli import eval as eval_cli
+
+    rollout = {"samples": 8, "truncation": None}
+    assert eval_cli.rollout_keys_given(["rollout=train", "eval.seed=1"], rollout) == {"samples", "truncation"}
+    assert eval_cli.rollout_keys_given(["rollout.samples=3"], rollout) == {"samples"}

@@ -223,9 +223,12 @@ def own_controllers(cfg: DictConfig, overrides) -> None:
 CHECKPOINT_DEFAULT = ("base", "multiagent", "trained_base", "policy", "policy_multiagent", "autonomous")
 
 
-def rollout_keys_given(overrides) -> frozenset:
-    """The `rollout` keys set on the command line (`rollout.samples=4` gives `samples`)."""
-    keys = (override.split("=", 1)[0].lstrip("+~") for override in overrides)
+def rollout_keys_given(overrides, rollout=()) -> frozenset:
+    """The `rollout` keys set on the command line (`rollout.samples=4` gives `samples`; a group
+    choice, `rollout=<file>`, gives them all)."""
+    keys = [override.split("=", 1)[0].lstrip("+~") for override in overrides]
+    if "rollout" in keys:
+        return frozenset(rollout)
     return frozenset(key.split(".", 1)[1] for key in keys if key.startswith("rollout."))
 
 
@@ -245,7 +248,7 @@ def main(cfg: DictConfig) -> None:
             try:
                 overrides = HydraConfig.get().overrides.task
                 own_controllers(cfg, overrides)
-                run(cfg, out_dir, rollout_keys_given(overrides))
+                run(cfg, out_dir, rollout_keys_given(overrides, cfg.rollout))
             except (ConfigError, CheckpointError, FileNotFoundError):
                 lock.discard()
                 refused.discard(out_dir)

@@ -281,15 +281,16 @@ def improvement_summary(work: Work) -> dict:
     return {"minimisations": work.minimisations, "departures": work.departures / n, "significant": work.significant / n}
 
 
-def state_controllers(problem, cfg, state: TrainerState, heuristic) -> dict:
+def state_controllers(problem, cfg, state: TrainerState, heuristic, policy=None) -> dict:
     """The controllers of the last completed iteration k, from the trainer's state alone (mu^k,
-    mu^{k+1}, J~_k): those it evaluated, and those the episode GIF replays."""
+    mu^{k+1}, J~_k; `policy` in place of mu^{k+1}'s network when given): those it evaluated, and
+    those the episode GIF replays."""
     base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
     terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
     return iteration_controllers(
         problem,
         base,
-        NetworkPolicy(problem, state.policy),
+        NetworkPolicy(problem, state.policy) if policy is None else policy,
         cfg.rollout,
         terminal_cost,
         heuristic if state.base is not None else None,
@@ -351,7 +352,10 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int
     if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is None:
         say(f"no episode.gif: {type(problem).__name__} has no scene() to draw (trainer.gif=false says nothing)")
     elif state.iteration >= 0 and cfg.trainer.gif:
-        controllers = state_controllers(problem, cfg, state, problem.base_policy())
+        heuristic = problem.base_policy()  # the run's policy when its last iteration kept it
+        controllers = state_controllers(
+            problem, cfg, state, heuristic, heuristic if kept_the_heuristic(state) else None
+        )
         episodes = {
             name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)
             for name in ("base", "multiagent", "policy", "autonomous")
