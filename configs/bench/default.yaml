@@ -10,7 +10,7 @@ simulate:               # base-policy simulation, 10x10 grid, 10 spiders, 3 rand
   states: ${pick:4096,128}       # x samples = 65,536 trajectories in one batch: the engine's max_batch,
   samples: 16                   # the chunk the trainer's value phase simulates
   reference_states: ${pick:64,128}  # the plain-Python reference runs these states (quick: all)
-  repeats: ${pick:15,2}          # rounds, each the engine's batch (about 0.1 s) and then the reference (about 0.2 s)
+  repeats: ${pick:15,2}          # rounds, each the engine's batch and then the reference
   target_ratio: 100.0           # engine / plain-Python reference agent-steps/s, round by round, the median at least
   max_batch: 65536              # trajectories simulated at once
   seed: 0

@@ -29,4 +29,4 @@ trainer:
   chunk: 500
   improve_samples: [4]
   improve_significance: [2.0]
-  policy_episodes: 300  # the policies alone on 300 episodes of 500 stages (7 s on a 2-core Xeon)
+  policy_episodes: 300  # the policies alone on 300 episodes of 500 stages

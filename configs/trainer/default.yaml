@@ -1,6 +1,6 @@
 # @package _global_
 # The default run: 4 iterations of approximate multiagent PI on the default problem, within
-# 15 minutes on 2 cores (measured: 8 min 3 s on a 2-core Intel Xeon, 9 min 35 s on a 2-core AMD EPYC).
+# 15 minutes on 2 cores (the measured runs are in docs/results.md).
 trainer:
   iterations: 4
   states: 60000        # states sampled an iteration
@@ -12,7 +12,7 @@ trainer:
   improve_samples: [8, 8, 16]  # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
-  policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval; 2 to 5 s)
+  policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval)
   keep_better: true    # mu^k stays the base when mu^{k+1} costs more or finishes fewer there (false: always mu^{k+1}, Fig. 7)
   seed: 0
   keep_last: 3         # checkpoints kept
