@@ -42,7 +42,7 @@ from marl_api.training import checkpoint, loop, run_config, state
 from marl_api.training.export import export_run
 from marl_api.training.checkpoint import CheckpointError
 from marl_api.training.load import trained
-from marl_api.training.run_lock import LOCK, run_lock
+from marl_api.training.run_lock import LOCK, locked_by, run_lock
 
 log = logging.getLogger(__name__)
 
@@ -143,28 +143,6 @@ def holds_run(folder: Path) -> str | None:
             return f"a run folder (it holds marl-train's {LOCK})"
     except OSError:  # a folder this user cannot list holds none of theirs
         pass
-    return None
-
-
-def lock_holder(path: Path) -> tuple[str, str]:
-    """`(process id, command)` written in the lock file `path` (`marl_api.training.run_lock`)."""
-    words = path.read_text(errors="replace").split()
-    return (words[0] if words else "unknown", words[1] if len(words) > 1 else "marl-train")
-
-
-def locked_by(path: Path) -> str | None:
-    """`<command> (process <id>)` of the process that holds the `flock` of `path`, or None."""
-    try:
-        descriptor = os.open(path, os.O_RDONLY)
-    except OSError:
-        return None
-    try:
-        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        pid, command = lock_holder(path)
-        return f"{command} (process {pid})"
-    finally:
-        os.close(descriptor)
     return None
 
 

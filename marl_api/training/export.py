@@ -155,7 +155,9 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
         },
         "controls": {"encoding": control_names(problem), "reformulated": policy_net.reformulated},
         "base_policy": "heuristic" if saved["networks"]["base"] is None else "network",
-        "signaling_policy": "heuristic" if kept_the_heuristic(saved) else "network",
+        "signaling_policy": "heuristic"
+        if kept_the_heuristic(saved["networks"]["base"], saved["metrics"])
+        else "network",
         "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation", "significance", "fallback")},
         "terminal_cost": cfg["trainer"]["terminal_cost"],
         "programs": signatures,

@@ -57,11 +57,12 @@ class Trained(NamedTuple):
     terminal_cost: object
 
 
-def kept_the_heuristic(saved: dict) -> bool:
-    """True when a checkpoint's last iteration kept its base, the heuristic: its distilled network
+def kept_the_heuristic(base, metrics: list) -> bool:
+    """True when the last iteration of `metrics` kept its base mu^k and that was the heuristic
+    (`base` None: a checkpoint's `networks.base`, the trainer's `state.base`): its distilled network
     cost more, and the run's policy is the heuristic (`marl_api.training.loop.keep_the_better`)."""
-    last = saved["metrics"][-1] if saved["metrics"] else {}
-    return saved["networks"]["base"] is None and last.get("policies", {}).get("kept") == "base"
+    last = metrics[-1] if metrics else {}
+    return base is None and last.get("policies", {}).get("kept") == "base"
 
 
 def trained(saved: dict) -> Trained:
@@ -82,7 +83,7 @@ def trained(saved: dict) -> Trained:
         base = NetworkPolicy(problem, base_net)
     terminal_cost = TerminalCost(problem, value_net) if cfg["trainer"]["terminal_cost"] else None
     policy = NetworkPolicy(problem, policy_net)
-    if kept_the_heuristic(saved):
+    if kept_the_heuristic(saved["networks"]["base"], saved["metrics"]):
         log.info("iteration %d kept the heuristic: its distilled network was not better", saved["iteration"])
         policy = heuristic
     return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)

@@ -37,6 +37,7 @@ from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import accuracy, distil
+from marl_api.training.load import kept_the_heuristic
 from marl_api.training.improve import multiagent_controls, reformulated_controls
 from marl_api.training.sample import sample_states
 from marl_api.training.seeding import phase_generator
@@ -89,7 +90,7 @@ def run_iteration(
         clock = time.perf_counter()
         log.info("iteration %d: %s phase done in %.1f s", k, phase, seconds[phase])
 
-    if k == 0 or not kept_the_heuristic(state):
+    if k == 0 or not kept_the_heuristic(state.base, state.metrics):
         state.base = None if k == 0 else copy.deepcopy(state.policy)
     base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
     x = sample_states(
@@ -242,12 +243,6 @@ def keep_the_better(state: TrainerState, policies: dict, k: int) -> str:
     return "base"
 
 
-def kept_the_heuristic(state: TrainerState) -> bool:
-    """True when the last iteration kept its base and that base was the heuristic mu^0."""
-    last = state.metrics[-1] if state.metrics else {}
-    return state.base is None and last.get("policies", {}).get("kept") == "base"
-
-
 def improvement_settings(cfg, k: int):
     """The rollout settings of iteration k's improvement step: `rollout`'s, with the samples
     `trainer.improve_samples[k]` and the significance `trainer.improve_significance[k]` (each
@@ -354,7 +349,7 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int
     elif state.iteration >= 0 and cfg.trainer.gif:
         heuristic = problem.base_policy()  # the run's policy when its last iteration kept it
         controllers = state_controllers(
-            problem, cfg, state, heuristic, heuristic if kept_the_heuristic(state) else None
+            problem, cfg, state, heuristic, heuristic if kept_the_heuristic(state.base, state.metrics) else None
         )
         episodes = {
             name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)

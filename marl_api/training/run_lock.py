@@ -39,6 +39,27 @@ class FolderLock:
             (self.folder / LOCK).unlink(missing_ok=True)
 
 
+def holder_of(text: str) -> str:
+    """`<command> (process <id>)` from a lock file's text (a process id alone: marl-train wrote it)."""
+    words = text.split()
+    return f"{words[1] if len(words) > 1 else 'marl-train'} (process {words[0] if words else 'unknown'})"
+
+
+def locked_by(path: Path) -> str | None:
+    """`<command> (process <id>)` of the live process that holds the `flock` of `path`, or None."""
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return holder_of(os.pread(descriptor, 256, 0).decode(errors="replace"))
+    finally:
+        os.close(descriptor)
+    return None
+
+
 @contextlib.contextmanager
 def run_lock(run_dir, command: str = "marl-train", elsewhere: str = "give another name="):
     """Hold `run_dir` (created if missing) for this process, a `FolderLock`; `RunLocked`, naming
@@ -56,12 +77,8 @@ def run_lock(run_dir, command: str = "marl-train", elsewhere: str = "give anothe
         try:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(descriptor, 256, 0).decode(errors="replace").split()
-            pid = holder[0] if holder else "unknown"
-            holder_command = holder[1] if len(holder) > 1 else "marl-train"  # a pid alone: marl-train wrote it
-            raise RunLocked(
-                f"{run_dir} is in use by another {holder_command} (process {pid}); wait for it to end, or {elsewhere}"
-            ) from None
+            holder = holder_of(os.pread(descriptor, 256, 0).decode(errors="replace"))
+            raise RunLocked(f"{run_dir} is in use by another {holder}; wait for it to end, or {elsewhere}") from None
         try:
             os.ftruncate(descriptor, 0)
             os.pwrite(descriptor, f"{os.getpid()} {command}\n".encode(), 0)
