@@ -7,14 +7,17 @@ defaults:
   - eval: default
   - _self_
 
-# Controllers to evaluate, in table order: random, base, standard, multiagent, multiagent_ordered,
-# autonomous, optimal; with a checkpoint or an export, those of the trained run (not given here:
-# the run's own set, marl_api/cli/eval.py CHECKPOINT_DEFAULT, or every controller of the export).
-controllers: [base, multiagent, standard]
+# Controllers to evaluate, in table order, by their names in the catalogue (marl_api/catalogue.py):
+# heuristic (mu^0), base (mu^k of a run; a problem alone: its heuristic), policy (mu^{k+1}, a trained
+# run's), <p>_standard, <p>_multiagent, <p>_multiagent_ordered (rollouts of the policy <p>),
+# autonomous (signaling with policy), autonomous_base (with the base), random, optimal. With a
+# checkpoint or an export and no controllers given here: the run's own set (marl_api/cli/eval.py
+# CHECKPOINT_DEFAULT, EXPORT_DEFAULT).
+controllers: [base, base_multiagent, base_standard]
 # A trained run (folder or checkpoint file) whose controllers to evaluate, with the run's own rollout
 # settings but for the rollout.* keys given on the command line; null: none.
 checkpoint: null
-# A marl-export folder whose deployed policies to evaluate (controllers heuristic, base, signaling,
+# A marl-export folder whose deployed policies to evaluate (by default heuristic, base, policy,
 # autonomous, autonomous_base), with the rollout settings it deploys with (its metadata.json) but
 # for the rollout.* keys given on the command line; null: none.
 export: null
@@ -42,14 +45,15 @@ hydra:
       marl-eval: paired evaluation of controllers on the same episodes and disturbance streams.
       Prints a table and writes eval.json in the run folder (hydra.run.dir).
 
-        marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
+        marl-eval problem=spiders_flies_grid controllers=[base,base_multiagent,base_standard] eval.episodes=1000 eval.seed=0
 
-      Controllers: random, base, standard, multiagent, multiagent_ordered, autonomous, optimal
-      (exact DP, small problems only); with checkpoint=<trained run>, also that run's controllers;
-      with export=<marl-export folder>: heuristic, base, signaling, autonomous, autonomous_base.
-      In PettingZoo itself (problem=pursuit):
+      Controllers: heuristic (mu^0), base (mu^k; a problem alone: its heuristic), policy (mu^{k+1}),
+      <p>_standard, <p>_multiagent, <p>_multiagent_ordered (rollouts of the policy <p>), autonomous,
+      autonomous_base, random, optimal (exact DP, small problems only); policy, its rollouts and
+      autonomous need checkpoint=<trained run> or export=<marl-export folder>. In PettingZoo itself
+      (problem=pursuit):
 
-        marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
+        marl-eval problem=pursuit env=pettingzoo controllers=[random,base,base_multiagent,autonomous_base] eval.max_steps=500
       Groups schema/* hold the schemas the other files are checked against.
     footer: |
       Powered by Hydra (https://hydra.cc); use --hydra-help for Hydra's own options.

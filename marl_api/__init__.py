@@ -3,13 +3,13 @@
 from marl_api.problems.check import check_problem
 
 __version__ = "0.1.0"
-__all__ = ["check_problem", "export", "train"]
+__all__ = ["check_problem", "export", "load", "train"]
 
 
 def __getattr__(name: str):
-    """`marl_api.train` and `marl_api.export` (`marl_api.api`), imported on first use: the trainer
-    brings Hydra and TensorBoard, which checking a problem does not need."""
-    if name in ("train", "export"):
+    """`marl_api.train`, `marl_api.export` and `marl_api.load` (`marl_api.api`), imported on first
+    use: the trainer brings Hydra and TensorBoard, which checking a problem does not need."""
+    if name in ("train", "export", "load"):
         from marl_api import api
 
         return getattr(api, name)

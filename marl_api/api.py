@@ -1,5 +1,6 @@
-"""The trainer from Python: `marl_api.train(problem, run_dir, overrides)` and
-`marl_api.export(checkpoint, out)`.
+"""The trainer from Python: `marl_api.train(problem, run_dir, overrides)`,
+`marl_api.export(checkpoint, out)` and `marl_api.load(path)`, a trained run's or an export's
+controller catalogue (Stable-Baselines3's `PPO.load`).
 
 The same loop, config, checks and run folder as `marl-train` (`marl_api.training.setup`), on a problem
 object instead of a `problem` config group: the trainer's config is `configs/train.yaml` with
@@ -27,6 +28,8 @@ import tempfile
 from pathlib import Path
 
 
+from marl_api.backends.exported import export_catalogue
+from marl_api.catalogue import Catalogue
 from marl_api.problems.registry import build_problem, problem_record
 from marl_api.training.setup import (
     GROUPS,
@@ -41,7 +44,7 @@ from marl_api.config.validate import ConfigError, check_rollout_for
 from marl_api.training import checkpoint, loop, run_config, state
 from marl_api.training.export import export_run
 from marl_api.training.checkpoint import CheckpointError
-from marl_api.training.load import trained
+from marl_api.training.load import checkpoint_catalogue, trained
 from marl_api.training.run_lock import LOCK, locked_by, run_lock
 
 log = logging.getLogger(__name__)
@@ -245,3 +248,20 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
         check_out(out, replace)  # again: another export may have finished into `out` while this one ran
         swap(folder / "export", out)
     return {**metadata, "checkpoint": str(path)}
+
+
+def load(path, rollout=None, allow_unchecked: bool | None = None) -> Catalogue:
+    """The controller catalogue (`marl_api.catalogue.Catalogue`) of a run folder (its newest good
+    checkpoint), a checkpoint file or a `marl-export` folder: its `problem`, `heuristic` mu^0,
+    `base` mu^k, `policy` mu^{k+1}, `value` J~_k, and its controllers by name
+    (`catalogue["autonomous"]`, `catalogue.controllers(names)`), whose rollouts take the run's own
+    rollout settings (an export's: those it deploys with) but for the keys of the mapping `rollout`
+    (e.g. `{"samples": 4}`). Loading is the commands' own: a checkpoint with
+    `torch.load(weights_only=True)` and its checksum, an export's programs once their archives hold
+    nothing but a plain program's and their checksums match; a file of a format from before
+    checksums only with `allow_unchecked` (None: `MARL_API_ALLOW_UNCHECKED`, `marl_api.trust`)."""
+    path = Path(path)
+    given = None if rollout is None else frozenset(rollout)
+    if (path / "metadata.json").is_file():  # a marl-export folder (a run folder holds none)
+        return export_catalogue(path, rollout, given, allow_unchecked)
+    return checkpoint_catalogue(path, rollout, given, allow_unchecked)

@@ -26,7 +26,7 @@ from scipy import stats
 from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api import validation
-from marl_api.rollout.base import RolloutController
+from marl_api.policies import as_controller
 
 
 @dataclass
@@ -150,7 +150,8 @@ def evaluate(
     backend=None,
     progress=None,
 ) -> EvaluationReport:
-    """Run each controller (a policy `x -> u` or a rollout controller `(x, generator) -> u`) on the
+    """Run each controller (`controller(x, generator) -> u`, `marl_api.policies.Policy`: a policy, a
+    rollout controller; a policy of one's own may take the states alone, `as_controller`) on the
     same episodes; report costs, intervals and paired differences to `reference` (default: "base"
     when present, else the first controller). `initial_states`: a tensor, or `InitialStates`, whose
     batches are played one after another, episode numbers running on (the costs are those of its
@@ -163,6 +164,7 @@ def evaluate(
     reference = reference or ("base" if "base" in controllers else next(iter(controllers)))
     if reference not in controllers:
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
+    controllers = {name: as_controller(controller) for name, controller in controllers.items()}
     batches = initial_states if isinstance(initial_states, InitialStates) else [initial_states]
     backend = backend or LocalBackend()
     blocks, episodes = {name: [] for name in controllers}, 0
@@ -255,8 +257,8 @@ def episode_block(
     n = len(initial_states)
     keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), episodes)
     generator = torch.Generator().manual_seed(seed)
-    is_rollout = isinstance(controller, RolloutController)
-    work_before = (controller.work.q_factors, controller.work.agent_steps) if is_rollout else (0, 0)
+    work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
+    work_before = (0, 0) if work is None else (work.q_factors, work.agent_steps)
     x = initial_states.clone()
     index = torch.arange(n)
     costs = torch.zeros(n, dtype=torch.float64)
@@ -268,7 +270,7 @@ def episode_block(
         if len(x) == 0:
             break
         start = time.perf_counter()
-        u = controller(x, generator) if is_rollout else controller(x)
+        u = controller(x, generator)
         seconds += time.perf_counter() - start
         decisions += len(x)
         validation.allowed_controls(problem, x, u, f"controller {name!r}")
@@ -283,8 +285,8 @@ def episode_block(
     return {
         "costs": costs,
         "terminated": problem.is_terminal(final),
-        "q_factors": controller.work.q_factors - work_before[0] if is_rollout else 0,
-        "agent_steps": controller.work.agent_steps - work_before[1] if is_rollout else 0,
+        "q_factors": 0 if work is None else work.q_factors - work_before[0],
+        "agent_steps": 0 if work is None else work.agent_steps - work_before[1],
         "decisions": decisions,
         "seconds": seconds,
     }

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import argparse
 
+from pathlib import Path
+
 import torch
 
+import marl_api
 from marl_api.evaluation import evaluate
-from marl_api.training import checkpoint
-from marl_api.training.load import trained
 
 
 def main() -> None:
@@ -30,11 +31,10 @@ def main() -> None:
     torch.set_num_threads(1)
     runs = {}
     for target in args.checkpoints:
-        _, path, saved = checkpoint.resolve(target)
-        if saved is None:
-            raise SystemExit(f"{target}: no checkpoint")
+        run = marl_api.load(target)  # the newest good checkpoint of a run folder
+        path = Path(run.source["checkpoint"])
         name = f"{path.parent.name}/{path.stem}"
-        runs[name if name not in runs else str(path)] = trained(saved)
+        runs[name if name not in runs else str(path)] = run
     problems = {repr(run.problem.config()) for run in runs.values()}
     if len(problems) > 1:
         raise SystemExit(f"the checkpoints hold different problems: {sorted(problems)}")

@@ -252,10 +252,13 @@ def load(folder: Path):
 
 def policy_features(metadata: dict, model: SpidersFlies, x: torch.Tensor) -> torch.Tensor:
     """`float[B, m, F]`: each agent's network input, its own view or the state's features."""
-    if metadata["features"]["view"] == "agent":
+    view = metadata["features"]["view"]
+    if view == "agent":
         features = model.agent_features(x)
-    else:
+    elif view == "state":
         features = model.features(x)[:, None].expand(-1, metadata["num_agents"], -1)
+    else:
+        raise SystemExit(f"this example computes the inputs of policy.view=agent and state, not of {view!r}")
     if not metadata["features"]["heuristic_input"]:
         return features
     hint = torch.nn.functional.one_hot(model.heuristic(x), metadata["num_controls"]).float().flatten(1)

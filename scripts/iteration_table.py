@@ -1,5 +1,7 @@
 """The learning curve of one or more `marl-train` runs as a Markdown table, from their
-`metrics.jsonl`: per iteration k the base mu^k, its multiagent rollout, the distilled mu^{k+1} with
+`metrics.jsonl` (a run of an earlier version too: its controller names are read as this version's,
+`marl_api.catalogue.renamed_metrics`): per iteration k the base mu^k (`base`), its multiagent
+rollout (`base_multiagent`), the distilled mu^{k+1} with
 its paired difference to mu^k (and the same difference of the policies alone on the run's
 `trainer.policy_episodes` episodes, with their number; blank for runs without them), autonomous
 rollout with the learned signaling policy and its paired differences to autonomous rollout with
@@ -15,6 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
+from marl_api.catalogue import renamed_metrics
+
 
 def interval(r: dict) -> str:
     return f"{r['mean_cost']:.3f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]"
@@ -29,13 +33,13 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders")
     args = parser.parse_args()
     print(
-        "| run | k | mu^k | multiagent | mu^{k+1} | mu^{k+1} - mu^k | mu^{k+1} - mu^k, policies alone "
-        "| autonomous | - autonomous_base | - multiagent | s |"
+        "| run | k | mu^k | base_multiagent | mu^{k+1} | mu^{k+1} - mu^k | mu^{k+1} - mu^k, policies alone "
+        "| autonomous | - autonomous_base | - base_multiagent | s |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         for line in (run / "metrics.jsonl").read_text().splitlines():
-            e = json.loads(line)
+            e = renamed_metrics(json.loads(line))
             ev = e["eval"]
             auto = ev["autonomous"]
             policies = e.get("policies")
@@ -45,10 +49,10 @@ def main() -> None:
                 else ""
             )
             print(
-                f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['multiagent'])} "
+                f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['base_multiagent'])} "
                 f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {step} | {interval(auto)} "
                 f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
-                f"| {difference(auto['paired_diff_vs_multiagent'])} | {sum(e['time'].values()):.0f} |"
+                f"| {difference(auto['paired_diff_vs_base_multiagent'])} | {sum(e['time'].values()):.0f} |"
             )
 
 

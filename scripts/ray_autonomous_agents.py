@@ -52,8 +52,7 @@ def main() -> None:
         f"{len(agents.actors)} agent actors decided at {len(x)} broadcast states in {seconds:.3f} s; "
         f"equal to the in-process autonomous rollout: {same}"
     )
-    stages = torch.Generator().manual_seed(args.seed)  # one seed a stage, drawn as the evaluator draws them
-    controllers = {"in_process": in_process, "ray_agents": lambda states: agents(states, stages)}
+    controllers = {"in_process": in_process, "ray_agents": agents}  # each draws a stage's seed from the evaluator
     report = evaluate(
         in_process.problem, controllers, x, max_steps=args.max_steps, seed=args.seed, reference="in_process"
     )

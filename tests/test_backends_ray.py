@@ -33,7 +33,7 @@ from marl_api.backends.ray import RayBackend  # noqa: E402
 from marl_api.backends.ray_agents import RayAgents, autonomous_rollout  # noqa: E402
 from marl_api.backends.shared import SharedPickles  # noqa: E402
 from marl_api.training import setup, loop  # noqa: E402
-from marl_api.cli.build import build_problem  # noqa: E402
+from marl_api.problems.registry import build_problem  # noqa: E402
 from marl_api.evaluation import evaluate  # noqa: E402
 from marl_api.policies.networks import NetworkPolicy, PolicyNetwork, TerminalCost, ValueNetwork  # noqa: E402
 from marl_api.rollout import MultiagentRollout  # noqa: E402
@@ -57,7 +57,7 @@ from train_helpers import (
 
 # (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
 LAYOUTS = [(1, 97), (2, 64), (2, None)]
-RUN = [*TINY, "trainer.gif=false", "trainer.iterations=2"]
+RUN = [*TINY, "trainer.gif=false", "trainer.iterations=2", "trainer.revisit=0.5"]  # the second pass on Ray too
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -134,10 +134,25 @@ CASES = {
         ["checkpoint=notes.txt", "controllers=[base]"],
         "notes.txt is unreadable",
     ),
-    "eval: a controller the run lacks": (
+    "eval: a controller of an earlier version": (
         "eval",
-        [f"checkpoint={RUN}", "controllers=[optimal]"],
-        "unknown controller 'optimal'",
+        ["controllers=[base,multiagent]"],
+        "'multiagent' is now 'base_multiagent'",
+    ),
+    "eval: a run's controller of an earlier version": (
+        "eval",
+        [f"checkpoint={RUN}", "controllers=[trained_base]"],
+        "'trained_base' is now 'base'",
+    ),
+    "eval: an export's controller of an earlier version": (
+        "eval",
+        [f"export={EXPORT}", "controllers=[signaling]"],
+        "'signaling' is now 'policy'",
+    ),
+    "eval: a trained policy's controller on a problem alone": (
+        "eval",
+        ["controllers=[policy_multiagent]"],
+        "'policy_multiagent' needs a trained policy",
     ),
     "eval: a missing export": (
         "eval",
@@ -198,6 +213,12 @@ API_CASES = {
         "format must be 'torch' or 'onnx', got 'tf'",
     ),
     "export(): into an export": (lambda: marl_api.export(RUN, EXPORT), ConfigError, "is not an empty folder"),
+    "load(): no run there": (lambda: marl_api.load("nowhere"), FileNotFoundError, "no run folder or checkpoint"),
+    "load(): a controller of an earlier version": (
+        lambda: marl_api.load(EXPORT).controllers(["heuristic", "signaling"]),
+        ConfigError,
+        "'signaling' is now 'policy'",
+    ),
     "check_problem(): not a problem": (
         lambda: marl_api.check_problem("grid"),
         ContractError,

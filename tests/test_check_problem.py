@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from marl_api import check_problem
-from marl_api.cli.build import build_problem
+from marl_api.problems.registry import build_problem
 from marl_api.problems import Problem, Repair, SpidersAndFlies
 from marl_api.problems.check import ContractError
 from train_helpers import CONFIGS, compose_train

@@ -17,14 +17,16 @@ from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
 import marl_api
-from marl_api.cli import build, eval as eval_cli
+from marl_api import catalogue
+from marl_api.catalogue import NAMES, NEEDS_POLICY, Catalogue
+from marl_api.cli import eval as eval_cli
 from marl_api.config import schema
-from marl_api.cli.build import CONTROLLER_NAMES, PROBLEMS, build_controllers, build_problem
-from marl_api.cli.optimal import optimal_policy
 from marl_api.config.validate import ConfigError
 from marl_api.evaluation import evaluate
+from marl_api.exact import optimal_policy
 from marl_api.policies import ConstantPolicy
 from marl_api.problems import TeamGame
+from marl_api.problems.registry import PROBLEMS, build_problem
 from marl_api.rollout import MultiagentRollout, StandardRollout
 
 CONFIG_DIR = Path(marl_api.__file__).parent / "configs"
@@ -52,7 +54,7 @@ def test_default_config_is_typed_and_complete():
     assert OmegaConf.get_type(cfg.problem) is schema.SpidersFliesConfig
     assert OmegaConf.get_type(cfg.rollout) is schema.RolloutConfig
     assert OmegaConf.get_type(cfg.eval) is schema.EvalSettings
-    assert list(cfg.controllers) == ["base", "multiagent", "standard"]
+    assert list(cfg.controllers) == ["base", "base_multiagent", "base_standard"]
     assert cfg.checkpoint is None
     assert cfg.problem.size == [10, 10] and cfg.problem.spiders == 3 and cfg.problem.flies == 6
     assert cfg.problem.fly_motion == "random" and cfg.problem.stage_cost == "time"
@@ -112,7 +114,7 @@ def test_composition_refuses_wrong_keys_and_types_naming_the_key(override, key):
     [
         (["eval.episodes=0"], "eval.episodes"),
         (["eval.max_steps=0"], "eval.max_steps"),
-        (["eval.reference=standard", "controllers=[base,multiagent]"], "eval.reference"),
+        (["eval.reference=base_standard", "controllers=[base,base_multiagent]"], "eval.reference"),
         (["rollout.samples=0"], "rollout.samples"),
         (["rollout.truncation=-1"], "rollout.truncation"),
         (["rollout.max_batch=0"], "rollout.max_batch"),
@@ -151,7 +153,36 @@ def test_unknown_controller_is_refused_before_any_work(monkeypatch):
         eval_cli.prepare(compose_eval("controllers=[optimal,nope]"))
 
 
-def test_build_controllers_follows_the_names_and_the_rollout_settings():
+@pytest.mark.quick
+@pytest.mark.parametrize(
+    "overrides, says",
+    [
+        (["controllers=[base,multiagent]"], "'multiagent' is now 'base_multiagent'"),
+        (["controllers=[standard]"], "'standard' is now 'base_standard'"),
+        (["controllers=[multiagent_ordered]"], "'multiagent_ordered' is now 'base_multiagent_ordered'"),
+        (["controllers=[autonomous]"], "'autonomous' is now 'autonomous_base'"),
+        (["controllers=[policy]"], "'policy' needs a trained policy"),
+        (["controllers=[base_autonomous]"], "unknown controller 'base_autonomous'"),
+        (["checkpoint=runs/x", "controllers=[multiagent]"], "'multiagent' is now 'heuristic_multiagent'"),
+        (["checkpoint=runs/x", "controllers=[trained_base]"], "'trained_base' is now 'base'"),
+        (
+            ["checkpoint=runs/x", "controllers=[trained_base_multiagent]"],
+            "'trained_base_multiagent' is now 'base_multiagent'",
+        ),
+        (["export=exports/x", "controllers=[heuristic,signaling]"], "'signaling' is now 'policy'"),
+    ],
+)
+def test_the_names_of_earlier_versions_are_refused_naming_the_new_one_before_any_work(monkeypatch, overrides, says):
+    def no_work(*args, **kwargs):
+        raise AssertionError("work started before the controller names were checked")
+
+    for name in ("build_problem", "checkpoint_catalogue", "exported_catalogue"):
+        monkeypatch.setattr(eval_cli, name, no_work)
+    with pytest.raises(ConfigError, match=says):
+        eval_cli.prepare(compose_eval(*overrides))
+
+
+def test_a_problems_catalogue_follows_the_names_and_the_rollout_settings():
     cfg = compose_eval(
         "problem=spiders_flies_line",
         "rollout.samples=3",
@@ -160,22 +191,24 @@ def test_build_controllers_follows_the_names_and_the_rollout_settings():
         "rollout.passes=2",
     )
     problem = build_problem(cfg.problem)
-    controllers = build_controllers(problem, list(CONTROLLER_NAMES[::-1]), cfg.rollout, problem.initial_states(1))
-    assert list(controllers) == list(CONTROLLER_NAMES[::-1])
-    multiagent = controllers["multiagent"]
+    names = [name for name in NAMES[::-1] if name not in NEEDS_POLICY]
+    controllers = Catalogue(problem, cfg.rollout).controllers(names, problem.initial_states(1))
+    assert list(controllers) == names
+    multiagent = controllers["base_multiagent"]
     assert isinstance(multiagent, MultiagentRollout) and multiagent.order == [1, 0] and multiagent.passes == 2
     assert multiagent.samples == 3 and multiagent.truncation == 7
-    assert controllers["multiagent_ordered"].order == "optimized"
-    assert isinstance(controllers["standard"], StandardRollout)
-    assert controllers["autonomous"].signaling_policy is controllers["autonomous"].base_policy
+    assert controllers["base_multiagent_ordered"].order == "optimized"
+    assert isinstance(controllers["base_standard"], StandardRollout)
+    assert controllers["autonomous_base"].signaling_policy is controllers["autonomous_base"].base_policy
+    assert controllers["base"] is controllers["heuristic"]  # a problem alone: its heuristic is the base
 
 
 def test_optimal_refuses_a_problem_too_large_for_exact_dp(monkeypatch):
-    monkeypatch.setattr(build, "optimal_policy", functools.partial(optimal_policy, max_states=50))
+    monkeypatch.setattr(catalogue, "optimal_policy", functools.partial(optimal_policy, max_states=50))
     cfg = compose_eval("problem=spiders_flies_line", "problem.spider_start=null")
     problem = build_problem(cfg.problem)
     with pytest.raises(ConfigError, match="optimal.*max_states=50"):
-        build_controllers(problem, ["base", "optimal"], cfg.rollout, problem.initial_states(20))
+        Catalogue(problem, cfg.rollout).controllers(["base", "optimal"], problem.initial_states(20))
 
 
 def test_optimal_terminates_under_a_cost_free_stay():
@@ -205,22 +238,19 @@ def test_missing_trainer_is_refused_clearly(monkeypatch):
 def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     calls = []
 
-    def checkpoint_controllers(checkpoint, names, rollout_cfg, given=None):
-        calls.append((checkpoint, names, rollout_cfg.samples))
+    def checkpoint_catalogue(checkpoint, rollout_cfg, given=None):
+        calls.append((checkpoint, rollout_cfg.samples))
         problem = TeamGame([[1, 0], [0, 2]])
-        return (
-            problem,
-            {"base": problem.base_policy(), "policy": ConstantPolicy([1, 0])},
-            {"checkpoint": checkpoint, "skipped": []},
-        )
+        source = {"checkpoint": checkpoint, "skipped": []}
+        return Catalogue(problem, rollout_cfg, policy=ConstantPolicy([1, 0]), kind="checkpoint", source=source)
 
     monkeypatch.setitem(
-        sys.modules, "marl_api.training.load", types.SimpleNamespace(checkpoint_controllers=checkpoint_controllers)
+        sys.modules, "marl_api.training.load", types.SimpleNamespace(checkpoint_catalogue=checkpoint_catalogue)
     )
     report = eval_cli.run(
         compose_eval("checkpoint=runs/x", "controllers=[base,policy]", "eval.episodes=3", "rollout.samples=5"), tmp_path
     )
-    assert calls == [("runs/x", ["base", "policy"], 5)]
+    assert calls == [("runs/x", 5)]
     assert report["policy"].mean == 0.0
     assert json.loads((tmp_path / "eval.json").read_text())["problem"]["name"] == "team_game"
 
@@ -230,12 +260,12 @@ def test_repair_small_runs_with_a_truncation(tmp_path):
         "problem=repair_small",
         "rollout.truncation=5",
         "rollout.samples=4",
-        "controllers=[base,multiagent,optimal]",
+        "controllers=[base,base_multiagent,optimal]",
         "eval.episodes=6",
         "eval.max_steps=20",
     )
     report = eval_cli.run(cfg, tmp_path)
-    assert set(report) == {"base", "multiagent", "optimal"}
+    assert set(report) == {"base", "base_multiagent", "optimal"}
     assert report["base"].terminated == 0.0  # the repair problem never terminates
     assert report["optimal"].mean <= report["base"].mean
 
@@ -264,21 +294,21 @@ def check_shape(out: dict, names: list[str], episodes: int, seed: int, max_steps
 
 
 def test_example3_from_the_command_line(tmp_path):
-    names = ["base", "multiagent", "autonomous", "standard", "optimal"]
+    names = ["base", "base_multiagent", "autonomous_base", "base_standard", "optimal"]
     out, stdout = run_cli(
         tmp_path, "problem=team_game_ex3", f"controllers=[{','.join(names)}]", "eval.episodes=4", "eval.seed=3"
     )
     check_shape(out, names, episodes=4, seed=3, max_steps=200)
     assert out["problem"] == {"name": "team_game", "costs": [[1.0, 0.0], [0.0, 2.0]], "base": [0, 0]}
     costs = {name: r["mean_cost"] for name, r in out["controllers"].items()}
-    assert costs == {"base": 1.0, "multiagent": 0.0, "autonomous": 2.0, "standard": 0.0, "optimal": 0.0}
-    assert out["controllers"]["autonomous"]["paired_diff"]["mean"] == 1.0
-    assert out["controllers"]["multiagent"]["q_factors_per_decision"] == 3.0  # m (q - 1) + 1 = 2 * 1 + 1
+    assert costs == {"base": 1.0, "base_multiagent": 0.0, "autonomous_base": 2.0, "base_standard": 0.0, "optimal": 0.0}
+    assert out["controllers"]["autonomous_base"]["paired_diff"]["mean"] == 1.0
+    assert out["controllers"]["base_multiagent"]["q_factors_per_decision"] == 3.0  # m (q - 1) + 1 = 2 * 1 + 1
     assert "controller" in stdout and "autonomous" in stdout
 
 
 def test_example2_line_from_the_command_line(tmp_path):
-    names = ["base", "multiagent", "standard", "optimal"]
+    names = ["base", "base_multiagent", "base_standard", "optimal"]
     out, _ = run_cli(
         tmp_path,
         "problem=spiders_flies_line",
@@ -289,7 +319,7 @@ def test_example2_line_from_the_command_line(tmp_path):
     check_shape(out, names, episodes=2, seed=0, max_steps=50)
     assert out["problem"]["size"] == [12] and out["problem"]["fly_start"] == [[1], [10]]
     costs = {name: r["mean_cost"] for name, r in out["controllers"].items()}
-    assert costs == {"base": 11.0, "multiagent": 5.0, "standard": 5.0, "optimal": 5.0}
+    assert costs == {"base": 11.0, "base_multiagent": 5.0, "base_standard": 5.0, "optimal": 5.0}
     assert all(r["terminated"] == 1.0 for r in out["controllers"].values())
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from marl_api.policies.networks import PolicyNetwork
-from marl_api.training.distil import accuracy, centred, distil
+from marl_api.training.distil import accuracy, centred, distil, soft_targets
 
 STATES, Q = 4000, 5
 
@@ -73,3 +73,19 @@ def test_accuracy_counts_the_masked_argmax_per_agent():
     with torch.no_grad():
         chosen = network(features).argmax(-1)
     assert accuracy(network, features, mask, chosen, chosen) == [1.0, 1.0]
+
+
+def test_soft_targets_give_an_exact_tie_to_the_rollout_control():
+    """Controls 0 and 2 tie exactly (a deterministic problem, or two moves into the same wall);
+    the rollout kept control 2, the base's: the target puts their whole mass on 2. Without a
+    tie the target is the Boltzmann distribution, to the bit."""
+    q = torch.tensor([[[1.0, 3.0, 1.0, 2.0]]], dtype=torch.float64)
+    mask = torch.tensor([[[True, True, True, False]]])
+    target = soft_targets(q, mask, 0.5, torch.tensor([[2]]))
+    boltzmann = torch.softmax((-q / 0.5).masked_fill(~mask, float("-inf")), -1)
+    assert target[0, 0, 0] == 0.0 and target[0, 0, 3] == 0.0
+    assert target[0, 0, 2] == pytest.approx(float(boltzmann[0, 0, 0] + boltzmann[0, 0, 2]))
+    assert target[0, 0, 1] == boltzmann[0, 0, 1] and float(target.sum()) == pytest.approx(1.0)
+    q[0, 0, 0] = 1.5
+    untied = soft_targets(q, mask, 0.5, torch.tensor([[2]]))
+    assert torch.equal(untied, torch.softmax((-q / 0.5).masked_fill(~mask, float("-inf")), -1))

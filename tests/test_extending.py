@@ -26,5 +26,5 @@ def test_the_guide_runs_from_problem_to_deployed_agents(tmp_path, monkeypatch, c
     assert "multiagent" in outputs[1] and "autonomous" in outputs[1]
     assert [line.split()[0] for line in outputs[2].strip().splitlines()[-3:]] == ["0", "1", "2"]
     assert (tmp_path / "checkpoints" / "pickers" / "episode.gif").read_bytes()[:3] == b"GIF"  # Pickers.scene
-    assert "deployed" in outputs[3]
+    assert "autonomous" in outputs[3] and "the export's policy is the run's: True" in outputs[3]
     assert (tmp_path / "exports" / "pickers" / "metadata.json").is_file()

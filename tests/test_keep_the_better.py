@@ -67,9 +67,11 @@ def test_a_step_that_is_not_better_restores_the_base_networks_weights():
 
     assert loop.keep_the_better(s, policies(0.1), 1) == "policy"  # the mean step is exactly 0: taken
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
-    assert loop.keep_the_better(s, policies(-1.0, finished=0.99), 1) == "base"  # cheaper, but some never finish
+    assert loop.keep_the_better(s, policies(0.05, finished=0.99), 1) == "base"  # cheaper on average, some never finish
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
     s.policy.load_state_dict(changed)
+    assert loop.keep_the_better(s, policies(-0.01, finished=0.99), 1) == "policy"  # clearly cheaper even so
+    assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
     assert loop.keep_the_better(s, policies(0.11), 1) == "base"
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
 

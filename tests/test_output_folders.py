@@ -21,7 +21,7 @@ from marl_api.rollout import MultiagentRollout
 from marl_api.training.run_lock import run_lock
 from test_cli_eval import compose_eval
 
-EVAL = ["problem=team_game_ex3", "controllers=[base,multiagent]", "eval.episodes=3"]
+EVAL = ["problem=team_game_ex3", "controllers=[base,base_multiagent]", "eval.episodes=3"]
 REPORT = "# Benchmarks\n\nthe last good report\n"
 
 

@@ -60,7 +60,7 @@ def test_marl_eval_env_pettingzoo_writes_the_report(tmp_path):
         "problem=pursuit",
         *[f"problem.{k}={v}" for k, v in SMALL.items()],
         "env=pettingzoo",
-        "controllers=[random,base,multiagent,autonomous]",
+        "controllers=[random,base,base_multiagent,autonomous_base]",
         "eval.episodes=2",
         "eval.max_steps=25",
         "rollout.samples=2",
@@ -69,7 +69,7 @@ def test_marl_eval_env_pettingzoo_writes_the_report(tmp_path):
     report = eval_cli.run(cfg, tmp_path)
     written = json.loads((tmp_path / "eval.json").read_text())
     assert written["env"] == "pettingzoo" and written["episodes"] == 2
-    assert set(written["controllers"]) == {"random", "base", "multiagent", "autonomous"}
+    assert set(written["controllers"]) == {"random", "base", "base_multiagent", "autonomous_base"}
     assert written["controllers"]["base"]["reward"]["mean"] == pytest.approx(float(report["base"].reward.mean()))
     assert written["problem"]["x_size"] == 8
 

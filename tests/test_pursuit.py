@@ -5,7 +5,7 @@ PettingZoo step for step is in tests/test_pursuit_pettingzoo.py."""
 import pytest
 import torch
 
-from marl_api.cli.build import build_problem
+from marl_api.problems.registry import build_problem
 from marl_api.evaluation import evaluate, interval95
 from marl_api.policies.random import RandomControls
 from marl_api.problems import Pursuit

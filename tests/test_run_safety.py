@@ -324,7 +324,7 @@ def test_ctrl_c_during_marl_eval_is_one_line_and_writes_no_eval_json(tmp_path):
             "-m",
             "marl_api.cli.eval",
             "problem=spiders_flies_grid",
-            "controllers=[base,standard]",
+            "controllers=[base,base_standard]",
             "eval.episodes=2000",
             f"hydra.run.dir={out}",
         ],
@@ -352,7 +352,7 @@ def test_marl_eval_of_a_checkpoint_evaluates_its_own_controllers_with_its_own_ro
     )
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads((out / "eval.json").read_text())
-    names = ["base", "multiagent", "trained_base", "policy", "policy_multiagent", "autonomous"]
+    names = ["heuristic", "heuristic_multiagent", "base", "policy", "policy_multiagent", "autonomous"]
     assert list(report["controllers"]) == names
     settings = report["source"]["rollout"]
     own = checkpoint.load(run / "iter_0001.pt")["config"]["rollout"]

@@ -13,11 +13,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import marl_api
-from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers
+from marl_api.backends.exported import export_catalogue
 from marl_api.cli import eval as eval_cli
 from marl_api.config.validate import ConfigError
 from marl_api.evaluation import evaluate
-from marl_api.training.load import checkpoint_controllers
+from marl_api.training.load import checkpoint_catalogue
 from train_helpers import CONFIGS, compose_train, metrics, train_in_process
 
 PROBLEM_CONFIGS = sorted(path.stem for path in (Path(CONFIGS) / "problem").glob("*.yaml"))
@@ -44,7 +44,8 @@ def test_the_smoke_preset_trains_resumes_exports_and_evaluates_every_problem(nam
     exported = marl_api.export(run, tmp_path / "export")
     assert exported["iteration"] == 2 and (tmp_path / "export" / "policy.pt2").is_file()
     rollout = compose_train([f"problem={name}", *SMALL]).rollout
-    problem, controllers, _ = checkpoint_controllers(str(run), ["base", "policy", "autonomous"], rollout)
+    catalogue = checkpoint_catalogue(str(run), rollout)
+    problem, controllers = catalogue.problem, catalogue.controllers(["base", "policy", "autonomous"])
     states = problem.initial_states(10, torch.Generator().manual_seed(0))
     report = evaluate(problem, controllers, states, max_steps=30, seed=0)
     assert set(report) == {"base", "policy", "autonomous"}
@@ -114,7 +115,7 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     # keep_better=false: the checkpoint's policy is its network mu^1, which the export carries
     train_in_process(run, ["problem=spiders_flies_small", *SMALL, "trainer.iterations=1", "trainer.keep_better=false"])
     marl_api.export(run, out)
-    names = list(EXPORT_CONTROLLERS)
+    names = list(eval_cli.EXPORT_DEFAULT)
     cfg = compose_eval(
         [
             f"export={out}",
@@ -130,11 +131,12 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     assert list(report) == names
     assert json.loads((tmp_path / "eval.json").read_text())["source"]["export"] == str(out.resolve())
     # what the export deploys is what the run trained: mu^1 as signaling policy, mu^0 as base
-    problem, exported = export_controllers(out, ["base", "signaling", "autonomous"], cfg.rollout)
-    _, trained, _ = checkpoint_controllers(str(run), ["trained_base", "policy", "autonomous"], cfg.rollout)
+    deployed = export_catalogue(out, cfg.rollout)
+    problem, exported = deployed.problem, deployed.controllers(["base", "policy", "autonomous"])
+    trained = checkpoint_catalogue(str(run), cfg.rollout).controllers(["base", "policy", "autonomous"])
     states = problem.initial_states(64, torch.Generator().manual_seed(5))
-    assert torch.equal(exported["signaling"](states), trained["policy"](states))
-    assert torch.equal(exported["base"](states), trained["trained_base"](states))
+    assert torch.equal(exported["policy"](states), trained["policy"](states))
+    assert torch.equal(exported["base"](states), trained["base"](states))
     decide = {
         name: c["autonomous"](states, torch.Generator().manual_seed(2))
         for name, c in (("export", exported), ("checkpoint", trained))
@@ -147,7 +149,8 @@ def test_marl_eval_evaluates_an_export_as_its_deployed_agents(tmp_path):
     [
         (["export=nowhere", "controllers=[base]"], "export=nowhere is not a readable marl-export folder"),
         (["export=nowhere", "checkpoint=elsewhere"], "give one source of controllers"),
-        (["export=nowhere", "controllers=[base,multiagent]"], "unknown controller 'multiagent'"),
+        (["export=nowhere", "controllers=[base,multiagent]"], "'multiagent' is now 'base_multiagent'"),
+        (["export=nowhere", "controllers=[base,nope]"], "unknown controller 'nope'"),
     ],
 )
 def test_marl_eval_refuses_a_bad_export_naming_it(overrides, message, tmp_path):

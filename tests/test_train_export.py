@@ -1,6 +1,7 @@
 """`marl-export`: the exported programs, loaded in a fresh process that does not
 import marl_api, give the networks' outputs; the deployment example's model matches the problem;
-`marl-eval checkpoint=` gets the run's controllers."""
+`marl-eval checkpoint=` gets the run's controllers, and `marl_api.load` the run's and the export's
+catalogue."""
 
 from __future__ import annotations
 
@@ -14,12 +15,14 @@ from pathlib import Path
 import pytest
 import torch
 
+import marl_api
 from marl_api.backends.exported import ExportError, load_export
+from marl_api.validation import ConfigError
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import masked, policy_features
 from marl_api.training import checkpoint
 from marl_api.training.export import export_run, programs
-from marl_api.training.load import checkpoint_controllers, trained
+from marl_api.training.load import checkpoint_catalogue, trained
 from train_helpers import TINY, compose_train, train_in_process
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -56,7 +59,8 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     problem = run.problem
     generator = torch.Generator().manual_seed(7)
     x = problem.initial_states(37, generator)  # another batch size than the export's example
-    features, valid = policy_features(problem, x), problem.control_mask(x)
+    features = policy_features(problem, x, heuristic_input=run.policy_net.heuristic_input)
+    valid = problem.control_mask(x)
     calls = {f"signaling_agent_{l}": (features[:, l], valid[:, l]) for l in range(problem.num_agents)}
     calls.update(policy=(features, valid), base_policy=(features, valid), value=(problem.features(x),))
     u = torch.randint(problem.num_controls, (len(x), problem.num_agents), generator=generator)
@@ -109,21 +113,75 @@ def test_marl_eval_gets_the_runs_controllers(exported):
     root, run = exported
     rollout = compose_train(["rollout.samples=2", "rollout.truncation=4"]).rollout
     names = [
+        "heuristic",
+        "heuristic_multiagent",
         "base",
-        "multiagent",
-        "trained_base",
-        "trained_base_multiagent",
+        "base_multiagent",
         "policy",
         "policy_multiagent",
         "autonomous",
         "autonomous_base",
     ]
-    problem, controllers, _ = checkpoint_controllers(str(root / "run"), names, rollout)
+    catalogue = checkpoint_catalogue(str(root / "run"), rollout)
+    controllers = catalogue.controllers(names)
     assert list(controllers) == names
+    problem = catalogue.problem
     x = problem.initial_states(9, torch.Generator().manual_seed(3))
-    assert torch.equal(controllers["trained_base"](x), run.base(x))  # mu^1 of the iteration-1 checkpoint
+    assert torch.equal(controllers["base"](x), run.base(x))  # mu^1 of the iteration-1 checkpoint
     report = evaluate(problem, controllers, problem.initial_states(20, torch.Generator().manual_seed(0)), max_steps=50)
     assert all(r.terminated > 0.5 for r in report.values())
+
+
+@pytest.mark.quick
+def test_marl_api_load_gives_the_catalogue_of_a_run_folder_a_checkpoint_file_and_an_export(exported):
+    root, run = exported
+    saved = checkpoint.load(root / "run" / "iter_0001.pt")
+    x = run.problem.initial_states(16, torch.Generator().manual_seed(5))
+    folder, file, export = (
+        marl_api.load(root / "run"),
+        marl_api.load(root / "run" / "iter_0000.pt"),
+        marl_api.load(root / "export"),
+    )
+    assert (folder.kind, folder.iteration, file.kind, file.iteration) == ("checkpoint", 1, "checkpoint", 0)
+    assert (export.kind, export.iteration) == ("export", 1)
+    for loaded in (folder, export):  # mu^1 as the base, mu^2 as the policy, J~_1
+        assert loaded.problem.config() == run.problem.config()
+        assert torch.equal(loaded.heuristic(x), run.problem.base_policy()(x))
+        assert torch.equal(loaded.base(x), run.base(x)) and torch.equal(loaded.policy(x), run.policy(x))
+        assert torch.allclose(loaded.value(x), folder.value(x))
+    assert file.base is file.heuristic  # at iteration 0 mu^k is mu^0
+    # the rollouts take the run's own settings (the export's: those it deploys with), but for those given
+    own = saved["config"]["rollout"]
+    autonomous = folder["autonomous"]
+    assert (autonomous.samples, autonomous.truncation) == (own["samples"], own["truncation"])
+    assert autonomous.signaling_policy is folder.policy and autonomous.terminal_cost is folder.terminal_cost
+    given = marl_api.load(root / "run", rollout={"samples": 3})["base_multiagent"]
+    assert (given.samples, given.truncation) == (3, own["truncation"])
+    deployed = marl_api.load(root / "export", rollout={"samples": 3})["autonomous"]
+    assert (deployed.samples, deployed.truncation) == (3, export.source["rollout"]["truncation"])
+    generator = lambda: torch.Generator().manual_seed(2)  # noqa: E731
+    assert torch.equal(export["autonomous"](x, generator()), folder["autonomous"](x, generator()))
+    assert list(folder.controllers(["heuristic", "base", "policy"])) == ["heuristic", "base", "policy"]
+    with pytest.raises(ConfigError, match="'trained_base' is now 'base'"):
+        folder.controllers(["trained_base"])
+
+
+def test_marl_api_load_refuses_what_the_commands_refuse(exported, tmp_path):
+    root, _ = exported
+    edited = tmp_path / "iter_0001.pt"
+    state = torch.load(root / "run" / "iter_0001.pt", weights_only=True)
+    state["config"]["problem"] = {"_target_": "os.system", "command": "true"}  # the checksum left as it was
+    torch.save(state, edited)
+    with pytest.raises(checkpoint.CheckpointError, match="its contents do not match the checksum"):
+        marl_api.load(edited)
+    shutil.copytree(root / "export", tmp_path / "export")
+    metadata = json.loads((tmp_path / "export" / "metadata.json").read_text())
+    metadata["discount"] = 0.5
+    (tmp_path / "export" / "metadata.json").write_text(json.dumps(metadata))
+    with pytest.raises(ExportError, match="metadata.json was changed after export"):
+        marl_api.load(tmp_path / "export")
+    with pytest.raises(FileNotFoundError, match="no run folder or checkpoint"):
+        marl_api.load(tmp_path / "nowhere")
 
 
 ONNX_PROGRAMS = ["base_policy", "policy", "signaling_agent_0", "signaling_agent_1", "value"]
@@ -189,7 +247,8 @@ def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     run = trained(saved)
     export_run(run.problem, run.policy_net, run.base, run.value_net, saved, tmp_path / "export")
     x = run.problem.initial_states(5)
-    features, valid = policy_features(run.problem, x), run.problem.control_mask(x)
+    features = policy_features(run.problem, x, heuristic_input=run.policy_net.heuristic_input)
+    valid = run.problem.control_mask(x)
     previous = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1], [0, 0]])
     agent = torch.export.load(tmp_path / "export" / "signaling_agent_1.pt2").module()
     with torch.no_grad():

@@ -26,7 +26,7 @@ from train_helpers import (
     without_timing,
 )
 
-RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false"]
+RUN = [*TINY, "trainer.iterations=3", "trainer.gif=false", "trainer.revisit=0.5"]  # the second pass too
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 

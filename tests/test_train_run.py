@@ -13,7 +13,7 @@ from marl_api.training import checkpoint
 from marl_api.training.load import trained
 from train_helpers import TINY, metrics, run_cli
 
-CONTROLLERS = {"base", "multiagent", "policy", "autonomous", "autonomous_base"}
+CONTROLLERS = {"base", "base_multiagent", "policy", "autonomous", "autonomous_base"}
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +54,10 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         assert (
             all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
         )
-        assert set(entry["time"]) == {"sample", "value", "improve", "distil", "eval", "policies"}
-        diff = entry["eval"]["autonomous"]["paired_diff_vs_multiagent"]
+        assert set(entry["time"]) == {"sample", "value", "labels", "improve", "distil", "eval", "policies"}
+        diff = entry["eval"]["autonomous"]["paired_diff_vs_base_multiagent"]
         assert diff["ci95"][0] <= diff["mean"] <= diff["ci95"][1]
-    assert "held-out mse" in out and "seconds: sample" in out and "autonomous - multiagent" in out
+    assert "held-out mse" in out and "seconds: sample" in out and "autonomous - base_multiagent" in out
 
 
 def test_smoke_run_compares_the_policies_alone_on_more_episodes(smoke_run):
@@ -95,12 +95,16 @@ def test_smoke_run_tensorboard_tags(smoke_run):
     expected = {f"eval/{name}/mean_cost" for name in CONTROLLERS} | {
         "train/value_loss",
         "train/policy_loss",
+        "train/cost_unit",
+        "train/labels/vs_base",
+        "train/labels/fallback",
         "train/policy_accuracy/agent_0",
         "train/policy_accuracy/agent_1",
         "work/q_factors",
         "work/agent_steps",
         "time/sample_s",
         "time/value_s",
+        "time/labels_s",
         "time/improve_s",
         "time/distil_s",
         "time/eval_s",

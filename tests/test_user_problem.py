@@ -17,7 +17,7 @@ import torch
 
 import marl_api
 from marl_api import check_problem
-from marl_api.cli.build import build_problem, problem_record
+from marl_api.problems.registry import build_problem, problem_record
 from marl_api.config.validate import ConfigError
 from marl_api.training import checkpoint
 
@@ -111,13 +111,13 @@ def test_marl_eval_train_export_and_eval_checkpoint_take_the_user_problem(user_c
             "--config-dir",
             str(user_configs),
             "problem=pickers",
-            "controllers=[base,multiagent]",
+            "controllers=[base,base_multiagent]",
             "eval.episodes=30",
             "rollout.samples=4",
             "rollout.truncation=6",
         ],
     )
-    assert "multiagent" in done.stdout
+    assert "base_multiagent" in done.stdout
     run("train", ["--config-dir", str(user_configs), "problem=pickers", "name=pickers", *SMALL])
     folder = tmp_path / "checkpoints" / "pickers"
     _, _, saved = checkpoint.resolve(folder)
@@ -140,13 +140,13 @@ def test_marl_eval_train_export_and_eval_checkpoint_take_the_user_problem(user_c
         "eval",
         [
             f"export={tmp_path / 'export'}",
-            "controllers=[heuristic,signaling,autonomous]",
+            "controllers=[heuristic,policy,autonomous]",
             "eval.episodes=30",
             "rollout.samples=4",
             "rollout.truncation=6",
         ],
     )
-    assert "signaling" in done.stdout and "autonomous" in done.stdout
+    assert "policy" in done.stdout and "autonomous" in done.stdout
 
 
 def test_train_from_python_writes_a_run_and_refuses_another_problem(Pickers, tmp_path):

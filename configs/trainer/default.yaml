@@ -12,8 +12,10 @@ trainer:
   improve_samples: [8, 8, 16]  # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
+  revisit: 0.25        # states sampled again from mu^(k+1), as a fraction of states, labelled by rollout of mu^k and distilled with the rest
+  label_episodes: 1000  # the first evaluation episodes on which the improvement step's rollout must beat mu^k (0: no check)
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval)
-  keep_better: true    # mu^k stays the base when mu^{k+1} costs more or finishes fewer there (false: always mu^{k+1}, Fig. 7)
+  keep_better: true    # mu^k stays the base when mu^{k+1} costs more there, or finishes fewer without a step clearly below 0 (false: always mu^{k+1}, Fig. 7)
   seed: 0
   keep_last: 3         # checkpoints kept
   threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count on one CPU model

@@ -1,7 +1,12 @@
 # @package _global_
 # A complete two-iteration run of small sizes, for any problem: in seconds with
 # problem=spiders_flies_small (4x4 grid, 2 spiders, 2 flies), for tests, CI and trying the command out.
-# It sets no problem key, so that it serves a problem of your own as well.
+# It sets no problem key, so that it serves a problem of your own as well. Only the keys it
+# changes from trainer/default.yaml (and the rollout, eval, policy and value groups) are here.
+defaults:
+  - default
+  - _self_
+
 rollout:
   samples: 2
   truncation: 4
@@ -23,15 +28,8 @@ trainer:
   states: 1000
   trajectories: 200
   horizon: 20
-  exploration: 0.1
-  holdout: 0.05
   chunk: 500
   improve_samples: [2]
-  improve_significance: [0.0]
-  terminal_cost: true
+  revisit: 0.0  # no second pass: seconds
+  label_episodes: 200
   policy_episodes: 400
-  keep_better: true
-  seed: 0
-  keep_last: 3
-  threads: 1
-  gif: true

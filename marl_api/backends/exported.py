@@ -7,7 +7,11 @@ without the folder, such as a Ray actor on another node, loads the export from t
 - `signaling_policy`: mu^{k+1}, each agent's argmax of its `signaling_agent_<l>.pt2` logits (on
   the reformulated input agent l reads the signaling controls of the agents before it), or the
   heuristic when the run kept it (metadata `signaling_policy`);
-- `terminal_cost`: J~_k from `value.pt2`, zero at terminal states, when the run used it.
+- `value`: J~_k from `value.pt2`, zero at terminal states; `terminal_cost`: the same, when the run
+  ended its truncated rollouts with it, else None.
+
+`export_catalogue` gives them as a controller catalogue (`marl_api.catalogue`), with their rollouts
+by name, for `marl-eval export=<folder>`, the Ray agents and `marl_api.load`.
 
 An export may come from someone else, so loading one runs nothing it holds: each program's archive
 is read as a zip first and refused unless it holds only what `torch.export.save` writes for a plain
@@ -34,7 +38,8 @@ import torch
 from marl_api import trust
 from marl_api.problems.registry import build_problem
 from marl_api.policies.networks import policy_features
-from marl_api.rollout.factory import rollout_controller
+from marl_api.catalogue import Catalogue
+from marl_api.rollout.settings import present
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +48,7 @@ class Exported(NamedTuple):
     problem: object
     base_policy: Callable
     signaling_policy: Callable
+    value: Callable | None
     terminal_cost: Callable | None
     metadata: dict
 
@@ -53,7 +59,7 @@ class ProgramPolicy:
     def __init__(self, problem, program, inputs: dict):
         self.problem, self.program, self.inputs = problem, program, inputs
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.program(policy_features(self.problem, x, **self.inputs), self.problem.control_mask(x))
 
 
@@ -64,7 +70,7 @@ class SignalingPolicy:
         self.problem, self.agents = problem, agents
         self.inputs, self.reformulated = inputs, reformulated
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         features = policy_features(self.problem, x, **self.inputs)
         valid = self.problem.control_mask(x)
         signal = torch.zeros(len(x), len(self.agents), dtype=torch.long)
@@ -311,38 +317,37 @@ def load_export(export: Path | dict[str, bytes], allow_unchecked: bool | None = 
     signaling = SignalingPolicy(problem, agents, inputs, metadata["controls"]["reformulated"])
     if metadata.get("signaling_policy") == "heuristic":  # the run kept the heuristic: its networks cost more
         signaling = problem.base_policy()
-    terminal_cost = ProgramValue(problem, programs["value"]) if metadata["terminal_cost"] else None
-    return Exported(problem, base, signaling, terminal_cost, metadata)
+    value = ProgramValue(problem, programs["value"]) if "value" in programs else None
+    return Exported(problem, base, signaling, value, value if metadata["terminal_cost"] else None, metadata)
 
 
-# The controllers of an export that `marl-eval export=<folder>` evaluates (`export_controllers`).
-EXPORT_CONTROLLERS = ("heuristic", "base", "signaling", "autonomous", "autonomous_base")
-
-
-def export_controllers(export: Path | dict[str, bytes], names, rollout, allow_unchecked: bool | None = None) -> tuple:
-    """`(problem, {name: controller})` of an export, in the order of `names`: the problem's
-    heuristic mu^0 (`heuristic`), the exported base policy mu^k (`base`), the signaling networks
-    alone (`signaling`: mu^{k+1}, every agent its own network), autonomous rollout with them as
-    signaling policy (`autonomous`, eq. 24: what each deployed agent computes) and with the base
-    as its own signaling policy (`autonomous_base`, eq. 10); the rollouts with the settings of
-    `rollout` (`marl_api.rollout.factory`) and the exported J~ as terminal cost; an export from
-    before checksums only with `allow_unchecked`."""
+def export_catalogue(
+    export: Path | dict[str, bytes], rollout=None, given=None, allow_unchecked: bool | None = None
+) -> Catalogue:
+    """The controller catalogue (`marl_api.catalogue`) of an export, its folder or its files'
+    bytes: the problem's heuristic mu^0, the exported base policy mu^k (`base`), the signaling
+    networks (`policy`: mu^{k+1}, every agent its own network, or the heuristic when the run kept
+    it) and J~ (`value`, the terminal cost when the run used it), with their rollouts: `autonomous`
+    is what each deployed agent computes (eq. 24). The rollouts take the settings the export
+    deploys with (its `metadata.json`'s `rollout`) when `rollout` is None; else `rollout`'s, but for
+    the deployed keys outside `given` (None: `rollout` whole). An export from before checksums
+    only with `allow_unchecked`."""
     exported = load_export(export, allow_unchecked)
-    problem, base = exported.problem, exported.base_policy
-    build = {
-        "heuristic": problem.base_policy,
-        "base": lambda: base,
-        "signaling": lambda: exported.signaling_policy,
-        "autonomous": lambda: rollout_controller(
-            "autonomous",
-            problem,
-            base,
-            rollout,
-            signaling_policy=exported.signaling_policy,
-            terminal_cost=exported.terminal_cost,
-        ),
-        "autonomous_base": lambda: rollout_controller(
-            "autonomous", problem, base, rollout, terminal_cost=exported.terminal_cost
-        ),
-    }
-    return problem, {name: build[name]() for name in names}
+    deployed = exported.metadata["rollout"]
+    if rollout is None:
+        settings = dict(deployed)
+    else:
+        kept = {} if given is None else {key: value for key, value in deployed.items() if key not in given}
+        settings = {**present(rollout), **kept}
+    source = {"export": "(files)" if isinstance(export, dict) else str(Path(export).resolve()), "rollout": settings}
+    return Catalogue(
+        exported.problem,
+        settings,
+        base=exported.base_policy if "base_policy" in exported.metadata["programs"] else None,  # None: mu^0
+        policy=exported.signaling_policy,
+        value=exported.value,
+        terminal_cost=exported.terminal_cost,
+        kind="export",
+        iteration=exported.metadata["iteration"],
+        source=source,
+    )

@@ -26,29 +26,19 @@ import ray
 import torch
 
 from marl_api.backends import BackendError
-from marl_api.backends.exported import export_files, load_export, verify
+from marl_api.backends.exported import export_catalogue, export_files, verify
 from marl_api.backends.ray import started_within
 from marl_api.rollout import AutonomousRollout
-from marl_api.rollout.factory import rollout_controller
 
 
 def autonomous_rollout(
     export: Path | dict[str, bytes], samples: int | None = None, truncation: int | None = None
 ) -> AutonomousRollout:
-    """The in-process autonomous rollout controller of an export, its folder or its files' bytes
-    (eq. 24), with the run's rollout settings (`metadata.json`) unless `samples` or `truncation`
-    are given."""
-    exported = load_export(export)
-    given = {"samples": samples, "truncation": truncation}
-    settings = {**exported.metadata["rollout"], **{key: value for key, value in given.items() if value is not None}}
-    return rollout_controller(
-        "autonomous",
-        exported.problem,
-        exported.base_policy,
-        settings,
-        signaling_policy=exported.signaling_policy,
-        terminal_cost=exported.terminal_cost,
-    )
+    """The in-process `autonomous` controller of an export, its folder or its files' bytes
+    (`export_catalogue`: autonomous rollout of mu^k signaling with mu^{k+1}, eq. 24), with the
+    run's rollout settings (`metadata.json`) unless `samples` or `truncation` are given."""
+    given = {key: value for key, value in {"samples": samples, "truncation": truncation}.items() if value is not None}
+    return export_catalogue(export, given, frozenset(given)).controller("autonomous")
 
 
 @ray.remote

@@ -1,18 +1,19 @@
 """`marl-eval` (also `python -m marl_api.cli.eval`): paired evaluation of controllers from the
 command line.
 
-    marl-eval problem=spiders_flies_grid controllers=[base,multiagent,standard] eval.episodes=1000 eval.seed=0
+    marl-eval problem=spiders_flies_grid controllers=[base,base_multiagent,base_standard] eval.episodes=1000 eval.seed=0
 
 composes `configs/eval.yaml` (groups `problem`, `rollout`, `eval`), checks every value, builds
 the problem and the controllers, evaluates them on the same `eval.episodes` initial states and
 disturbance streams, prints the table and writes `eval.json` in the Hydra run folder, which it
-holds throughout (`marl_api.training.run_lock`: a second command into it is refused at once). With
-`checkpoint=<run or file>` the problem and the controllers come from a trained run
-(`marl_api.training.load.checkpoint_controllers`), with `export=<marl-export folder>` from what a
-run deployed (`marl_api.backends.exported.export_controllers`). A bad value stops the command before any work
-with a message that names its key.
+holds throughout (`marl_api.training.run_lock`: a second command into it is refused at once). The
+controllers come by name from a controller catalogue (`marl_api.catalogue`): of the problem alone
+(its heuristic is the base policy), with `checkpoint=<run or file>` of a trained run
+(`marl_api.training.load.checkpoint_catalogue`), with `export=<marl-export folder>` of what a run
+deployed (`marl_api.backends.exported.export_catalogue`). A bad value, or a controller name of an
+earlier version, stops the command before any work with a message that names its key.
 
-    marl-eval problem=pursuit env=pettingzoo controllers=[random,base,multiagent,autonomous] eval.max_steps=500
+    marl-eval problem=pursuit env=pettingzoo controllers=[base,base_multiagent,autonomous_base] eval.max_steps=500
 
 plays the episodes in PettingZoo's `pursuit_v5` itself (`marl_api.pettingzoo.evaluate`):
 the controllers decide from the model's copy of each state and act in the environment; the table
@@ -31,22 +32,14 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api.backends.exported import export_catalogue
+from marl_api.catalogue import Catalogue, check_names
 from marl_api.cli import refused, signals
 from marl_api.config import schema
-from marl_api.cli.build import CONTROLLER_NAMES, build_controllers, build_problem
-from marl_api.backends.exported import EXPORT_CONTROLLERS, export_controllers, export_files
-from marl_api.config.validate import (
-    ConfigError,
-    check_controllers,
-    check_env,
-    check_eval,
-    check_keys,
-    check_problem,
-    check_rollout,
-    check_rollout_for,
-)
+from marl_api.config.validate import ConfigError, check_env, check_eval, check_keys, check_problem, check_rollout
 from marl_api.evaluation import InitialStates, evaluate
 from marl_api.problems import Pursuit
+from marl_api.problems.registry import build_problem
 from marl_api.training.checkpoint import CheckpointError, WriteError, write_atomic
 from marl_api.training.run_lock import RunLocked, held
 
@@ -54,14 +47,19 @@ log = logging.getLogger(__name__)
 schema.register()
 
 
+def source_kind(cfg: DictConfig) -> str:
+    """The kind of catalogue the controllers come from (`marl_api.catalogue.KINDS`)."""
+    return "checkpoint" if cfg.checkpoint is not None else "export" if cfg.export is not None else "problem"
+
+
 def validate(cfg: DictConfig) -> None:
-    """Every check that needs no problem: keys, ranges, controller names (known names are checked
-    here only without a checkpoint: a trained run has names of its own)."""
+    """Every check that needs no problem: keys, ranges, controller names (a name of an earlier
+    version is refused naming the one it is now; on a problem alone, a controller of a trained
+    policy is refused)."""
     check_keys(cfg)
     if cfg.checkpoint is not None and cfg.export is not None:
         raise ConfigError(f"checkpoint={cfg.checkpoint} and export={cfg.export}: give one source of controllers")
-    known = CONTROLLER_NAMES if cfg.checkpoint is None else None
-    check_controllers(cfg.controllers, EXPORT_CONTROLLERS if cfg.export is not None else known)
+    check_names(cfg.controllers, source_kind(cfg))
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, cfg.controllers)
     check_env(cfg.env, cfg.controllers)
@@ -69,34 +67,26 @@ def validate(cfg: DictConfig) -> None:
         check_problem(cfg.problem)
 
 
-def checkpoint_controllers(checkpoint: str, names: list[str], rollout, given=None) -> tuple:
-    """`(problem, controllers, source)` of a trained run, from the trainer's loader; with `given`
-    (the rollout keys set on the command line) its rollouts take the run's own rollout settings
-    but for those keys."""
+def checkpoint_catalogue(checkpoint: str, rollout, given=None) -> Catalogue:
+    """The catalogue of a trained run, from the trainer's loader; with `given` (the rollout keys
+    set on the command line) its rollouts take the run's own rollout settings but for those keys."""
     try:
         load = importlib.import_module("marl_api.training.load")
     except ModuleNotFoundError as err:
         raise ConfigError(
             f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), which is not installed: {err}"
         ) from err
-    return load.checkpoint_controllers(checkpoint, names, rollout, given)
+    return load.checkpoint_catalogue(checkpoint, rollout, given)
 
 
-def exported_controllers(folder: str, names: list[str], rollout, given=frozenset()) -> tuple:
-    """`(problem, controllers, source)` of a `marl-export` folder, one clear error if it is not one.
-    The rollouts take the settings the export deploys with (its `metadata.json`'s `rollout`), but
-    for the keys of `given`, those set on the command line, which take `rollout`'s; `source`
-    records the folder and the settings used."""
-    check_rollout(rollout)
+def exported_catalogue(folder: str, rollout, given=frozenset()) -> Catalogue:
+    """The catalogue of a `marl-export` folder, one clear error if it is not one. The rollouts
+    take the settings the export deploys with (its `metadata.json`'s `rollout`), but for the keys
+    of `given`, those set on the command line, which take `rollout`'s."""
     try:
-        deployed = json.loads(export_files(Path(folder))["metadata.json"])["rollout"]
-        settings = OmegaConf.merge(rollout, {key: value for key, value in deployed.items() if key not in given})
-        check_rollout(settings)
-        problem, controllers = export_controllers(Path(folder), names, settings)
+        return export_catalogue(Path(folder), rollout, given)
     except (OSError, ValueError, KeyError, RuntimeError) as err:
         raise ConfigError(f"export={folder} is not a readable marl-export folder: {err}") from None
-    check_rollout_for(problem, settings)
-    return problem, controllers, {"export": str(Path(folder).resolve()), "rollout": OmegaConf.to_container(settings)}
 
 
 def pettingzoo_evaluator(problem):
@@ -114,7 +104,7 @@ def pettingzoo_evaluator(problem):
 
 
 def build_states(initial_states: InitialStates, names) -> torch.Tensor:
-    """The states the controllers are built from (`build_controllers`): the first batch of
+    """The states the controllers are built from (`Catalogue.controllers`): the first batch of
     `initial_states`, all of them when it is the only one; beyond one, with `optimal` (which solves
     the problem from them), the distinct states of every batch."""
     batches = iter(initial_states)
@@ -129,29 +119,26 @@ def prepare(cfg: DictConfig, given=None) -> tuple:
     """`(problem, controllers, initial_states, source)` for `cfg`, every check done first;
     `initial_states`: the `eval.episodes` states, as `InitialStates` (drawn a batch at a time);
     `source` (None without a checkpoint or an export): the checkpoint file used and the newer ones
-    skipped, or the export folder. `given`, the rollout keys set on the command line, keep their
-    values; the others come from the run or the export evaluated (None: a checkpoint's rollouts
-    take `cfg.rollout` whole, an export's its own settings whole)."""
+    skipped, or the export folder, and the rollout settings. `given`, the rollout keys set on the
+    command line, keep their values; the others come from the run or the export evaluated (None: a
+    checkpoint's rollouts take `cfg.rollout` whole, an export's its own settings whole)."""
     validate(cfg)
     names = list(cfg.controllers)
-    if cfg.checkpoint is not None or cfg.export is not None:
-        if cfg.checkpoint is not None:
-            log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
-            problem, controllers, source = checkpoint_controllers(cfg.checkpoint, names, cfg.rollout, given)
-        else:
-            log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
-            problem, controllers, source = exported_controllers(cfg.export, names, cfg.rollout, given or frozenset())
-        if cfg.env == "pettingzoo":
-            pettingzoo_evaluator(problem)
-        return problem, controllers, InitialStates(problem, cfg.eval.episodes, cfg.eval.seed), source
-    problem = build_problem(cfg.problem)
+    if cfg.checkpoint is not None:
+        log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
+        catalogue = checkpoint_catalogue(cfg.checkpoint, cfg.rollout, given)
+    elif cfg.export is not None:
+        log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
+        catalogue = exported_catalogue(cfg.export, cfg.rollout, given or frozenset())
+    else:
+        catalogue = Catalogue(build_problem(cfg.problem), cfg.rollout)
+    problem = catalogue.problem
     if cfg.env == "pettingzoo":
         pettingzoo_evaluator(problem)
     initial_states = InitialStates(problem, cfg.eval.episodes, cfg.eval.seed)
-    controllers = build_controllers(
-        problem, names, cfg.rollout, build_states(initial_states, names), seed=cfg.eval.seed
-    )
-    return problem, controllers, initial_states, None
+    states = build_states(initial_states, names) if "optimal" in names else None
+    controllers = catalogue.controllers(names, states, seed=cfg.eval.seed)
+    return problem, controllers, initial_states, catalogue.source
 
 
 def run(cfg: DictConfig, out_dir: Path, given=None):
@@ -209,18 +196,21 @@ def run(cfg: DictConfig, out_dir: Path, given=None):
 
 def own_controllers(cfg: DictConfig, overrides) -> None:
     """With `checkpoint=` or `export=` and no `controllers` on the command line, the source's own
-    set (`CHECKPOINT_DEFAULT` or every controller of an export) in place of the config's."""
+    set (`CHECKPOINT_DEFAULT`, `EXPORT_DEFAULT`) in place of the config's."""
     if any(o.split("=", 1)[0].lstrip("+~") == "controllers" for o in overrides):
         return
     if cfg.checkpoint is not None:
         cfg.controllers = list(CHECKPOINT_DEFAULT)
     elif cfg.export is not None:
-        cfg.controllers = list(EXPORT_CONTROLLERS)
+        cfg.controllers = list(EXPORT_DEFAULT)
 
 
 # What `marl-eval checkpoint=<run>` evaluates unless told: mu^0 and its rollout, the run's base
 # mu^k and its distilled mu^{k+1}, the rollout of mu^{k+1} and autonomous rollout with it as signal.
-CHECKPOINT_DEFAULT = ("base", "multiagent", "trained_base", "policy", "policy_multiagent", "autonomous")
+CHECKPOINT_DEFAULT = ("heuristic", "heuristic_multiagent", "base", "policy", "policy_multiagent", "autonomous")
+# What `marl-eval export=<folder>` evaluates unless told: the policies it deploys and autonomous
+# rollout with either signaling policy.
+EXPORT_DEFAULT = ("heuristic", "base", "policy", "autonomous", "autonomous_base")
 
 
 def rollout_keys_given(overrides, rollout=()) -> frozenset:

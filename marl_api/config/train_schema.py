@@ -30,7 +30,8 @@ class PolicyConfig:
     `sharing`: `separate` (one MLP an agent) or `shared` (one MLP with an agent one-hot);
     `reformulated`: agent l also sees u^1..u^{l-1} (Section IV-E), improved after prefixes whose
     components are random with probability `prefix_exploration`; `view`: agent l's input is its
-    own view `problem.agent_features(x)` (`agent`) or the state's `problem.features(x)` (`state`);
+    own view `problem.agent_features(x)` (`agent`), the state's `problem.features(x)` (`state`), or
+    the library's egocentric, permutation-invariant view of `problem.entities(x)` (`entities`);
     `heuristic_input`: the input also holds one-hots of the problem's heuristic controls mu^0(x);
     `hidden`: layer widths; `loss`: `cross_entropy` against the rollout controls, `q_regression`
     of the centred logits against the centred negated Q-factors, or `soft_q`, cross-entropy
@@ -77,11 +78,18 @@ class TrainerConfig:
     minimisations under the significance rule `improve_significance[k]` (`rollout.significance` is
     that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
     the network averages their noise out); `terminal_cost`: use J~_k as the terminal cost of
-    truncated rollout (else zero); `policy_episodes`: the paired episodes (drawn with `eval.seed`,
+    truncated rollout (else zero); `revisit`: after the distillation, `revisit * states` states
+    are sampled again from trajectories of mu^{k+1} itself, labelled by the same rollout of mu^k,
+    and the network is distilled again on all of them, so that it also learns the states that
+    its own mistakes lead to (0: none); `label_episodes`: the first evaluation episodes on which the
+    improvement step's rollout, as configured, is played against mu^k before it computes any
+    label: when it is not better there, the labels come from rollout with the base simulated to
+    the end (`marl_api.training.improve.checked_labels`; 0: no check); `policy_episodes`: the paired episodes (drawn with `eval.seed`,
     like the evaluation's) on which the policies alone, mu^k and mu^{k+1}, are compared besides the
     evaluation: with no lookahead they are cheap, and an iteration's step of a few hundredths
     needs tens of thousands of episodes to resolve; `keep_better`: mu^k stays the base policy of
-    the next iteration when mu^{k+1} costs more than it there or finishes fewer episodes (false:
+    the next iteration when mu^{k+1} costs more than it there, or finishes fewer episodes without
+    a step whose 95% interval lies below 0 (false:
     mu^{k+1} always, as in Fig. 7); every phase's randomness comes from `seed` (with the iteration
     and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
@@ -98,6 +106,8 @@ class TrainerConfig:
     improve_samples: List[int] = MISSING
     improve_significance: List[float] = MISSING
     terminal_cost: bool = MISSING
+    revisit: float = MISSING
+    label_episodes: int = MISSING
     policy_episodes: int = MISSING
     keep_better: bool = MISSING
     seed: int = MISSING
@@ -167,8 +177,8 @@ def check_training(cfg) -> None:
     p, v, t = cfg.policy, cfg.value, cfg.trainer
     if p.sharing not in ("separate", "shared"):
         raise ConfigError(f"policy.sharing must be 'separate' or 'shared', got {p.sharing!r}")
-    if p.view not in ("agent", "state"):
-        raise ConfigError(f"policy.view must be 'agent' or 'state', got {p.view!r}")
+    if p.view not in ("agent", "state", "entities"):
+        raise ConfigError(f"policy.view must be 'agent', 'state' or 'entities', got {p.view!r}")
     if p.loss not in ("cross_entropy", "q_regression", "soft_q"):
         raise ConfigError(f"policy.loss must be 'cross_entropy', 'q_regression' or 'soft_q', got {p.loss!r}")
     _positive("policy.temperature", p.temperature)
@@ -201,6 +211,9 @@ def check_training(cfg) -> None:
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.policy_episodes", t.policy_episodes, 2)  # a paired interval needs two episodes
     _integer("trainer.threads", t.threads, 0)
+    _integer("trainer.label_episodes", t.label_episodes, 0)
+    if not (isinstance(t.revisit, numbers.Real) and 0.0 <= t.revisit <= 10.0):
+        raise ConfigError(f"trainer.revisit must be a fraction of trainer.states in [0, 10], got {t.revisit!r}")
     check_seed("trainer.seed", t.seed)
     if cfg.get("name") is not None:
         check_name(cfg.name)

@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from marl_api.config.schema import PROBLEM_SCHEMAS
 from marl_api.validation import ConfigError, config_at_least as _at_least
-from marl_api.rollout.settings import check_controllers, check_rollout, check_rollout_for  # noqa: F401 (the CLI's checks)
+from marl_api.rollout.settings import check_rollout, check_rollout_for  # noqa: F401 (the CLI's checks)
 
 
 def check_keys(cfg: DictConfig, prefix: str = "") -> None:

@@ -4,7 +4,8 @@
 `evaluate_policy` (exact, +inf where improper under alpha = 1), `q_factors`, `value_iteration`
 (J*), `policy_iteration` (standard), `multiagent_policy_iteration` (Proposition 2),
 `reformulated_policy_iteration` (Section IV-E), `standard_rollout` and `multiagent_rollout`
-(one improvement of a base policy with exact Q-factors), `is_agent_by_agent_optimal`.
+(one improvement of a base policy with exact Q-factors), `is_agent_by_agent_optimal`;
+`optimal_policy`, an optimal policy on the states reachable from given ones (the `optimal` controller).
 A policy is given as joint-control indices `long[S]` or as any callable policy or controller,
 applied to every model state in one batch; `TabularPolicy` makes indices callable again.
 """
@@ -12,6 +13,7 @@ applied to every model state in one batch; `TabularPolicy` makes indices callabl
 from marl_api.exact.evaluation import evaluate_policy, q_factors
 from marl_api.exact.improvement import is_agent_by_agent_optimal, multiagent_rollout, standard_rollout
 from marl_api.exact.model import TabularModel
+from marl_api.exact.optimal import optimal_policy
 from marl_api.exact.policy import TabularPolicy, policy_indices
 from marl_api.exact.policy_iteration import (
     Iterate,
@@ -42,4 +44,5 @@ __all__ = [
     "standard_rollout",
     "multiagent_rollout",
     "is_agent_by_agent_optimal",
+    "optimal_policy",
 ]

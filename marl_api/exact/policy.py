@@ -42,7 +42,7 @@ class TabularPolicy:
         self.model = model
         self.indices = policy_indices(model, indices)
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.model.joint[self.indices[self.model.index_of(x)]]
 
     def __repr__(self) -> str:

@@ -23,7 +23,7 @@ import torch
 
 from marl_api.evaluation import PairedDifference, _finite, interval95
 from marl_api.pettingzoo.bridge import make_env, pursuit_of, read_state
-from marl_api.rollout.base import RolloutController
+from marl_api.policies import as_controller
 
 METRICS = ("reward", "caught", "steps")
 
@@ -109,8 +109,8 @@ def run_in_env(problem, controller, seeds: list[int], max_steps: int, seed: int)
     """All episodes of one controller, in lockstep, in PettingZoo environments."""
     envs = [make_env(problem, seed=s) for s in seeds]
     generator = torch.Generator().manual_seed(seed)
-    is_rollout = isinstance(controller, RolloutController)
-    q_before = controller.work.q_factors if is_rollout else 0
+    work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
+    q_before = 0 if work is None else work.q_factors
     reward = torch.zeros(len(envs), dtype=torch.float64)
     live = list(range(len(envs)))
     decisions, seconds = 0, 0.0
@@ -119,7 +119,7 @@ def run_in_env(problem, controller, seeds: list[int], max_steps: int, seed: int)
             break
         x = torch.stack([read_state(envs[e], problem) for e in live])
         start = time.perf_counter()
-        u = (controller(x, generator) if is_rollout else controller(x)).tolist()
+        u = controller(x, generator).tolist()
         seconds += time.perf_counter() - start
         decisions += len(live)
         for e, controls in zip(live, u):
@@ -130,7 +130,7 @@ def run_in_env(problem, controller, seeds: list[int], max_steps: int, seed: int)
     inners = [pursuit_of(env) for env in envs]
     caught = torch.tensor([float(i.evaders_gone.sum()) for i in inners], dtype=torch.float64)
     steps = torch.tensor([float(i.frames) for i in inners], dtype=torch.float64)
-    q_work = controller.work.q_factors - q_before if is_rollout else 0
+    q_work = 0 if work is None else work.q_factors - q_before
     per = max(decisions, 1)
     return EnvResult(
         reward=reward,
@@ -153,7 +153,7 @@ def evaluate_in_env(
     if reference not in controllers:
         raise ValueError(f"reference {reference!r} is not one of the controllers {list(controllers)}")
     seeds = pettingzoo_seeds(episodes, seed)
-    results = {name: run_in_env(problem, c, seeds, max_steps, seed) for name, c in controllers.items()}
+    results = {name: run_in_env(problem, as_controller(c), seeds, max_steps, seed) for name, c in controllers.items()}
     for r in results.values():
         for metric in METRICS:
             diff = getattr(r, metric) - getattr(results[reference], metric)

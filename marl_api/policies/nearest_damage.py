@@ -48,7 +48,7 @@ class NearestDamagePolicy:
         self.toward = on_path.to(torch.uint8).argmax(1)
         self.unreachable = n
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         m = self.problem.num_agents
         sites = x[..., :m].long()
         damaged = x[..., m:] > 0

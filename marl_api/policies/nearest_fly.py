@@ -31,7 +31,7 @@ class NearestFlyPolicy:
             self._positions = torch.arange(max(n, 1 << 12), dtype=torch.int32)
         return self._positions[:n]
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         p = self.problem
         m, f = p.num_spiders, p.num_flies
         batch, x = x.shape[:-1], x.reshape(-1, x.shape[-1])

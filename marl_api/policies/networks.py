@@ -5,7 +5,9 @@
   (Sections II-F, IV-F).
 - `PolicyNetwork`: logits of the agents' components mu^1..mu^m, agent l's from its own input
   (`policy_features`): by default `problem.agent_features(x)`, agent l's egocentric view
-  (`view="agent"`), or the whole state's `problem.features(x)` (`view="state"`).
+  (`view="agent"`), the whole state's `problem.features(x)` (`view="state"`), or the library's
+  egocentric, permutation-invariant view of `problem.entities(x)` (`view="entities"`, read by a
+  deep-sets encoder before the MLP: `marl_api.policies.entities`).
   `sharing="separate"` keeps one MLP an agent (run together as batched matrix products,
   `AgentMLPs`); `sharing="shared"` one MLP whose input ends with a one-hot of the agent.
   `reformulated=True` is the input of the reformulated problem (Section IV-E, eqs. 20-22): agent
@@ -20,10 +22,13 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
 from marl_api import validation
+from marl_api.policies.entities import EntityEncoder, entity_inputs
 
 BLOCK = 2048  # states a network policy evaluates at once
 
@@ -44,14 +49,32 @@ def masked(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class ValueNetwork(nn.Module):
-    """J~(x) from `features[B, F]`: `float[B]`."""
+    """J~(x) = `offset + scale * body(features)` from `features[B, F]`: `float[B]`.
+
+    `offset` and `scale` put the MLP's output in units of the problem's own costs-to-go: the
+    trainer sets them once, to the mean and standard deviation of the first evaluation's targets
+    (`calibrate`), so that the MLP fits targets of mean 0 and spread 1 whether a problem's costs
+    are tenths or hundreds. A network saved before they existed reads as offset 0, scale 1."""
 
     def __init__(self, num_features: int, hidden: list[int]):
         super().__init__()
         self.body = mlp(num_features, hidden, 1)
+        self.register_buffer("offset", torch.zeros(()))
+        self.register_buffer("scale", torch.ones(()))
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.body(features).squeeze(-1)
+        return self.offset + self.scale * self.body(features).squeeze(-1)
+
+    def calibrate(self, targets: torch.Tensor) -> None:
+        """Offset and scale from the targets' mean and standard deviation (1 where they are all equal)."""
+        spread = float(targets.std()) if len(targets) > 1 else 0.0
+        self.offset.fill_(float(targets.mean()))
+        self.scale.fill_(spread if spread > 0 and math.isfinite(spread) else 1.0)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        for name, default in (("offset", 0.0), ("scale", 1.0)):
+            state_dict.setdefault(prefix + name, torch.tensor(default))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 class TerminalCost:
@@ -79,21 +102,25 @@ class TerminalCost:
                     if isinstance(layer, nn.Linear)
                     else layer(h)
                 )
-            value = h.squeeze(-1).float()
+            value = (self.network.offset.double() + self.network.scale.double() * h.squeeze(-1)).float()
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
 def policy_features(problem, x: torch.Tensor, view: str = "agent", heuristic_input: bool = False) -> torch.Tensor:
     """`float[B, m, F]`: each agent's policy input. `view="agent"`: `problem.agent_features(x)`,
-    agent l's own view; `"state"`: `problem.features(x)` for every agent. With `heuristic_input`,
-    one-hots of every agent's mu^0(x) follow."""
-    features = (
-        problem.agent_features(x)
-        if view == "agent"
-        else problem.features(x)
-        .unsqueeze(-2)
-        .expand(*x.shape[: x.dim() - len(problem.state_shape)], problem.num_agents, -1)
-    )
+    agent l's own view; `"state"`: `problem.features(x)` for every agent; `"entities"`: agent l's
+    egocentric rows of `problem.entities(x)`, flattened (`marl_api.policies.entities`). With
+    `heuristic_input`, one-hots of every agent's mu^0(x) follow."""
+    if view == "entities":
+        features = entity_inputs(problem, x)
+    else:
+        features = (
+            problem.agent_features(x)
+            if view == "agent"
+            else problem.features(x)
+            .unsqueeze(-2)
+            .expand(*x.shape[: x.dim() - len(problem.state_shape)], problem.num_agents, -1)
+        )
     if not heuristic_input:
         return features
     hint = nn.functional.one_hot(problem.base_policy()(x), problem.num_controls).to(features.dtype).flatten(-2)
@@ -125,6 +152,16 @@ class AgentMLPs(nn.Module):
         weight, bias = self.weights[-1], self.biases[-1]
         return torch.baddbmm(bias.transpose(1, 2), weight.transpose(1, 2), h.transpose(1, 2)).permute(2, 0, 1)
 
+    def stacked(self, inputs: torch.Tensor) -> torch.Tensor:
+        """`inputs[count, B, F] -> [count, B, out]`, agent l's rows `inputs[l]` through agent l's MLP,
+        every layer `h W`: for a wide output (an entity embedding, `EntityEncoder`) read agents first."""
+        h = inputs
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(bias, h, weight)
+            if i < len(self.weights) - 1:
+                h = h.relu_()
+        return h
+
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
         """`[B, out]`: agent l's MLP alone on `inputs[B, F]` (equal to `forward`'s row up to rounding).
         Its output layer stays `h W`: one transposed product `W^T h^T` rounds differently with the
@@ -139,7 +176,11 @@ class AgentMLPs(nn.Module):
 
 class PolicyNetwork(nn.Module):
     """Logits `[B, m, q]` of the m agents' controls from their inputs `features[B, m, F]`
-    (`policy_features`)."""
+    (`policy_features`).
+
+    With `view="entities"`, `features` begins with agent l's `n` entity rows of `entity_width`
+    numbers (`num_features = n * entity_width`): the first hidden width is the per-entity MLP's
+    (two layers), the others are the MLP after the pooling (`EntityEncoder`)."""
 
     def __init__(
         self,
@@ -151,16 +192,28 @@ class PolicyNetwork(nn.Module):
         reformulated: bool = False,
         view: str = "agent",
         heuristic_input: bool = False,
+        entity_width: int | None = None,
     ):
         super().__init__()
         self.sharing = validation.choice("sharing", sharing, {"separate", "shared"})
-        self.view = validation.choice("view", view, {"agent", "state"})
+        self.view = validation.choice("view", view, {"agent", "state", "entities"})
         self.reformulated, self.heuristic_input = bool(reformulated), bool(heuristic_input)
         self.num_agents, self.num_controls = num_agents, num_controls
+        count = 1 if sharing == "shared" else num_agents
+        self.encoder = None
+        if view == "entities":
+            if not entity_width or num_features % entity_width:
+                raise ValueError(
+                    f"view='entities' needs the width of an entity's row dividing num_features={num_features}, "
+                    f"got entity_width={entity_width!r}"
+                )
+            phi = AgentMLPs(count, entity_width, hidden[:1], hidden[0])
+            self.encoder = EntityEncoder(phi, num_features // entity_width, entity_width, sharing == "shared")
+            num_features, hidden = self.encoder.outputs, hidden[1:]
         inputs = num_features + (num_agents * num_controls if heuristic_input else 0)
         inputs += num_agents if sharing == "shared" else 0
         inputs += (num_agents - 1) * num_controls if reformulated else 0
-        self.nets = AgentMLPs(1 if sharing == "shared" else num_agents, inputs, hidden, num_controls)
+        self.nets = AgentMLPs(count, inputs, hidden, num_controls)
         # [agent l, slot j * q + c]: whether agent l's input holds u^j (j < l), reformulated only
         prefix = torch.arange(num_agents).unsqueeze(1) > torch.arange(num_agents - 1).repeat_interleave(num_controls)
         self.register_buffer("prefix", prefix.to(torch.float32), persistent=False)
@@ -180,6 +233,8 @@ class PolicyNetwork(nn.Module):
         """All agents' logits; a reformulated network reads the prefix controls from `previous[B, m]`
         (agent l its components before l)."""
         agents = torch.arange(self.num_agents)
+        if self.encoder is not None:
+            features = self.encoder(features)
         extra = self.extra_inputs(features.shape[0], agents, previous)
         inputs = torch.cat([features, *extra], dim=-1) if extra else features
         if self.sharing == "shared":
@@ -189,6 +244,8 @@ class PolicyNetwork(nn.Module):
     def agent_logits(self, features: torch.Tensor, agent: int, previous: torch.Tensor | None = None) -> torch.Tensor:
         """`[B, q]`: agent l's logits from its own input `features[B, F]` (`previous[B, m]`: the
         stage's controls so far, reformulated only)."""
+        if self.encoder is not None:
+            features = self.encoder.one(features, agent)
         extra = self.extra_inputs(features.shape[0], torch.tensor([agent]), previous)
         inputs = torch.cat([features, *(part[:, 0] for part in extra)], dim=-1)
         return self.nets.one(inputs, 0 if self.sharing == "shared" else agent)
@@ -214,7 +271,7 @@ class NetworkPolicy:
     def __init__(self, problem, network: PolicyNetwork):
         self.problem, self.network = problem, network
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         batch = x.shape[: x.dim() - len(self.problem.state_shape)]
         flat = x.reshape(-1, *self.problem.state_shape)
         u = torch.zeros(flat.shape[0], self.problem.num_agents, dtype=torch.long)

@@ -47,7 +47,7 @@ class GreedyPursuitPolicy:
         self.problem = problem
         self.distance, self.toward = problem.paths
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         n, N = self.problem.n_pursuers, self.problem.num_cells
         pursuers, evaders = x[..., :n].long(), x[..., n:-1].long()
         on = torch.where(evaders >= 0, evaders, N)  # N: unreachable, a caught evader
@@ -65,7 +65,7 @@ class SurroundPursuitPolicy:
         self.distance, self.toward = problem.paths
         self.unreachable = problem.num_cells
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         p = self.problem
         batch = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])

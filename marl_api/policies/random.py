@@ -3,6 +3,7 @@
 For pursuit that is PettingZoo's `action_space(agent).sample()` law (all 5 actions). Its draws
 come from its own generator, seeded at construction, so a run is reproducible; being stochastic,
 it serves for comparison and not as a base policy (the Q-factor engine needs deterministic ones).
+The generator of a call (`marl_api.policies.Policy`) is not used: the draws stay those of its seed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ class RandomControls:
         self.problem = problem
         self.generator = torch.Generator().manual_seed(seed)
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         mask = self.problem.control_mask(x)  # [*, m, q]
         keys = torch.rand(mask.shape, generator=self.generator).masked_fill_(~mask, 2.0)
         return keys.argmin(-1)

@@ -13,6 +13,8 @@ import functools
 
 import torch
 
+from marl_api.policies.entities import Entities
+
 
 class Problem(abc.ABC):
     """A cooperative m-agent problem with shared state, shared cost and discount alpha.
@@ -96,6 +98,15 @@ class Problem(abc.ABC):
         """Disturbances for `batch_shape` independent stages."""
         shape = tuple(batch_shape) + tuple(self.disturbance_shape)
         return self.disturbance_from_uniform(torch.rand(shape, generator=generator))
+
+    def entities(self, x: torch.Tensor) -> Entities | None:
+        """What the policy networks' generic egocentric view reads (`policy.view=entities`,
+        `marl_api.policies.entities`): for states `x[*batch, *state_shape]`, the `Entities`
+        `(positions float[*batch, n, d], features float[*batch, n, f], present bool[*batch, n])`
+        of the problem's n entities, a fixed number: the m agents first (entity l is agent l),
+        then the others (targets, packages, evaders, ...). None (the default): the problem
+        describes no entities, and `policy.view=entities` is refused."""
+        return None
 
     def scene(self, x: torch.Tensor):
         """The `marl_api.problems.scene.Scene` of the single state `x[*state_shape]`, what the

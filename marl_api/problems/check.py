@@ -20,6 +20,10 @@ problem keeps the contract. The rules:
   values their sampled frequencies agree with the probabilities; `is_deterministic` is true exactly
   when W = 1;
 - `features`: finite floats `[n, F]`; `agent_features`: finite floats `[n, m, F_a]`;
+- `entities` (when the problem defines it): `(positions float[n, N, d], features float[n, N, f],
+  present bool[n, N])`, finite, with the same N >= m, d >= 1 and f in every batch; the first m
+  entities are the agents, present at every non-terminal state; the same result when called
+  twice and for each state whether it is described alone or in a batch (in any order);
 - `base_policy()`: `long[n, m]` controls allowed by `control_mask`;
 - `config()`: a dict.
 """
@@ -60,6 +64,7 @@ def check_problem(problem, states: int = 64, seed: int = 0, samples: int = 4096)
             checks.masks_and_terminal(batch)
             checks.step(batch, seed)
             checks.features(batch)
+            checks.entities(batch, seed)
             checks.base_policy(batch)
     checks.support(seed, samples)
     try:
@@ -158,6 +163,7 @@ class _Checks:
     def __init__(self, problem, failures: list[str]):
         self.p, self.failures = problem, failures
         self.m, self.q = problem.num_agents, problem.num_controls
+        self.entity_layout = None  # (entities N, d, f) of the first batch `entities` describes
 
     def initial_states(self, n: int, seed: int):
         p, failures = self.p, self.failures
@@ -280,6 +286,67 @@ class _Checks:
                 failures.append(f"{method}: must be finite, got a non-finite entry")
             elif not torch.equal(getattr(p, method)(x[:1]), value[:1]):
                 failures.append(f"{method}: a state's features depend on the other states of the batch")
+
+    def entities(self, x: torch.Tensor, seed: int) -> None:
+        """`entities(x)` (module docstring), when the problem overrides `Problem.entities`."""
+        p, failures, n = self.p, self.failures, len(x)
+        if type(p).entities is Problem.entities:
+            return
+        value = _call(failures, "entities", p.entities, x)
+        if value is None or value is NotImplemented:  # it raised (recorded), or it describes no entities
+            return
+        if not (isinstance(value, tuple) and len(value) == 3 and all(isinstance(t, torch.Tensor) for t in value)):
+            failures.append(
+                f"entities: must return Entities(positions, features, present), three tensors, or None; "
+                f"got {type(value).__name__}"
+            )
+            return
+        positions, features, present = value
+        shapes = ", ".join(
+            f"{name} {tuple(t.shape)} {t.dtype}" for name, t in zip(("positions", "features", "present"), value)
+        )
+        if not (
+            positions.dim() == 3
+            and positions.is_floating_point()
+            and positions.shape[0] == n
+            and positions.shape[1] >= self.m
+            and positions.shape[2] >= 1
+            and features.dim() == 3
+            and features.is_floating_point()
+            and features.shape[:2] == positions.shape[:2]
+            and present.dtype == torch.bool
+            and present.shape == positions.shape[:2]
+        ):
+            failures.append(
+                f"entities: must give positions float[n, N, d], features float[n, N, f] and present bool[n, N] "
+                f"for n={n} states, N >= m={self.m} entities and d >= 1; got {shapes}"
+            )
+            return
+        layout = (positions.shape[1], positions.shape[2], features.shape[2])
+        self.entity_layout = self.entity_layout or layout
+        if layout != self.entity_layout:
+            failures.append(
+                f"entities: (entities N, d, f) = {layout} here but {self.entity_layout} in another batch: they are "
+                f"fixed by the problem"
+            )
+        if not (torch.isfinite(positions).all() and torch.isfinite(features).all()):
+            failures.append("entities: positions and features must be finite, got a non-finite entry")
+        terminal = _call([], "is_terminal", p.is_terminal, x)  # its own check reports a failure
+        if isinstance(terminal, torch.Tensor) and terminal.shape == (n,) and terminal.dtype == torch.bool:
+            absent = ~present[:, : self.m] & ~terminal.unsqueeze(-1)
+            if absent.any():
+                state, agent = absent.nonzero()[0].tolist()
+                failures.append(
+                    f"entities: entity {agent} is absent at the non-terminal state {x[state].tolist()}: the first "
+                    f"m={self.m} entities must be the agents (entity l is agent l), present while the problem runs"
+                )
+        again = p.entities(x)
+        if not all(torch.equal(a, b) for a, b in zip(again, value)):
+            failures.append("entities: two calls on the same states gave different results")
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(seed + 4))
+        shuffled, single = p.entities(x[order]), p.entities(x[:1])
+        if not all(torch.equal(s, t[order]) and torch.equal(o, t[:1]) for s, o, t in zip(shuffled, single, value)):
+            failures.append("entities: a state's entities depend on the other states of the batch or on their order")
 
     def base_policy(self, x: torch.Tensor) -> None:
         p, failures, n = self.p, self.failures, len(x)

@@ -49,6 +49,7 @@ import numbers
 
 import torch
 
+from marl_api.policies.entities import Entities
 from marl_api.policies.pursuit import GreedyPursuitPolicy, SurroundPursuitPolicy, grid_paths
 from marl_api import validation
 from marl_api.problems.base import Problem
@@ -361,6 +362,17 @@ class Pursuit(Problem):
             ],
             -1,
         )
+
+    def entities(self, x: torch.Tensor) -> Entities:
+        """The pursuers, then the evaders (present until caught): positions, the coordinates `[x, y]`
+        scaled to [0, 1]; features, the same coordinates (where the borders and the fixed
+        obstacles are: the obstacles are not entities) and the fraction of `max_cycles` left."""
+        pursuers, evaders = self.positions(x)
+        scale = (torch.tensor([self.x_size, self.y_size]) - 1).clamp(min=1).to(torch.float32)
+        cells = torch.cat([pursuers, evaders], dim=-2).to(torch.float32) / scale
+        left = (1.0 - x[..., -1:].to(torch.float32) / self.max_cycles).unsqueeze(-2).expand(*cells.shape[:-1], 1)
+        present = torch.cat([torch.ones_like(pursuers[..., 0], dtype=torch.bool), evaders[..., 0] >= 0], dim=-1)
+        return Entities(cells, torch.cat([cells, left], dim=-1), present)
 
     def base_policy(self):
         """`base="surround"` (the default): toward distinct cells next to evaders, the greedy policy that

@@ -26,6 +26,7 @@ import itertools
 
 import torch
 
+from marl_api.policies.entities import Entities
 from marl_api.policies.nearest_fly import NearestFlyPolicy
 from marl_api import validation
 from marl_api.problems.base import Problem
@@ -415,6 +416,16 @@ class SpidersAndFlies(Problem):
         mate_view = [table.index_select(0, mates).view(m, m - 1, rows.shape[1]) for table in self.view_columns[:d]]
         columns += [mate_view[c][:, k] for k in range(m - 1) for c in range(d)]
         return torch.stack(columns, dim=1).permute(2, 0, 1).reshape(*batch, m, len(columns))
+
+    def entities(self, x: torch.Tensor) -> Entities:
+        """The spiders, then the flies (present while alive): positions, their coordinates scaled to
+        [0, 1] (a caught fly's are -1 and masked); features, the same coordinates, so that an
+        agent's view knows where the borders are."""
+        spiders, flies = self.positions(x)
+        scale = (torch.tensor(self.size) - 1).clamp(min=1).to(torch.float32)
+        cells = torch.cat([spiders, flies], dim=-2).to(torch.float32) / scale
+        present = torch.cat([torch.ones_like(spiders[..., 0], dtype=torch.bool), flies[..., 0] >= 0], dim=-1)
+        return Entities(cells, cells, present)
 
     def _nearest_other(self, distance: torch.Tensor) -> torch.Tensor:
         """`[m, n]`: for spider l, the least of `distance[j, n]` over the spiders j != l (the

@@ -1,7 +1,8 @@
 """The one place that turns rollout settings into a controller.
 
-`marl-eval`, the trainer's per-iteration evaluation, a checkpoint's controllers and the Ray agents
-all build their rollouts here, so that a setting means the same thing everywhere:
+The controller catalogue (`marl_api.catalogue`: `marl-eval`, the trainer's per-iteration
+evaluation, checkpoints, exports and the Ray agents) builds its rollouts here, so that a setting
+means the same thing everywhere:
 
     rollout_controller("multiagent", problem, base_policy, cfg.rollout, terminal_cost=j_tilde)
 
@@ -13,10 +14,9 @@ default, and keyword `overrides` replace its values.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 from marl_api.rollout.autonomous import AutonomousRollout
 from marl_api.rollout.multiagent import MultiagentRollout
+from marl_api.rollout.settings import present
 from marl_api.rollout.standard import StandardRollout
 
 # kind -> (class, the settings of that kind read beside SHARED)
@@ -26,17 +26,6 @@ KINDS = {
     "autonomous": (AutonomousRollout, ("fallback",)),  # eqs. 10, 24
 }
 SHARED = ("samples", "truncation", "max_batch", "significance")
-
-
-def _settings(rollout, keys) -> dict:
-    if isinstance(rollout, Mapping):
-        found = {key: rollout[key] for key in keys if key in rollout}
-    else:
-        found = {key: getattr(rollout, key) for key in keys if hasattr(rollout, key)}
-    order = found.get("order")
-    if order is not None and not isinstance(order, str):  # a config's list node, a tuple
-        found["order"] = list(order)
-    return found
 
 
 def rollout_controller(
@@ -50,7 +39,7 @@ def rollout_controller(
     cls, own = KINDS[kind]
     if signaling_policy is not None and kind != "autonomous":
         raise ValueError(f"a signaling policy belongs to autonomous rollout, not to {kind!r}")
-    settings = {**_settings(rollout, SHARED + own), **overrides}
+    settings = {**present(rollout, SHARED + own), **overrides}
     if kind == "autonomous":
         settings["signaling_policy"] = signaling_policy
     return cls(problem, base_policy, terminal_cost=terminal_cost, **settings)

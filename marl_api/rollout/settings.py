@@ -1,29 +1,46 @@
-"""Checks of rollout settings and controller names, run before any work: each refuses a value with
-a `ConfigError` that names its key (`rollout.samples must be an integer >= 1, got 0`). Used by
-`marl-eval`, `marl-train`, checkpoint loading and the Python API alike.
+"""Checks of rollout settings, run before any work: each refuses a value with a `ConfigError` that
+names its key (`rollout.samples must be an integer >= 1, got 0`). Used by `marl-eval`, `marl-train`,
+the controller catalogue (`marl_api.catalogue`) and the Python API alike.
 """
 
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from marl_api.validation import ConfigError, config_at_least as _at_least
 
+# Every rollout setting (`configs/rollout/default.yaml`).
+KEYS = ("samples", "truncation", "max_batch", "max_candidates", "order", "passes", "significance", "fallback")
+
+
+def present(rollout, keys=KEYS) -> dict:
+    """`{key: value}` of the settings among `keys` that `rollout` holds: a mapping (a config node,
+    a dict) or an object with those attributes; a setting it lacks is left out (a controller then
+    takes its own default). An `order` list node comes back as a list."""
+    if isinstance(rollout, Mapping):
+        found = {key: rollout[key] for key in keys if key in rollout}
+    else:
+        found = {key: getattr(rollout, key) for key in keys if hasattr(rollout, key)}
+    order = found.get("order")
+    if order is not None and not isinstance(order, str):  # a config's list node, a tuple
+        found["order"] = list(order)
+    return found
+
 
 def check_rollout(rollout, key: str = "rollout") -> None:
-    """Ranges of the rollout settings, and the form of `order`."""
-    _at_least(f"{key}.samples", rollout.samples, 1)
-    if rollout.truncation is not None:
-        _at_least(f"{key}.truncation", rollout.truncation, 0)
-    _at_least(f"{key}.max_batch", rollout.max_batch, 1)
-    _at_least(f"{key}.max_candidates", rollout.max_candidates, 1)
-    _at_least(f"{key}.passes", rollout.passes, 1)
-    if not 0.0 <= rollout.significance < float("inf"):  # NaN fails too
-        raise ConfigError(f"{key}.significance must be a finite number >= 0, got {rollout.significance!r}")
-    if rollout.fallback not in ("base", "signal"):
-        raise ConfigError(f"{key}.fallback must be 'base' or 'signal', got {rollout.fallback!r}")
-    order = rollout.order
+    """Ranges of the rollout settings `rollout` holds (`present`), and the form of `order`."""
+    settings = present(rollout)
+    for name, least in (("samples", 1), ("max_batch", 1), ("max_candidates", 1), ("passes", 1)):
+        if name in settings:
+            _at_least(f"{key}.{name}", settings[name], least)
+    if settings.get("truncation") is not None:
+        _at_least(f"{key}.truncation", settings["truncation"], 0)
+    if "significance" in settings and not 0.0 <= settings["significance"] < float("inf"):  # NaN fails too
+        raise ConfigError(f"{key}.significance must be a finite number >= 0, got {settings['significance']!r}")
+    if "fallback" in settings and settings["fallback"] not in ("base", "signal"):
+        raise ConfigError(f"{key}.fallback must be 'base' or 'signal', got {settings['fallback']!r}")
+    order = settings.get("order")
     is_list = (
         isinstance(order, Sequence)
         and not isinstance(order, str)
@@ -34,28 +51,19 @@ def check_rollout(rollout, key: str = "rollout") -> None:
 
 
 def check_rollout_for(problem, rollout, key: str = "rollout") -> None:
-    """Rollout settings that depend on the problem: a truncation for a discounted problem, and an
-    agent order that is a permutation of its agents."""
-    if rollout.truncation is None and problem.discount < 1.0:
+    """Rollout settings that depend on the problem: a truncation for a discounted problem (a
+    setting `rollout` lacks is the controllers' default, none), and an agent order that is a
+    permutation of its agents."""
+    settings = present(rollout)
+    if settings.get("truncation") is None and problem.discount < 1.0:
         raise ConfigError(
             f"{key}.truncation is null (simulate until termination), but the problem is discounted "
             f"(discount={problem.discount}) and never terminates: set {key}.truncation, "
             f"e.g. {key}.truncation=20"
         )
-    order = rollout.order
+    order = settings.get("order")
     if order is not None and order != "optimized" and sorted(order) != list(range(problem.num_agents)):
         raise ConfigError(
             f"{key}.order must be a permutation of 0..{problem.num_agents - 1} "
             f"({problem.num_agents} agents), got {list(order)!r}"
         )
-
-
-def check_controllers(names, known, key: str = "controllers") -> None:
-    """A non-empty list of distinct names, each in `known` (None: any name, checked later)."""
-    if len(names) == 0:
-        raise ConfigError(f"{key} is empty: name at least one controller")
-    for i, name in enumerate(names):
-        if name in list(names)[:i]:
-            raise ConfigError(f"{key} names {name!r} twice")
-        if known is not None and name not in known:
-            raise ConfigError(f"{key}: unknown controller {name!r}; known controllers are {list(known)}")

@@ -18,7 +18,7 @@ import torch  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from marl_api import streams  # noqa: E402
-from marl_api.rollout.base import RolloutController  # noqa: E402
+from marl_api.policies import as_controller  # noqa: E402
 from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
 MAX_FRAMES = 120
@@ -28,11 +28,12 @@ def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) ->
     """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
     key = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), torch.arange(1))
     generator = torch.Generator().manual_seed(seed)
+    controller = as_controller(controller)
     x, states = x0.unsqueeze(0), [x0]
     for t in range(max_steps):
         if problem.is_terminal(x).all():
             break
-        u = controller(x, generator) if isinstance(controller, RolloutController) else controller(x)
+        u = controller(x, generator)
         w = problem.disturbance_from_uniform(streams.uniforms(key, t, problem.disturbance_shape))
         x, _ = problem.step(x, u, w)
         states.append(x[0])

@@ -1,12 +1,13 @@
 """Phase 5 of an iteration (Fig. 7): paired evaluation of the iteration's controllers.
 
 On a fixed set of evaluation episodes (the same initial states and disturbance streams every
-iteration, `marl_api.evaluation`): the base policy mu^k (`base`), its multiagent rollout
-(`multiagent`, eq. 8), the distilled mu^{k+1} (`policy`), autonomous rollout with base mu^k and
-signaling policy mu^{k+1} (`autonomous`, eq. 24; an agent keeps the control of `rollout.fallback`
-when none is clearly better) and with the base policy as signaling policy (`autonomous_base`,
-eq. 10); from iteration 1 on also the problem's heuristic mu^0 (`heuristic`). Rollouts use the
-samples, truncation and significance rule of `rollout`, and the terminal cost J~_k.
+iteration, `marl_api.evaluation`), the controllers `ITERATION` of the catalogue
+(`marl_api.catalogue`): the base policy mu^k (`base`), its multiagent rollout (`base_multiagent`,
+eq. 8), the distilled mu^{k+1} (`policy`), autonomous rollout with base mu^k and signaling policy
+mu^{k+1} (`autonomous`, eq. 24; an agent keeps the control of `rollout.fallback` when none is
+clearly better) and with the base policy as signaling policy (`autonomous_base`, eq. 10); from
+iteration 1 on also the problem's heuristic mu^0 (`heuristic`). Rollouts use the samples,
+truncation and significance rule of `rollout`, and the terminal cost J~_k.
 
 The policies alone (mu^k, mu^{k+1} and the heuristic) are compared again on the
 `trainer.policy_episodes` episodes of `policy_states` (`compare_policies`): with no lookahead they
@@ -18,29 +19,29 @@ from __future__ import annotations
 
 import torch
 
+from marl_api.catalogue import Catalogue
 from marl_api.evaluation import evaluate, interval95
-from marl_api.rollout.factory import rollout_controller
 
+# The controllers evaluated at every iteration, in table order (then `heuristic` from iteration 1 on).
+ITERATION = ("base", "base_multiagent", "policy", "autonomous", "autonomous_base")
 # (controller, reference): paired differences reported besides those against `base`.
-COMPARISONS = [("autonomous", "autonomous_base"), ("autonomous", "multiagent")]
+COMPARISONS = [("autonomous", "autonomous_base"), ("autonomous", "base_multiagent")]
 
 
 def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, heuristic=None) -> dict:
-    """The controllers evaluated at iteration k, in table order."""
-
-    def build(kind, **extra):
-        return rollout_controller(kind, problem, base_policy, rollout, terminal_cost=terminal_cost, **extra)
-
-    controllers = {
-        "base": base_policy,
-        "multiagent": build("multiagent"),
-        "policy": policy,
-        "autonomous": build("autonomous", signaling_policy=policy),
-        "autonomous_base": build("autonomous"),
-    }
-    if heuristic is not None:
-        controllers["heuristic"] = heuristic
-    return controllers
+    """The controllers evaluated at iteration k (`ITERATION`, in table order) of base policy mu^k
+    `base_policy`, mu^{k+1} `policy` and J~_k `terminal_cost`, and `heuristic` when given (mu^0,
+    once mu^k is a network; None: mu^k is the heuristic)."""
+    catalogue = Catalogue(
+        problem,
+        rollout,
+        heuristic=base_policy if heuristic is None else heuristic,
+        base=base_policy,
+        policy=policy,
+        terminal_cost=terminal_cost,
+        kind="iteration",
+    )
+    return catalogue.controllers(ITERATION + (() if heuristic is None else ("heuristic",)))
 
 
 # The controllers that `compare_policies` evaluates on the larger set, when present.

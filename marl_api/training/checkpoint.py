@@ -46,6 +46,7 @@ import torch
 
 import marl_api
 from marl_api import trust
+from marl_api.catalogue import renamed_metrics
 from marl_api.problems.registry import check_record
 from marl_api.validation import ConfigError
 
@@ -187,9 +188,10 @@ def plain_config(node, path: Path, key: str = "config") -> None:
 
 
 def load(path: Path, allow_unchecked: bool | None = None) -> dict:
-    """The checkpoint at `path`; `CheckpointError` naming it when it is unreadable, not a regular
-    file, edited after it was written, or of the format before checksums without `allow_unchecked`
-    (None: the environment variable `MARL_API_ALLOW_UNCHECKED`)."""
+    """The checkpoint at `path`, its metrics in this version's controller names
+    (`marl_api.catalogue.renamed_metrics`); `CheckpointError` naming it when it is unreadable, not
+    a regular file, edited after it was written, or of the format before checksums without
+    `allow_unchecked` (None: the environment variable `MARL_API_ALLOW_UNCHECKED`)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a regular file")
@@ -230,6 +232,8 @@ def load(path: Path, allow_unchecked: bool | None = None) -> dict:
         raise RefusedCheckpoint(f"checkpoint {path}: its config nests too deeply to be one") from None
     except ConfigError as err:
         raise RefusedCheckpoint(f"checkpoint {path}: its problem record is refused: {err}") from None
+    if isinstance(state["metrics"], list):  # a run of an earlier version named its controllers otherwise
+        state["metrics"] = [renamed_metrics(entry) for entry in state["metrics"]]
     return state
 
 
@@ -247,15 +251,16 @@ def checkpoints(run_dir: Path, say=log.warning) -> list[Path]:
     return sorted(found, key=number)
 
 
-def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
+def newest_good(run_dir: Path, say=print, allow_unchecked: bool | None = None) -> tuple[Path, dict] | None:
     """The readable checkpoint of a run with the highest iteration recorded inside it, saying
     which files were skipped and why; a file whose name disagrees with its iteration ranks by its
     content, and `latest` naming another file is said too. A refused file (`RefusedCheckpoint`)
-    stops the search unless a good checkpoint of a later iteration than its name says outranks it."""
+    stops the search unless a good checkpoint of a later iteration than its name says outranks it.
+    `allow_unchecked`: as `load`'s."""
     good, refused = [], []
     for path in reversed(checkpoints(run_dir, say)):
         try:
-            state = load(path)
+            state = load(path, allow_unchecked)
         except RefusedCheckpoint as error:
             refused.append((path, error))
             continue
@@ -279,19 +284,22 @@ def newest_good(run_dir: Path, say=print) -> tuple[Path, dict] | None:
     return path, state
 
 
-def resolve(target: str | os.PathLike, say=print) -> tuple[Path, Path | None, dict | None]:
+def resolve(
+    target: str | os.PathLike, say=print, allow_unchecked: bool | None = None
+) -> tuple[Path, Path | None, dict | None]:
     """`(run_dir, checkpoint, state)` for a run folder or a checkpoint file.
 
     A folder gives its newest good checkpoint (None, None when it has none yet), saying which
     newer ones were unreadable; a file gives itself, and an unreadable file is a `CheckpointError`
-    naming it: a checkpoint asked for by name is never swapped for another."""
+    naming it: a checkpoint asked for by name is never swapped for another. `allow_unchecked`: as
+    `load`'s."""
     target = Path(target)
     if target.is_dir():
-        found = newest_good(target, say)
+        found = newest_good(target, say, allow_unchecked)
         return (target, *found) if found else (target, None, None)
     if not target.exists():
         raise FileNotFoundError(f"no run folder or checkpoint at {target}")
-    return target.parent, target, load(target)
+    return target.parent, target, load(target, allow_unchecked)
 
 
 def newer(path: Path) -> list[Path]:

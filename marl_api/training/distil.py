@@ -35,10 +35,24 @@ def q_regression_loss(logits: torch.Tensor, q_table: torch.Tensor, mask: torch.T
     return error.square().sum() / mask.sum().clamp(min=1)
 
 
-def soft_q_loss(logits: torch.Tensor, q_table: torch.Tensor, mask: torch.Tensor, temperature: float) -> torch.Tensor:
-    """Cross-entropy of the masked logits against the Boltzmann distribution of the Q-factors,
-    `softmax(-Q / temperature)` over the valid controls."""
-    target = torch.softmax((-q_table / temperature).masked_fill(~mask, float("-inf")).to(logits.dtype), -1)
+def soft_targets(q_table: torch.Tensor, mask: torch.Tensor, temperature: float, labels: torch.Tensor) -> torch.Tensor:
+    """`softmax(-Q / temperature)` over the valid controls, with the mass of every control whose
+    Q-factor equals the rollout control's exactly moved onto the rollout control: equal estimates
+    carry no preference, the rollout breaks such a tie toward the base's control (eq. 8's
+    minimisation keeps it), and a network that splits it picks either control from one state to
+    the next, which on a deterministic problem makes it walk back and forth."""
+    target = torch.softmax((-q_table / temperature).masked_fill(~mask, float("-inf")), -1)
+    tied = (q_table == q_table.gather(-1, labels.unsqueeze(-1))) & mask
+    moved = (target * tied).sum(-1, keepdim=True)
+    return target.masked_fill(tied, 0.0).scatter_add(-1, labels.unsqueeze(-1), moved)
+
+
+def soft_q_loss(
+    logits: torch.Tensor, q_table: torch.Tensor, mask: torch.Tensor, temperature: float, labels: torch.Tensor
+) -> torch.Tensor:
+    """Cross-entropy of the masked logits against the Boltzmann distribution of the Q-factors
+    (`soft_targets`)."""
+    target = soft_targets(q_table, mask, temperature, labels).to(logits.dtype)
     log_p = torch.log_softmax(masked(logits, mask), -1).masked_fill(~mask, 0.0)
     return -(target * log_p).sum(-1).mean()
 
@@ -69,7 +83,7 @@ def distil(
             if loss == "q_regression":
                 value = q_regression_loss(logits, q_table[rows], mask[rows])
             elif loss == "soft_q":
-                value = soft_q_loss(logits, q_table[rows], mask[rows], temperature)
+                value = soft_q_loss(logits, q_table[rows], mask[rows], temperature, targets[rows])
             else:
                 value = torch.nn.functional.cross_entropy(
                     masked(logits, mask[rows]).flatten(0, 1), targets[rows].flatten()

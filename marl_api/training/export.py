@@ -38,6 +38,7 @@ from torch import nn
 from torch.export import Dim
 
 from marl_api.backends.exported import FORMAT, metadata_digest, sha256
+from marl_api.policies.entities import ROW_LAYOUT, entity_layout
 from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
@@ -128,9 +129,13 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
             torch.onnx.export(program, inputs, str(out / f"{name}.onnx"), dynamo=True)
         signatures[name] = {"file": f"{name}.pt2", "inputs": [f"{t.dtype} {list(t.shape[1:])}" for t in inputs]}
     features = problem.features(x).shape[-1]
-    view = problem.agent_features if policy_net.view == "agent" else problem.features
-    policy_inputs = problem.num_agent_features if policy_net.view == "agent" else features
+    view = {"agent": problem.agent_features, "state": problem.features, "entities": problem.entities}[policy_net.view]
     layout = " ".join((view.__doc__ or "").split())
+    if policy_net.view == "entities":
+        entities, width = entity_layout(problem)
+        policy_inputs, layout = entities * width, f"{ROW_LAYOUT} The entities: {layout}"
+    else:
+        policy_inputs = problem.num_agent_features if policy_net.view == "agent" else features
     metadata = {
         "format": FORMAT,
         "iteration": saved["iteration"],

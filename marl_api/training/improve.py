@@ -18,14 +18,26 @@ i-th state of the phase draws from the counter-based stream of (the phase's expl
 
 from __future__ import annotations
 
+import logging
+import math
+
 import torch
+from omegaconf import OmegaConf
 
 from marl_api import streams
 from marl_api.backends import LocalBackend, chunk_bounds
+from marl_api.evaluation import evaluate
 from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
 from marl_api.rollout.base import significant_argmin
+from marl_api.rollout.factory import rollout_controller
 from marl_api.rollout.qfactors import Work, q_factors
+
+log = logging.getLogger(__name__)
+
+# A discounted problem's "untruncated" rollout simulates until gamma^(T+1) falls below this: the
+# tail it leaves out is that fraction of the cost-to-go.
+TAIL = 1e-3
 
 
 def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torch.Tensor:
@@ -187,3 +199,80 @@ def reformulated_block(
         random_control = draws[:, 1:].masked_fill(~mask[:, agent], 2.0).argmin(-1)
         prefix[:, agent] = torch.where(explore, random_control, target[:, agent])
     return target, prefix, table
+
+
+def exact_settings(problem, rollout, max_steps: int):
+    """The settings of the rollout that Proposition 1's cost improvement is about: `rollout`'s, with
+    the base policy simulated to the end and no terminal cost. "The end" is at most `max_steps - 1`
+    stages after the first (the episodes' own stage limit: a base that loops from some states is
+    cut there, as the episodes are), and on a discounted problem the `T` stages after which
+    gamma^(T+1) < `TAIL` if fewer."""
+    horizon = max_steps - 1
+    if problem.discount < 1.0:
+        horizon = min(horizon, math.ceil(math.log(TAIL) / math.log(problem.discount)) - 1)
+    return OmegaConf.merge(rollout, {"truncation": horizon})
+
+
+def checked_labels(
+    problem, base_policy, rollout, terminal_cost, significance: float, states: torch.Tensor, settings, backend, progress
+):
+    """`(rollout, terminal_cost, report)`: the improvement step's settings, checked to improve on
+    the base policy before any label is computed with them.
+
+    Truncated rollout with the terminal cost J~_k is an approximation of the rollout whose cost
+    improvement is proven (Proposition 1), and the minimisation seeks out the states where J~_k
+    is too low: with a poor J~_k its controls can cost far more than the base's. So the rollout
+    with the step's samples, truncation and terminal cost plays the paired episodes `states` (the
+    first of the evaluation's, with its seed and stage limit) against mu^k; when it costs more on
+    average or finishes fewer of them, the step runs instead with the base policy simulated to
+    the end or the episodes' stage limit (`exact_settings`, no terminal cost). The played rollout departs from the base only
+    under the evaluation's `significance` rule: the step's own (often the plain argmin) departs on
+    noise too, which its distillation averages out but an on-line controller pays for, so it
+    would hide the bias this check is for behind that noise. `report`: what each try cost
+    against mu^k, and which was used."""
+    tries = [(rollout, terminal_cost)]
+    if (rollout.truncation is not None and rollout.truncation < settings.max_steps - 1) or terminal_cost is not None:
+        tries.append((exact_settings(problem, rollout, settings.max_steps), None))
+    report = {"episodes": len(states), "tried": []}
+    for settings_, cost in tries:
+        controller = rollout_controller(
+            "multiagent", problem, base_policy, settings_, terminal_cost=cost, significance=significance
+        )
+        result = evaluate(
+            problem,
+            {"base": base_policy, "labels": controller},
+            states,
+            max_steps=settings.max_steps,
+            seed=settings.seed,
+            backend=backend,
+            progress=progress,
+        )
+        base, labels = result["base"], result["labels"]
+        diff = labels.to_json()["paired_diff"]
+        report["tried"].append(
+            {
+                "truncation": settings_.truncation,
+                "terminal_cost": cost is not None,
+                "mean_cost": labels.mean,
+                "base_cost": base.mean,
+                "vs_base": {"mean": diff["mean"], "ci95": diff["ci95"]},
+                "terminated": labels.terminated,
+            }
+        )
+        if diff["mean"] <= 0 and labels.terminated >= base.terminated:
+            break
+    report["used"] = len(report["tried"]) - 1
+    last = report["tried"][-1]
+    if report["used"] > 0:
+        first = report["tried"][0]
+        log.warning(
+            "the improvement step's rollout (truncation %s%s) costs %+.3f against the base policy on %d episodes; "
+            "its labels come from rollout to the end (truncation %s, no terminal cost: %+.3f)",
+            first["truncation"],
+            ", terminal cost J~" if first["terminal_cost"] else "",
+            first["vs_base"]["mean"],
+            len(states),
+            last["truncation"],
+            last["vs_base"]["mean"],
+        )
+    return tries[report["used"]][0], tries[report["used"]][1], report

@@ -1,17 +1,12 @@
-"""A trained run's controllers, for `marl-eval checkpoint=<run folder or file>`.
+"""A trained run's policies and controller catalogue, for `marl-eval checkpoint=<run folder or
+file>`, `marl-export` and `marl_api.load`.
 
-From the newest good checkpoint of a run (or the file given), with iteration k done:
-
-- `base`: the problem's heuristic mu^0; `multiagent`: its multiagent rollout (eq. 8);
-- `trained_base`: mu^k, the base policy of iteration k (mu^0 at k = 0); `trained_base_multiagent`:
-  its multiagent rollout, as the trainer evaluated it (`multiagent` of the iteration's table);
-- `policy`: the distilled mu^{k+1}; `policy_multiagent`: multiagent rollout with `policy` as base;
-- `autonomous`: autonomous rollout (eq. 24) with base mu^k and signaling policy mu^{k+1};
-- `autonomous_base`: autonomous rollout with base mu^k as its own signaling policy (eq. 10).
-
-The rollouts take every setting of `rollout` (`marl_api.rollout.factory`). J~_k, fitted to the cost of
-mu^k, is the terminal cost of the rollouts whose base policy is mu^k (when the run used one);
-the others have none.
+From the newest good checkpoint of a run (or the file given), with iteration k done: the problem,
+its heuristic mu^0, the base policy mu^k (mu^0 while no network has been kept), the distilled
+mu^{k+1} (mu^0 when the iteration kept the heuristic, its network being no better) and J~_k, and
+their controllers by name (`marl_api.catalogue`: `heuristic`, `base`, `policy`, their rollouts
+`<p>_multiagent`, `<p>_standard`, ..., `autonomous`, `autonomous_base`). J~_k is the terminal cost
+of the rollouts of mu^k when the run used it.
 """
 
 from __future__ import annotations
@@ -21,25 +16,14 @@ from typing import NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api.catalogue import Catalogue
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
 from marl_api.problems.registry import build_problem
 from marl_api.validation import ConfigError
-from marl_api.rollout.factory import rollout_controller
-from marl_api.rollout.settings import check_controllers, check_rollout, check_rollout_for
 from marl_api.training import checkpoint
 from marl_api.training.state import policy_network, value_network
 
 log = logging.getLogger(__name__)
-NAMES = (
-    "base",
-    "multiagent",
-    "trained_base",
-    "trained_base_multiagent",
-    "policy",
-    "policy_multiagent",
-    "autonomous",
-    "autonomous_base",
-)
 
 
 class Trained(NamedTuple):
@@ -89,47 +73,40 @@ def trained(saved: dict) -> Trained:
     return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)
 
 
-def checkpoint_controllers(target: str, names: list[str], rollout_cfg, given=None) -> tuple:
-    """`(problem, {name: controller}, source)` of the run at `target`, the controllers in the order
-    of `names`; `source`: the checkpoint file they came from and the newer ones skipped as
-    unreadable (each also logged as a warning), and the rollout settings used. With `given` (the
-    rollout keys the caller set), the rollouts take the run's own rollout settings (its config's
-    `rollout`) but for those keys; None: `rollout_cfg` whole."""
-    check_controllers(names, NAMES)
-    check_rollout(rollout_cfg)
+def checkpoint_catalogue(target, rollout=None, given=None, allow_unchecked: bool | None = None) -> Catalogue:
+    """The controller catalogue (`marl_api.catalogue`) of the run folder or checkpoint file
+    `target`, from its newest good checkpoint (or the file given): its problem, mu^0, mu^k, mu^{k+1}
+    and J~_k. The rollouts take the run's own rollout settings (its config's `rollout`) when
+    `rollout` is None; else the run's own but for the keys of `given`, which take `rollout`'s
+    (None: `rollout` whole). Its `source`: the checkpoint file, the newer ones skipped as unreadable
+    (each also logged as a warning) and the rollout settings. A checkpoint of the format from
+    before checksums only with `allow_unchecked` (`marl_api.trust`)."""
     skipped = []
 
     def say(text: str) -> None:
         log.warning(text)
         skipped.append(text)
 
-    _, path, saved = checkpoint.resolve(target, say=say)
+    _, path, saved = checkpoint.resolve(target, say=say, allow_unchecked=allow_unchecked)
     if saved is None:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
     run = trained(saved)
-    problem, base, policy, value = run.problem, run.base, run.policy, run.terminal_cost
-    if given is not None:
-        own = {key: setting for key, setting in saved["config"]["rollout"].items() if key not in given}
-        rollout_cfg = OmegaConf.merge(rollout_cfg, own)
-        check_rollout(rollout_cfg)
-    check_rollout_for(problem, rollout_cfg)
-    build = {
-        "base": lambda: run.heuristic,
-        "multiagent": lambda: rollout_controller(
-            "multiagent", problem, run.heuristic, rollout_cfg, terminal_cost=value if base is run.heuristic else None
-        ),
-        "trained_base": lambda: base,
-        "trained_base_multiagent": lambda: rollout_controller(
-            "multiagent", problem, base, rollout_cfg, terminal_cost=value
-        ),
-        "policy": lambda: policy,
-        "policy_multiagent": lambda: rollout_controller("multiagent", problem, policy, rollout_cfg),
-        "autonomous": lambda: rollout_controller(
-            "autonomous", problem, base, rollout_cfg, terminal_cost=value, signaling_policy=policy
-        ),
-        "autonomous_base": lambda: rollout_controller("autonomous", problem, base, rollout_cfg, terminal_cost=value),
-    }
-    log.info("controllers %s from %s (iteration %d)", list(names), path, saved["iteration"])
-    settings = OmegaConf.to_container(rollout_cfg) if isinstance(rollout_cfg, DictConfig) else dict(rollout_cfg)
-    source = {"checkpoint": str(path), "skipped": skipped, "rollout": settings}
-    return problem, {name: build[name]() for name in names}, source
+    own = saved["config"]["rollout"]
+    if rollout is None:
+        rollout = OmegaConf.create(own)
+    elif given is not None:
+        rollout = OmegaConf.merge(rollout, {key: setting for key, setting in own.items() if key not in given})
+    settings = OmegaConf.to_container(rollout) if isinstance(rollout, DictConfig) else dict(rollout)
+    log.info("controllers of %s (iteration %d)", path, saved["iteration"])
+    return Catalogue(
+        run.problem,
+        rollout,
+        heuristic=run.heuristic,
+        base=run.base,
+        policy=run.policy,
+        value=run.terminal_cost or TerminalCost(run.problem, run.value_net),
+        terminal_cost=run.terminal_cost,
+        kind="checkpoint",
+        iteration=saved["iteration"],
+        source={"checkpoint": str(path), "skipped": skipped, "rollout": settings},
+    )

@@ -4,10 +4,14 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 
 1. sample states from trajectories of mu^k (`sample`); a fraction `trainer.holdout` of them,
    spread evenly, is held out of the fits of phases 2 and 4 to measure them;
-2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`);
+2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`; at iteration 0 J~'s output is
+   calibrated to the targets' mean and spread, `ValueNetwork.calibrate`);
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
-   `trainer.improve_samples[k]` samples a Q-factor (`improve`);
-4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`);
+   `trainer.improve_samples[k]` samples a Q-factor (`improve`), once those settings are seen to
+   improve on mu^k on the first `trainer.label_episodes` evaluation episodes (else the base policy
+   is simulated to the end: `improve.checked_labels`);
+4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`), with the
+   Q-factors in the problem's unit of cost (`sample.cost_unit`);
 5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone,
    mu^k and mu^{k+1}, on a second, larger fixed set of `trainer.policy_episodes` episodes
    (`compare_policies`); log, checkpoint.
@@ -38,8 +42,8 @@ from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import accuracy, distil
 from marl_api.training.load import kept_the_heuristic
-from marl_api.training.improve import multiagent_controls, reformulated_controls
-from marl_api.training.sample import sample_states
+from marl_api.training.improve import checked_labels, multiagent_controls, reformulated_controls
+from marl_api.training.sample import cost_unit, sample_states
 from marl_api.training.seeding import phase_generator
 from marl_api.training.state import TrainerState, to_checkpoint
 from marl_api.training.value import cost_to_go, fit_value, held_out_error
@@ -121,6 +125,8 @@ def run_iteration(
         bar,
     )
     value_features = problem.features(x)
+    if k == 0:
+        state.value.calibrate(targets[fit])
     value_loss = fit_value(
         state.value,
         state.value_optimizer,
@@ -136,58 +142,57 @@ def run_iteration(
     terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
     lap("value")
 
-    generator = phase_generator(seed, k, "improve")
+    rollout, labels = improvement_settings(cfg, k), None
+    if cfg.trainer.label_episodes > 0:
+        label_states = eval_states[: cfg.trainer.label_episodes]
+        rollout, terminal_cost, labels = checked_labels(
+            problem, base, rollout, terminal_cost, cfg.rollout.significance, label_states, cfg.eval, backend, bar
+        )
+    lap("labels")
+
     improve_work = Work()
-    rollout = improvement_settings(cfg, k)
-    if cfg.policy.reformulated:
-        controls, previous, q_table = reformulated_controls(
-            problem,
-            base,
-            x,
-            rollout,
-            terminal_cost,
-            cfg.policy.prefix_exploration,
-            cfg.trainer.chunk,
-            generator,
-            bar,
-            improve_work,
-            backend,
-        )
-    else:
-        controls, q_table = multiagent_controls(
-            problem, base, x, rollout, terminal_cost, cfg.trainer.chunk, generator, bar, improve_work, backend
-        )
-        previous = controls
+    controls, previous, q_table = labelled(
+        problem, base, x, rollout, terminal_cost, cfg, phase_generator(seed, k, "improve"), bar, improve_work, backend
+    )
     work.add(improve_work)
-    if work.unfinished:
-        log.warning(
-            "iteration %d: %d trajectories of mu^k did not terminate within the rollouts' max_steps and were cut "
-            "there (a base policy that loops from some states)",
-            k,
-            work.unfinished,
-        )
+    warn_unfinished(work, k)
     lap("improve")
 
-    features, mask = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input), problem.control_mask(x)
-    policy_loss = distil(
-        state.policy,
-        state.policy_optimizer,
-        features[fit],
-        mask[fit],
-        controls[fit],
-        previous[fit],
-        cfg.policy.epochs,
-        cfg.policy.batch_size,
-        phase_generator(seed, k, "distil"),
-        bar,
-        cfg.policy.loss,
-        q_table[fit],
-        cfg.policy.temperature,
-    )
+    unit = cost_unit(problem, base, x, phase_generator(seed, k, "cost_unit"))
+    policy_loss = distilled(state, problem, cfg, x, controls, previous, q_table / unit, fit, seed, k, "distil", bar)
     check_finite("the policy loss", policy_loss, k, run_dir)
+    lap("distil")
+
+    if cfg.trainer.revisit > 0:
+        generator = phase_generator(seed, k, "revisit")
+        y = sample_states(
+            problem,
+            NetworkPolicy(problem, state.policy),
+            max(1, round(cfg.trainer.revisit * cfg.trainer.states)),
+            cfg.trainer.trajectories,
+            cfg.trainer.horizon,
+            cfg.trainer.exploration,
+            generator,
+            bar,
+        )
+        revisit_work = Work()
+        more = labelled(problem, base, y, rollout, terminal_cost, cfg, generator, bar, revisit_work, backend)
+        work.add(revisit_work)
+        warn_unfinished(revisit_work, k)
+        x, (controls, previous, q_table) = (
+            torch.cat([x, y]),
+            (torch.cat(pair) for pair in zip((controls, previous, q_table), more)),
+        )
+        fit, held = (torch.cat(pair) for pair in zip((fit, held), held_out(len(y), cfg.trainer.holdout)))
+        policy_loss = distilled(
+            state, problem, cfg, x, controls, previous, q_table / unit, fit, seed, k, "redistil", bar
+        )
+        check_finite("the policy loss", policy_loss, k, run_dir)
+        lap("revisit")
+    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
+    mask = problem.control_mask(x)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], controls[fit], previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
-    lap("distil")
 
     controllers = state_controllers(problem, cfg, state, heuristic)
     _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
@@ -202,7 +207,9 @@ def run_iteration(
         "train": {
             "value_loss": value_loss,
             "value_held_out": value_held_out,
+            "cost_unit": unit,
             "improvement": improvement_summary(improve_work),
+            "labels": labels,
             "policy_loss": policy_loss,
             "policy_accuracy": agent_accuracy,
             "policy_held_out_accuracy": held_accuracy,
@@ -215,18 +222,75 @@ def run_iteration(
     return entry
 
 
+def labelled(problem, base, x, rollout, terminal_cost, cfg, generator, bar, work: Work, backend):
+    """`(controls, previous, q_table)` at the states `x`: the improvement step's multiagent rollout
+    controls of the base policy (eq. 8), the prefixes each agent's control was chosen after (the
+    controls themselves, but on the reformulated problem, Section IV-E) and the Q-factors."""
+    if cfg.policy.reformulated:
+        return reformulated_controls(
+            problem,
+            base,
+            x,
+            rollout,
+            terminal_cost,
+            cfg.policy.prefix_exploration,
+            cfg.trainer.chunk,
+            generator,
+            bar,
+            work,
+            backend,
+        )
+    controls, q_table = multiagent_controls(
+        problem, base, x, rollout, terminal_cost, cfg.trainer.chunk, generator, bar, work, backend
+    )
+    return controls, controls, q_table
+
+
+def distilled(state, problem, cfg, x, controls, previous, q_table, fit, seed: int, k: int, phase: str, bar) -> float:
+    """Distil the labels at the states `x[fit]` into `state.policy` (the Q-factors `q_table` in the
+    problem's unit of cost); the last epoch's loss."""
+    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
+    return distil(
+        state.policy,
+        state.policy_optimizer,
+        features[fit],
+        problem.control_mask(x)[fit],
+        controls[fit],
+        previous[fit],
+        cfg.policy.epochs,
+        cfg.policy.batch_size,
+        phase_generator(seed, k, phase),
+        bar,
+        cfg.policy.loss,
+        q_table[fit],
+        cfg.policy.temperature,
+    )
+
+
+def warn_unfinished(work: Work, k: int) -> None:
+    if work.unfinished:
+        log.warning(
+            "iteration %d: %d trajectories of mu^k did not terminate within the rollouts' max_steps and were cut "
+            "there (a base policy that loops from some states)",
+            k,
+            work.unfinished,
+        )
+
+
 def keep_the_better(state: TrainerState, policies: dict, k: int) -> str:
     """Which policy goes on as the base of iteration k + 1 (`trainer.keep_better`): `"policy"`,
     mu^{k+1}, unless it costs more than mu^k on the policy episodes (the mean of the paired step
     is above 0; a step of exactly 0, such as policy iteration's moves between policies of equal
-    cost on a deterministic problem, is taken) or finishes fewer of them (episodes stop at
-    `eval.max_steps`, so a policy that never terminates from some states can look cheap there),
-    else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
+    cost on a deterministic problem, is taken) or finishes fewer of them without a step whose 95%
+    interval lies below 0 (episodes stop at `eval.max_steps` and cost what they cost until then, so
+    a policy that never terminates from some states can look cheap when those are few and the
+    cap is short; one that finishes fewer is taken only when it is clearly cheaper even so, and
+    the next iteration samples the states it loops in), else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
     the checkpoint's policy is never worse than its base (while mu^k is the heuristic, the next
     iteration's base stays the heuristic: `kept_the_heuristic`)."""
     base, policy = policies["controllers"]["base"], policies["controllers"]["policy"]
     step = policy["paired_diff"]
-    if step["mean"] <= 0 and policy["terminated"] >= base["terminated"]:
+    if step["mean"] <= 0 and (policy["terminated"] >= base["terminated"] or step["ci95"][1] < 0):
         return "policy"
     log.warning(
         "iteration %d: mu^(k+1) costs more than mu^k or finishes fewer of the %d policy episodes (step %+.3f "
@@ -353,7 +417,7 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int
         )
         episodes = {
             name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)
-            for name in ("base", "multiagent", "policy", "autonomous")
+            for name in ("base", "base_multiagent", "policy", "autonomous")
         }
         animation.save_gif(problem, episodes, run_dir / "episode.gif")
     return state.metrics

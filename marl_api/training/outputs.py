@@ -125,6 +125,12 @@ def log_iteration(writer, entry: dict) -> None:
     for key in ("departures", "significant"):
         writer.add_scalar(f"train/improvement/{key}", train["improvement"][key], k)
     writer.add_scalar("train/policy_loss", train["policy_loss"], k)
+    if "cost_unit" in train:  # an iteration run before the cost unit has none
+        writer.add_scalar("train/cost_unit", train["cost_unit"], k)
+    if train.get("labels"):
+        used = train["labels"]["tried"][train["labels"]["used"]]
+        writer.add_scalar("train/labels/vs_base", used["vs_base"]["mean"], k)
+        writer.add_scalar("train/labels/fallback", train["labels"]["used"], k)
     for agent, value in enumerate(train["policy_accuracy"]):
         writer.add_scalar(f"train/policy_accuracy/agent_{agent}", value, k)
     for agent, value in enumerate(train["policy_held_out_accuracy"]):
@@ -181,6 +187,20 @@ def plot_learning_curve(metrics: list[dict], path: Path) -> None:
     plt.close(figure)
 
 
+def labels_line(labels: dict) -> str:
+    """What the improvement step's rollout cost against mu^k before it labelled any state."""
+    tries = []
+    for t in labels["tried"]:
+        d = t["vs_base"]
+        how = f"truncation {t['truncation']}" + (" + J~" if t["terminal_cost"] else "")
+        tries.append(f"{how}: {t['mean_cost']:.3f}, {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]")
+    used = labels["tried"][labels["used"]]
+    return (
+        f"labels: the improvement step's rollout against mu^k ({labels['tried'][0]['base_cost']:.3f}) on "
+        f"{labels['episodes']} episodes: " + "; ".join(tries) + f"; labels from truncation {used['truncation']}"
+    )
+
+
 def iteration_table(entry: dict) -> str:
     """One iteration's evaluation as a text table (mean, interval, paired difference to `base`)."""
     head = f"{'controller':<17}{'mean cost':>10}{'95% interval':>19}{'vs base (paired)':>27}{'terminated':>11}"
@@ -190,7 +210,7 @@ def iteration_table(entry: dict) -> str:
         diff = "" if name == "base" else f"{d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
         lo, hi = r["ci95"]
         rows.append(f"{name:<17}{r['mean_cost']:>10.3f}{f'[{lo:.3f}, {hi:.3f}]':>19}{diff:>27}{r['terminated']:>11.3f}")
-    for reference in ("autonomous_base", "multiagent"):
+    for reference in ("autonomous_base", "base_multiagent"):
         d = entry["eval"]["autonomous"][f"paired_diff_vs_{reference}"]
         cost = entry["eval"][reference]["mean_cost"]
         share = f" ({d['mean'] / cost:+.1%})" if cost != 0 else ""  # a reference of cost 0 (an optimum) has no share
@@ -207,6 +227,8 @@ def iteration_table(entry: dict) -> str:
             f"step {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]{kept}"
         )
     t = entry["train"]
+    if t.get("labels"):
+        rows.append(labels_line(t["labels"]))
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
     rows.append(
         f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "

@@ -8,6 +8,8 @@ replacement (all of them when fewer were visited).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from marl_api import validation
@@ -46,3 +48,14 @@ def sample_states(
     pool = torch.cat(visited)
     keep = torch.randperm(len(pool), generator=generator)[:states]
     return pool[keep.sort().values]
+
+
+def cost_unit(problem, policy, x: torch.Tensor, generator: torch.Generator, states: int = 4096) -> float:
+    """The problem's unit of cost under `policy`: the mean magnitude of one stage's cost g(x, mu(x), w)
+    from up to `states` of the sampled states `x`, spread evenly over them (1.0 where it is 0: a
+    problem that charges nothing there). The distillation's Q-factor targets are read in this unit
+    (`marl_api.training.distil`), so that `policy.temperature` means the same on every problem."""
+    pick = x[torch.linspace(0, len(x) - 1, min(len(x), states)).round().long()]
+    _, g = problem.step(pick, policy(pick), problem.sample_disturbance((len(pick),), generator))
+    unit = float(g.abs().double().mean())
+    return unit if unit > 0 and math.isfinite(unit) else 1.0

@@ -28,6 +28,7 @@ from marl_api.config.validate import (
     check_rollout,
     check_rollout_for,
 )
+from marl_api.policies.entities import entity_layout
 from marl_api.problems.registry import build_problem
 from marl_api.training import checkpoint, run_config, state
 from marl_api.training.checkpoint import CheckpointError
@@ -77,6 +78,8 @@ def prepare(cfg: DictConfig):
     validate(cfg)
     problem = build_problem(cfg.problem)
     check_rollout_for(problem, cfg.rollout)
+    if cfg.policy.view == "entities":
+        entity_layout(problem)  # a ConfigError when the problem describes no entities
     return problem
 
 

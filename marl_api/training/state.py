@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from omegaconf import OmegaConf
 
+from marl_api.policies.entities import entity_layout
 from marl_api.policies.networks import PolicyNetwork, ValueNetwork
 from marl_api.training import checkpoint, seeding
 
@@ -28,7 +29,12 @@ class TrainerState:
 
 
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
-    features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
+    width = None
+    if policy_cfg.view == "entities":
+        entities, width = entity_layout(problem)
+        features = entities * width
+    else:
+        features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
     return PolicyNetwork(
         features,
         problem.num_agents,
@@ -38,6 +44,7 @@ def policy_network(problem, policy_cfg) -> PolicyNetwork:
         reformulated=policy_cfg.reformulated,
         view=policy_cfg.view,
         heuristic_input=policy_cfg.heuristic_input,
+        entity_width=width,
     )
 
 

@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import torch
 
-from marl_api.exact import TabularModel, TabularPolicy, evaluate_policy, policy_iteration, value_iteration
+from marl_api.exact.evaluation import evaluate_policy
+from marl_api.exact.model import TabularModel
+from marl_api.exact.policy import TabularPolicy
+from marl_api.exact.policy_iteration import policy_iteration
+from marl_api.exact.value_iteration import value_iteration
 
 
 def optimal_policy(problem, initial_states: torch.Tensor, max_states: int = 200_000) -> TabularPolicy:

@@ -1,0 +1,136 @@
+"""A generic egocentric, permutation-invariant view for the policy networks (Section IV-D), built
+from what a problem says of its entities (`Problem.entities`), so that no problem has to
+hand-write a sorted egocentric `agent_features`.
+
+- `Entities`: what `Problem.entities(x)` returns, the m agents first (entity l is agent l), then
+  the others (targets, packages, evaders, ...), a fixed number n a problem.
+- `entity_inputs(problem, x)`: the policy features of `policy.view=entities`,
+  `float[*batch, m, n * width]`: agent l's row holds, for each entity e, `(present_e,
+  position_e - position_l, features_e, [e is l], [e is an agent])`, all zeros where e is absent.
+  Flattened, so that agent l's input is still `features[:, l]` (what an exported agent reads).
+- `EntityEncoder`: deep sets (Zaheer et al., 2017) over those rows: a per-entity MLP phi, then
+  the agent's own embedding, the mean and the maximum of the present entities' embeddings. The
+  result does not depend on the order of the entities (the pooling is symmetric; the agents keep
+  their slots, as their indices matter), nor on an absent entity's values, nor, when the
+  features hold no absolute positions, on where the whole scene lies (positions enter relative
+  to the agent's). Mean and max rather than attention with the agent's embedding as query: both
+  are cheap (linear in n, no softmax over masked slots), the max keeps the nearest target's
+  offset exactly, and on spiders and flies the encoder distils rollout as well as the
+  hand-written view (docs/results.md).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from marl_api.validation import ConfigError
+
+# The columns of an entity's row besides its position and features: present, [e is l], [e is an agent].
+FLAGS = 3
+# An agent's input, as an export's metadata describes it.
+ROW_LAYOUT = (
+    "For each of the problem's n entities e (the m agents first), the row (present_e, position_e - "
+    "position_l, features_e, [e is l], [e is an agent]), all zeros where e is absent, n rows one after another."
+)
+
+
+class Entities(NamedTuple):
+    """`positions float[*batch, n, d]` (scaled to about [-1, 1]: the networks read their
+    differences), `features float[*batch, n, f]` (f may be 0), `present bool[*batch, n]` (false
+    for a caught fly, a delivered package); entity l < m is agent l."""
+
+    positions: torch.Tensor
+    features: torch.Tensor
+    present: torch.Tensor
+
+
+def egocentric(entities: Entities, num_agents: int) -> torch.Tensor:
+    """`float[*batch, m, n, FLAGS + d + f]`: for agent l and entity e, `(present_e, position_e -
+    position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent."""
+    positions, features, present = (torch.as_tensor(t) for t in entities)
+    positions, features = positions.to(torch.float32), features.to(torch.float32)
+    m, n = num_agents, positions.shape[-2]
+    relative = positions.unsqueeze(-3) - positions[..., :m, :].unsqueeze(-2)  # [*batch, m, n, d]
+    rows = relative.shape[:-1]
+    flags = torch.stack(
+        [
+            torch.eye(m, n, dtype=torch.float32),  # e is l
+            (torch.arange(n) < m).to(torch.float32).expand(m, n),  # e is an agent
+        ],
+        dim=-1,
+    ).expand(*rows, 2)
+    alive = present.to(torch.bool).unsqueeze(-2).expand(rows)
+    columns = [alive.unsqueeze(-1).to(torch.float32), relative, features.unsqueeze(-3).expand(*rows, -1), flags]
+    return torch.cat(columns, dim=-1).masked_fill(~alive.unsqueeze(-1), 0.0)
+
+
+def described(problem, x: torch.Tensor) -> Entities:
+    """`problem.entities(x)`; a `ConfigError` naming the problem when it describes no entities."""
+    entities = problem.entities(x)
+    if entities is None or entities is NotImplemented:
+        raise ConfigError(
+            f"policy.view=entities needs a problem that describes its entities, and {problem!r} defines no "
+            f"entities(x) (docs/contract.md); use policy.view=agent or state"
+        )
+    return Entities(*entities)
+
+
+def entity_inputs(problem, x: torch.Tensor) -> torch.Tensor:
+    """`float[*batch, m, n * width]`: every agent's egocentric entity rows (`egocentric`), flattened."""
+    return egocentric(described(problem, x), problem.num_agents).flatten(-2)
+
+
+def entity_layout(problem) -> tuple[int, int]:
+    """`(n, width)`: the problem's number of entities and the width of an entity's row; a
+    `ConfigError` when it describes none (`policy.view=entities` is refused before any work)."""
+    positions, features, _ = described(problem, problem.initial_states(1, torch.Generator().manual_seed(0)))
+    return positions.shape[-2], FLAGS + positions.shape[-1] + features.shape[-1]
+
+
+class EntityEncoder(nn.Module):
+    """Agent l's `[own embedding, mean, max]` of its entity rows, `3 E` numbers, then whatever
+    follows the rows in its input (the heuristic's one-hots).
+
+    `phi` is the per-entity MLP, an `AgentMLPs` of output width E: one an agent (`shared=False`,
+    agent l's rows through agent l's phi) or one for all; its outputs pass a ReLU, so that the
+    absent entities' embeddings, set to 0, never exceed a present one's in the max."""
+
+    def __init__(self, phi: nn.Module, entities: int, width: int, shared: bool):
+        super().__init__()
+        self.phi, self.entities, self.width, self.shared = phi, entities, width, shared
+        self.embedding = phi.biases[-1].shape[-1]
+        self.outputs = 3 * self.embedding
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        """`inputs[B, m, n * width + rest] -> [B, m, 3 E + rest]`, every agent at once. The rows are
+        embedded agents first, `[m, B, n, E]` in memory order, so that the ReLU, the mask and the
+        pooling read contiguous rows."""
+        m, size = inputs.shape[1], self.entities * self.width
+        rows = inputs[..., :size].unflatten(-1, (self.entities, self.width)).transpose(0, 1)  # [m, B, n, width]
+        flat = rows.reshape(1 if self.shared else m, -1, self.width)
+        embedded = self.phi.stacked(flat).reshape(m, -1, self.entities, self.embedding)
+        agents = torch.arange(m)
+        pooled = self.pool(embedded, rows[..., 0] > 0, lambda e: e[agents, :, agents])  # agent l is entity l
+        return torch.cat([pooled.transpose(0, 1), inputs[..., size:]], dim=-1)
+
+    def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
+        """`inputs[B, n * width + rest] -> [B, 3 E + rest]`: agent l's alone (equal to `forward`'s
+        row up to rounding), what its exported program computes."""
+        size = self.entities * self.width
+        rows = inputs[:, :size].unflatten(-1, (self.entities, self.width))
+        embedded = self.phi.one(rows.flatten(0, 1), 0 if self.shared else agent).unflatten(0, (-1, self.entities))
+        pooled = self.pool(embedded, rows[..., 0] > 0, lambda e: e[:, agent])
+        return torch.cat([pooled, inputs[:, size:]], dim=-1)
+
+    @staticmethod
+    def pool(embedded: torch.Tensor, present: torch.Tensor, own) -> torch.Tensor:
+        """`[own, mean, max]` of the embeddings `embedded[..., n, E]` (phi's fresh output, which the
+        ReLU overwrites), 0 at the absent entities (so that they change neither the sum nor the
+        max of the non-negative embeddings); the mean over the present ones (0 when none is);
+        `own(embedded)` picks the agent's own."""
+        embedded = embedded.relu_().masked_fill(~present.unsqueeze(-1), 0.0)
+        count = present.sum(-1, keepdim=True).clamp(min=1).to(embedded.dtype)
+        return torch.cat([own(embedded), embedded.sum(-2) / count, embedded.amax(-2)], dim=-1)
