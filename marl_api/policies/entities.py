@@ -13,10 +13,12 @@ hand-write a sorted egocentric `agent_features`.
   result does not depend on the order of the entities (the pooling is symmetric; the agents keep
   their slots, as their indices matter), nor on an absent entity's values, nor, when the
   features hold no absolute positions, on where the whole scene lies (positions enter relative
-  to the agent's). Mean and max rather than attention with the agent's embedding as query: both
-  are cheap (linear in n, no softmax over masked slots), the max keeps the nearest target's
-  offset exactly, and on spiders and flies the encoder distils rollout as well as the
-  hand-written view (docs/results.md).
+  to the agent's). Mean and max rather than attention with the agent's embedding as query: on
+  the default spiders and flies, one iteration each on the same seed, mu^1 with mean and max
+  cost 0.19 stages less than with the hand-written view and 0.38 less than with one-head
+  attention (10,000 paired episodes; docs/results.md), and the pooling is linear in n with no
+  softmax over masked slots. An entity row costs a per-entity MLP pass: about ten times the
+  hand-written view's network time on that problem.
 """
 
 from __future__ import annotations
