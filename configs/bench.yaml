@@ -13,6 +13,8 @@ quick: false
 # default: the simulation is many small element-wise ops, and on this 2-core machine the simulate
 # suite ran at 47.3 M agent-steps/s with 1 thread and 30.6 M with 2 (marl-bench suite=simulate threads=N).
 threads: 1
+# where the suites run: auto (the GPU when torch sees one, else the CPU), cpu, cuda, cuda:N
+device: auto
 # the report; the same figures as JSON go beside it (BENCHMARKS.json)
 output: BENCHMARKS.md
 

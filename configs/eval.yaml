@@ -26,6 +26,8 @@ export: null
 env: model
 # torch threads (0: torch's default, one a core); one intra-op thread is the fastest on 2 cores.
 threads: 1
+# where the episodes and rollouts run: auto (the GPU when torch sees one, else the CPU), cpu, cuda, cuda:N
+device: auto
 
 hydra:
   run:

@@ -16,6 +16,7 @@ name: null       # the run folder is checkpoints/<name>; null: checkpoints/<date
 resume: null     # a run folder or checkpoint to continue, with the run's own config
 discard_newer: false  # true: resume from a checkpoint file that newer checkpoints follow, overwriting them
 progress: true   # tqdm bars per phase (shown only on a terminal)
+device: auto     # where the tensors live: auto (the GPU when torch sees one, else the CPU), cpu, cuda, cuda:N
 
 hydra:
   run:  # oc.select: `--cfg hydra` prints this node without the job's keys

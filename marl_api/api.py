@@ -28,6 +28,7 @@ import tempfile
 from pathlib import Path
 
 
+from marl_api import devices
 from marl_api.backends.exported import export_catalogue
 from marl_api.catalogue import Catalogue
 from marl_api.problems.registry import build_problem, problem_record
@@ -52,10 +53,11 @@ log = logging.getLogger(__name__)
 AT_FDCWD, RENAME_EXCHANGE = -100, 2  # renameat2(2): the working folder, swap the two paths
 
 
-def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
+def train(problem, run_dir, overrides=(), say=print, device=None) -> list[dict]:
     """Approximate multiagent policy iteration on `problem` in `run_dir`; the metrics of every
-    iteration done (one dict an iteration, as `metrics.jsonl` holds them)."""
-    overrides = list(overrides)
+    iteration done (one dict an iteration, as `metrics.jsonl` holds them). `device`: where it runs
+    (`marl_api.devices`: auto, cpu, cuda, cuda:N; None: the config's `device`, auto)."""
+    overrides = list(overrides) + ([] if device is None else [f"device={device}"])
     chosen = [
         o
         for o in overrides
@@ -70,6 +72,7 @@ def train(problem, run_dir, overrides=(), say=print) -> list[dict]:
     cfg = composed = compose_training("train", overrides)
     cfg.problem = problem_node(record)
     validate(cfg)
+    problem = problem.to(devices.resolve(cfg.device))
     check_rollout_for(problem, cfg.rollout)
     run_dir = Path(run_dir)
     existed = run_dir.exists()
@@ -250,7 +253,7 @@ def export(target, out, format: str = "torch", replace: bool = False) -> dict:
     return {**metadata, "checkpoint": str(path)}
 
 
-def load(path, rollout=None, allow_unchecked: bool | None = None) -> Catalogue:
+def load(path, rollout=None, allow_unchecked: bool | None = None, device="auto") -> Catalogue:
     """The controller catalogue (`marl_api.catalogue.Catalogue`) of a run folder (its newest good
     checkpoint), a checkpoint file or a `marl-export` folder: its `problem`, `heuristic` mu^0,
     `base` mu^k, `policy` mu^{k+1}, `value` J~_k, and its controllers by name
@@ -259,9 +262,11 @@ def load(path, rollout=None, allow_unchecked: bool | None = None) -> Catalogue:
     (e.g. `{"samples": 4}`). Loading is the commands' own: a checkpoint with
     `torch.load(weights_only=True)` and its checksum, an export's programs once their archives hold
     nothing but a plain program's and their checksums match; a file of a format from before
-    checksums only with `allow_unchecked` (None: `MARL_API_ALLOW_UNCHECKED`, `marl_api.trust`)."""
+    checksums only with `allow_unchecked` (None: `MARL_API_ALLOW_UNCHECKED`, `marl_api.trust`). A
+    checkpoint's problem and networks go to `device` (`marl_api.devices`: auto, cpu, cuda, cuda:N);
+    an export's programs run on the CPU."""
     path = Path(path)
     given = None if rollout is None else frozenset(rollout)
     if (path / "metadata.json").is_file():  # a marl-export folder (a run folder holds none)
         return export_catalogue(path, rollout, given, allow_unchecked)
-    return checkpoint_catalogue(path, rollout, given, allow_unchecked)
+    return checkpoint_catalogue(path, rollout, given, allow_unchecked, device)

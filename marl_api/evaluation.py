@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from scipy import stats
 
-from marl_api import streams
+from marl_api import devices, streams
 from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api import validation
 from marl_api.policies import as_controller
@@ -122,7 +122,7 @@ MAX_BATCH = 1 << 16  # initial states `InitialStates` draws, and `evaluate` hold
 @dataclass(frozen=True)
 class InitialStates:
     """The initial states of `episodes` episodes drawn with `seed`, iterated in batches of at most
-    `max_batch`: one draw `problem.initial_states(episodes, generator)` when `episodes <=
+    `max_batch`: one draw `problem.sample_initial(episodes, generator)` when `episodes <=
     max_batch` (the states of a single draw, as ever), else draws of `max_batch` states in turn
     from the same generator, the last one the rest. Each iteration draws them again, the same."""
 
@@ -137,7 +137,7 @@ class InitialStates:
     def __iter__(self):
         generator = torch.Generator().manual_seed(self.seed)
         for start in range(0, self.episodes, self.max_batch):
-            yield self.problem.initial_states(min(self.max_batch, self.episodes - start), generator)
+            yield self.problem.sample_initial(min(self.max_batch, self.episodes - start), generator)
 
 
 def evaluate(
@@ -197,7 +197,7 @@ def evaluate(
 
 
 def checked_states(problem, x) -> torch.Tensor:
-    """`x` as `state_dtype[N, *state_shape]`, N >= 1: integer states of another integer dtype are
+    """`x` as `state_dtype[N, *state_shape]` on the problem's device, N >= 1: integer states of another integer dtype are
     converted when every value fits; anything else is refused, naming what is wrong."""
     shape = tuple(problem.state_shape)
     if not isinstance(x, torch.Tensor) or x.dim() != 1 + len(shape) or tuple(x.shape[1:]) != shape:
@@ -205,6 +205,7 @@ def checked_states(problem, x) -> torch.Tensor:
         raise ValueError(f"initial_states must have the shape [N, *{shape}], got {got}")
     if len(x) == 0:
         raise ValueError("initial_states is empty: give at least one state")
+    x = x.to(devices.of(problem))
     if x.dtype == problem.state_dtype:
         return x
     integer = not (x.is_floating_point() or x.is_complex() or x.dtype == torch.bool)
@@ -226,7 +227,7 @@ def episodes_chunk(shared: dict, chunk) -> dict:
         shared["problem"],
         shared["controllers"][name],
         shared["initial_states"][start - first : stop - first],
-        torch.arange(start, stop),
+        torch.arange(start, stop, device=shared["initial_states"].device),
         shared["max_steps"],
         shared["seed"],
         name,
@@ -235,9 +236,8 @@ def episodes_chunk(shared: dict, chunk) -> dict:
 
 def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
     """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
-    block = episode_block(
-        problem, controller, checked_states(problem, initial_states), torch.arange(len(initial_states)), max_steps, seed
-    )
+    states = checked_states(problem, initial_states)
+    block = episode_block(problem, controller, states, torch.arange(len(states), device=states.device), max_steps, seed)
     return combine([block])
 
 
@@ -254,14 +254,14 @@ def episode_block(
     batch: their costs, which terminated, and the controller's work, decisions and seconds. A
     control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
     errors naming the controller `name` or `step`."""
-    n = len(initial_states)
-    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), episodes)
+    n, device = len(initial_states), initial_states.device
+    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=device)), episodes)
     generator = torch.Generator().manual_seed(seed)
     work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
     work_before = (0, 0) if work is None else (work.q_factors, work.agent_steps)
     x = initial_states.clone()
-    index = torch.arange(n)
-    costs = torch.zeros(n, dtype=torch.float64)
+    index = torch.arange(n, device=device)
+    costs = torch.zeros(n, dtype=torch.float64, device=device)
     final = initial_states.clone()
     decisions, seconds = 0, 0.0
     for t in range(max_steps):
@@ -283,8 +283,8 @@ def episode_block(
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount**t)
         final[index] = x
     return {
-        "costs": costs,
-        "terminated": problem.is_terminal(final),
+        "costs": costs.cpu(),
+        "terminated": problem.is_terminal(final).cpu(),
         "q_factors": 0 if work is None else work.q_factors - work_before[0],
         "agent_steps": 0 if work is None else work.agent_steps - work_before[1],
         "decisions": decisions,

@@ -54,13 +54,14 @@ def combine(h: torch.Tensor, value) -> torch.Tensor:
     """Fold `value` (int or int tensor) into the running hash `h`."""
     if isinstance(value, int):
         return _mix_((h ^ mix_int(value + _GOLDEN)).bitwise_and_(_MASK))
-    return mix(h ^ mix(torch.as_tensor(value, dtype=torch.int64) + _GOLDEN))
+    return mix(h ^ mix(torch.as_tensor(value, dtype=torch.int64, device=h.device) + _GOLDEN))
 
 
 @functools.lru_cache(maxsize=64)
-def _index_hashes(n: int) -> torch.Tensor:
-    """`mix(i + golden)` for i < n: the hashes `uniforms` folds in, one an index (read only)."""
-    return torch.tensor([mix_int(i + _GOLDEN) for i in range(n)], dtype=torch.int64)
+def _index_hashes(n: int, device: torch.device) -> torch.Tensor:
+    """`mix(i + golden)` for i < n, on `device`: the hashes `uniforms` folds in, one an index
+    (read only)."""
+    return torch.tensor([mix_int(i + _GOLDEN) for i in range(n)], dtype=torch.int64, device=device)
 
 
 def state_keys(x: torch.Tensor, state_ndim: int, seed: int) -> torch.Tensor:
@@ -74,9 +75,9 @@ def state_keys(x: torch.Tensor, state_ndim: int, seed: int) -> torch.Tensor:
             for value in state:
                 h = combine_int(h, int(value))
             keys.append(h)
-        return torch.tensor(keys, dtype=torch.int64).reshape(flat.shape[:-1])
+        return torch.tensor(keys, dtype=torch.int64, device=x.device).reshape(flat.shape[:-1])
     values = mix(flat.to(torch.int64) + _GOLDEN)  # the hashes of the values, all at once
-    h = torch.full(flat.shape[:-1], mix_int(seed), dtype=torch.int64)
+    h = torch.full(flat.shape[:-1], mix_int(seed), dtype=torch.int64, device=x.device)
     for i in range(flat.shape[-1]):
         h = _mix_(h ^ values[..., i])
     return h
@@ -88,6 +89,6 @@ def uniforms(keys: torch.Tensor, time: int, shape: tuple[int, ...]) -> torch.Ten
     n = 1
     for s in shape:
         n *= s
-    bits = _mix_(h.unsqueeze(-1) ^ _index_hashes(n))
+    bits = _mix_(h.unsqueeze(-1) ^ _index_hashes(n, keys.device))
     bits >>= 8
     return bits.to(torch.float32).mul_(1.0 / (1 << 24)).reshape(*keys.shape, *shape)

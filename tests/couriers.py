@@ -36,6 +36,7 @@ class Couriers(Problem):
         self.size, self.num_agents, self.packages, self.slip, self.cost = size, couriers, packages, slip, cost
         self.state_shape = (3 * couriers + 2 * packages,)
         self.disturbance_shape = (couriers,)
+        self.moves = MOVES.clone()  # an attribute: `to(device)` moves it with the problem
 
     def config(self) -> dict:
         return {
@@ -59,14 +60,16 @@ class Couriers(Problem):
 
     def control_mask(self, x):
         where, _, _ = self.parts(x)
-        after = where.unsqueeze(-2) + MOVES
+        after = where.unsqueeze(-2) + self.moves
         return ((after >= 0) & (after < self.size)).all(-1)
 
     def disturbance_from_uniform(self, uniform):
         return (uniform < self.slip).long()
 
     def disturbance_support(self):
-        values = torch.tensor(list(itertools.product((0, 1), repeat=self.num_agents)), dtype=torch.long)
+        values = torch.tensor(
+            list(itertools.product((0, 1), repeat=self.num_agents)), dtype=torch.long, device=self.device
+        )
         slips = values.sum(-1).double()
         return values, self.slip**slips * (1 - self.slip) ** (self.num_agents - slips)
 
@@ -78,7 +81,7 @@ class Couriers(Problem):
         live = ~self.is_terminal(x)
         where, loads, packages = (part.clone() for part in self.parts(x))
         moving = (live.unsqueeze(-1) & (w == 0)).unsqueeze(-1)
-        where = torch.where(moving, where + MOVES[u], where).clamp(0, self.size - 1)
+        where = torch.where(moving, where + self.moves[u], where).clamp(0, self.size - 1)
         loads = torch.where((where == 0).all(-1), 0, loads)
         for l in range(self.num_agents):
             here = (packages == where[..., l : l + 1, :]).all(-1) & (loads[..., l : l + 1] == 0)
@@ -104,8 +107,9 @@ class Couriers(Problem):
         waiting = (packages[..., 0] >= 0).unsqueeze(-2).expand(*where.shape[:-1], self.packages)
         offset = (packages.unsqueeze(-3) - where.unsqueeze(-2)).masked_fill(~waiting.unsqueeze(-1), 0)
         mates = where.unsqueeze(-3) - where.unsqueeze(-2)
-        others = mates[..., ~torch.eye(m, dtype=torch.bool), :].reshape(*where.shape[:-1], 2 * (m - 1))
-        other_loads = loads.unsqueeze(-2).expand(*loads.shape, m)[..., ~torch.eye(m, dtype=torch.bool)]
+        other = ~torch.eye(m, dtype=torch.bool, device=x.device)
+        others = mates[..., other, :].reshape(*where.shape[:-1], 2 * (m - 1))
+        other_loads = loads.unsqueeze(-2).expand(*loads.shape, m)[..., other]
         return torch.cat(
             [
                 where.float() / scale,

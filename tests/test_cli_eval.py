@@ -238,7 +238,7 @@ def test_missing_trainer_is_refused_clearly(monkeypatch):
 def test_checkpoint_controllers_come_from_the_trainer(monkeypatch, tmp_path):
     calls = []
 
-    def checkpoint_catalogue(checkpoint, rollout_cfg, given=None):
+    def checkpoint_catalogue(checkpoint, rollout_cfg, given=None, device="cpu"):
         calls.append((checkpoint, rollout_cfg.samples))
         problem = TeamGame([[1, 0], [0, 2]])
         source = {"checkpoint": checkpoint, "skipped": []}

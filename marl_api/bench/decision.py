@@ -58,7 +58,7 @@ def run(settings, quick: bool) -> SuiteResult:
     for m in settings.agents:
         problem = SpidersAndFlies(tuple(settings.size), m, settings.flies, fly_motion="random", stage_cost="time")
         q = problem.num_controls
-        x = problem.initial_states(1, torch.Generator().manual_seed(settings.seed))
+        x = problem.sample_initial(1, torch.Generator().manual_seed(settings.seed))
         base = problem.base_policy()
         common = {"samples": settings.samples, "truncation": settings.truncation}
         kinds = {

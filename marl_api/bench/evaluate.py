@@ -24,7 +24,7 @@ def run(settings, quick: bool) -> SuiteResult:
     problem = SpidersAndFlies(
         tuple(settings.size), settings.spiders, settings.flies, fly_motion="stationary", stage_cost="moves"
     )
-    states = problem.initial_states(settings.episodes, torch.Generator().manual_seed(settings.seed))
+    states = problem.sample_initial(settings.episodes, torch.Generator().manual_seed(settings.seed))
     base = problem.base_policy()
     multiagent = MultiagentRollout(
         problem, base, samples=settings.samples, truncation=settings.truncation, max_batch=settings.max_batch

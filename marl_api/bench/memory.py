@@ -44,7 +44,7 @@ def run(settings, quick: bool) -> SuiteResult:
     rows, cols = settings.size
     problem = SpidersAndFlies((rows, cols), settings.spiders, settings.flies, fly_motion="random", stage_cost="time")
     generator = torch.Generator().manual_seed(settings.seed)
-    x = problem.initial_states(settings.states, generator)
+    x = problem.sample_initial(settings.states, generator)
     largest = max(c for c, _ in settings.work)
     pool = torch.randint(problem.num_controls, (settings.states, largest, problem.num_agents), generator=generator)
     figures, checks = [], {}

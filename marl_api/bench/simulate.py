@@ -29,7 +29,7 @@ from marl_api.rollout import Work, q_factors
 def run(settings, quick: bool) -> SuiteResult:
     rows, cols = settings.size
     problem = SpidersAndFlies((rows, cols), settings.spiders, settings.flies, fly_motion="random", stage_cost="time")
-    x = problem.initial_states(settings.states, torch.Generator().manual_seed(settings.seed))
+    x = problem.sample_initial(settings.states, torch.Generator().manual_seed(settings.seed))
     base = problem.base_policy()
     candidates = base(x).unsqueeze(1)
 

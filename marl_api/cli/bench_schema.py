@@ -148,12 +148,14 @@ class BenchSettings:
 @dataclass
 class BenchConfig:
     """`marl-bench`: run `suite` (`all` or one of `marl_api.bench.SUITES`), small when `quick`, on
-    `threads` torch threads (default 1; 0: one a core); write the report to `output` and its JSON beside it."""
+    `threads` torch threads (default 1; 0: one a core) on `device` (`marl_api.devices`); write the report
+    to `output` and its JSON beside it."""
 
     bench: BenchSettings = field(default_factory=BenchSettings)
     suite: str = MISSING
     quick: bool = MISSING
     threads: int = MISSING
+    device: str = MISSING
     output: str = MISSING
 
 

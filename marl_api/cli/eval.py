@@ -32,11 +32,20 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api import devices
 from marl_api.backends.exported import export_catalogue
 from marl_api.catalogue import Catalogue, check_names
 from marl_api.cli import refused, signals
 from marl_api.config import schema
-from marl_api.config.validate import ConfigError, check_env, check_eval, check_keys, check_problem, check_rollout
+from marl_api.config.validate import (
+    ConfigError,
+    check_device,
+    check_env,
+    check_eval,
+    check_keys,
+    check_problem,
+    check_rollout,
+)
 from marl_api.evaluation import InitialStates, evaluate
 from marl_api.problems import Pursuit
 from marl_api.problems.registry import build_problem
@@ -60,6 +69,13 @@ def validate(cfg: DictConfig) -> None:
     if cfg.checkpoint is not None and cfg.export is not None:
         raise ConfigError(f"checkpoint={cfg.checkpoint} and export={cfg.export}: give one source of controllers")
     check_names(cfg.controllers, source_kind(cfg))
+    check_device(cfg.device)
+    if (cfg.export is not None or cfg.env == "pettingzoo") and cfg.device not in ("auto", "cpu"):
+        raise ConfigError(
+            f"device={cfg.device}: "
+            + ("an export's programs" if cfg.export is not None else "PettingZoo's episodes")
+            + " run on the CPU; use device=cpu (or auto)"
+        )
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, cfg.controllers)
     check_env(cfg.env, cfg.controllers)
@@ -67,7 +83,12 @@ def validate(cfg: DictConfig) -> None:
         check_problem(cfg.problem)
 
 
-def checkpoint_catalogue(checkpoint: str, rollout, given=None) -> Catalogue:
+def eval_device(cfg: DictConfig) -> torch.device:
+    """Where the episodes run: `cfg.device`; the CPU for an export's programs and PettingZoo."""
+    return torch.device("cpu") if cfg.export is not None or cfg.env == "pettingzoo" else devices.resolve(cfg.device)
+
+
+def checkpoint_catalogue(checkpoint: str, rollout, given=None, device="cpu") -> Catalogue:
     """The catalogue of a trained run, from the trainer's loader; with `given` (the rollout keys
     set on the command line) its rollouts take the run's own rollout settings but for those keys."""
     try:
@@ -76,7 +97,7 @@ def checkpoint_catalogue(checkpoint: str, rollout, given=None) -> Catalogue:
         raise ConfigError(
             f"checkpoint={checkpoint!r} needs the trainer (marl_api.training.load), which is not installed: {err}"
         ) from err
-    return load.checkpoint_catalogue(checkpoint, rollout, given)
+    return load.checkpoint_catalogue(checkpoint, rollout, given, device=device)
 
 
 def exported_catalogue(folder: str, rollout, given=frozenset()) -> Catalogue:
@@ -126,12 +147,12 @@ def prepare(cfg: DictConfig, given=None) -> tuple:
     names = list(cfg.controllers)
     if cfg.checkpoint is not None:
         log.info("controllers and problem from checkpoint %s (the problem group is not used)", cfg.checkpoint)
-        catalogue = checkpoint_catalogue(cfg.checkpoint, cfg.rollout, given)
+        catalogue = checkpoint_catalogue(cfg.checkpoint, cfg.rollout, given, eval_device(cfg))
     elif cfg.export is not None:
         log.info("controllers and problem from export %s (the problem group is not used)", cfg.export)
         catalogue = exported_catalogue(cfg.export, cfg.rollout, given or frozenset())
     else:
-        catalogue = Catalogue(build_problem(cfg.problem), cfg.rollout)
+        catalogue = Catalogue(build_problem(cfg.problem).to(eval_device(cfg)), cfg.rollout)
     problem = catalogue.problem
     if cfg.env == "pettingzoo":
         pettingzoo_evaluator(problem)

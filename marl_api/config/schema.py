@@ -135,7 +135,8 @@ class EvalConfig:
     `checkpoint` is set (the problem then comes from the checkpoint), or an export's when `export`
     is set (a `marl-export` folder: its problem and deployed policies); `env`: `model` (the batched
     problem) or `pettingzoo` (episodes in PettingZoo itself, for `pursuit`); `threads`: torch
-    threads (0: torch's default; one is faster here and leaves the other cores to other jobs)."""
+    threads (0: torch's default; one is faster here and leaves the other cores to other jobs);
+    `device`: where the episodes and rollouts run (`marl_api.devices`)."""
 
     problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -145,6 +146,7 @@ class EvalConfig:
     export: Optional[str] = MISSING
     env: str = MISSING
     threads: int = MISSING
+    device: str = MISSING
 
 
 PROBLEM_SCHEMAS = {

@@ -122,7 +122,8 @@ class TrainConfig:
     `checkpoints/<name>` (default: the date and time); `resume`: a run folder or checkpoint to
     continue with its own config (`discard_newer`: allow resuming from a checkpoint file that
     newer checkpoints of its run follow, which the run then overwrites); `backend`: where the
-    phases run (local or Ray); `progress`: tqdm bars (only on a terminal)."""
+    phases run (local or Ray); `progress`: tqdm bars (only on a terminal); `device`: where the
+    tensors live (`marl_api.devices`; this command's, never the run folder's, on resume)."""
 
     problem: Any = MISSING  # a family's node (its schema), or a user's node with `_target_`
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -135,6 +136,7 @@ class TrainConfig:
     resume: Optional[str] = MISSING
     discard_newer: bool = MISSING
     progress: bool = MISSING
+    device: str = MISSING
 
 
 def register() -> None:

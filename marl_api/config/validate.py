@@ -12,6 +12,7 @@ import numbers
 
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api import devices
 from marl_api.config.schema import PROBLEM_SCHEMAS
 from marl_api.validation import ConfigError, config_at_least as _at_least
 from marl_api.rollout.settings import check_rollout, check_rollout_for  # noqa: F401 (the CLI's checks)
@@ -61,6 +62,14 @@ def check_seed(key: str, value) -> None:
     silently give the run of its low bits."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < 1 << 32:
         raise ConfigError(f"{key} must be an integer in [0, 2^32), got {value!r}")
+
+
+def check_device(value, key: str = "device") -> None:
+    """`value` names a device this machine has (`marl_api.devices.resolve`)."""
+    try:
+        devices.resolve(value)
+    except ValueError as err:
+        raise ConfigError(f"{key}: {err}") from None
 
 
 def check_eval(settings, controllers, key: str = "eval") -> None:

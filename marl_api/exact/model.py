@@ -110,7 +110,7 @@ class TabularModel:
             raise KeyError(
                 f"state {flat[missing[0]].tolist()} is not in the model (not reachable from its initial states)"
             )
-        return torch.tensor(found, dtype=torch.long).reshape(batch)
+        return torch.tensor(found, dtype=torch.long, device=x.device).reshape(batch)
 
     def joint_index(self, u: torch.Tensor) -> torch.Tensor:
         """`long[*batch]`: the index in `joint` of each joint control `u[*batch, m]`."""

@@ -43,7 +43,7 @@ class TabularPolicy:
         self.indices = policy_indices(model, indices)
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.model.joint[self.indices[self.model.index_of(x)]]
+        return self.model.joint[self.indices[self.model.index_of(x.cpu())]].to(x.device)
 
     def __repr__(self) -> str:
         return f"TabularPolicy({self.model!r})"

@@ -61,7 +61,7 @@ def pursuit_throughput(
     problem = problem or Pursuit()
     generator = torch.Generator().manual_seed(seed)
     n = problem.n_pursuers
-    x = problem.initial_states(batch, generator)
+    x = problem.sample_initial(batch, generator)
     controls = torch.randint(problem.num_controls, (model_steps, batch, n), generator=generator)
     model_clock, model_steps_done = _Clock(), 0
     for u in controls:

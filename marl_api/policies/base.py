@@ -53,12 +53,12 @@ class ConstantPolicy:
     """The same joint control at every state (the base policies of the team games, Examples 3, 5, 6)."""
 
     def __init__(self, controls, state_ndim: int = 1):
-        self.controls = torch.as_tensor(controls, dtype=torch.long)
+        self.controls = torch.as_tensor(controls, dtype=torch.long, device="cpu")
         self.state_ndim = state_ndim
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         batch = x.shape[: x.dim() - self.state_ndim]
-        return self.controls.expand(*batch, -1).clone()
+        return self.controls.to(x.device).expand(*batch, -1).clone()
 
     def __repr__(self) -> str:
         return f"ConstantPolicy({self.controls.tolist()})"

@@ -52,15 +52,16 @@ class Entities(NamedTuple):
 def egocentric(entities: Entities, num_agents: int) -> torch.Tensor:
     """`float[*batch, m, n, FLAGS + d + f]`: for agent l and entity e, `(present_e, position_e -
     position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent."""
-    positions, features, present = (torch.as_tensor(t) for t in entities)
+    device = entities[0].device if isinstance(entities[0], torch.Tensor) else None
+    positions, features, present = (torch.as_tensor(t, device=device) for t in entities)
     positions, features = positions.to(torch.float32), features.to(torch.float32)
     m, n = num_agents, positions.shape[-2]
     relative = positions.unsqueeze(-3) - positions[..., :m, :].unsqueeze(-2)  # [*batch, m, n, d]
     rows = relative.shape[:-1]
     flags = torch.stack(
         [
-            torch.eye(m, n, dtype=torch.float32),  # e is l
-            (torch.arange(n) < m).to(torch.float32).expand(m, n),  # e is an agent
+            torch.eye(m, n, dtype=torch.float32, device=positions.device),  # e is l
+            (torch.arange(n, device=positions.device) < m).to(torch.float32).expand(m, n),  # e is an agent
         ],
         dim=-1,
     ).expand(*rows, 2)
@@ -88,7 +89,7 @@ def entity_inputs(problem, x: torch.Tensor) -> torch.Tensor:
 def entity_layout(problem) -> tuple[int, int]:
     """`(n, width)`: the problem's number of entities and the width of an entity's row; a
     `ConfigError` when it describes none (`policy.view=entities` is refused before any work)."""
-    positions, features, _ = described(problem, problem.initial_states(1, torch.Generator().manual_seed(0)))
+    positions, features, _ = described(problem, problem.sample_initial(1, torch.Generator().manual_seed(0)))
     return positions.shape[-2], FLAGS + positions.shape[-1] + features.shape[-1]
 
 
@@ -114,7 +115,7 @@ class EntityEncoder(nn.Module):
         rows = inputs[..., :size].unflatten(-1, (self.entities, self.width)).transpose(0, 1)  # [m, B, n, width]
         flat = rows.reshape(1 if self.shared else m, -1, self.width)
         embedded = self.phi.stacked(flat).reshape(m, -1, self.entities, self.embedding)
-        agents = torch.arange(m)
+        agents = torch.arange(m, device=inputs.device)
         pooled = self.pool(embedded, rows[..., 0] > 0, lambda e: e[agents, :, agents])  # agent l is entity l
         return torch.cat([pooled.transpose(0, 1), inputs[..., size:]], dim=-1)
 

@@ -20,11 +20,11 @@ def shortest_path_lengths(neighbours: torch.Tensor) -> torch.Tensor:
     nowhere). Breadth-first search from every site at once, one level a step.
     """
     n = len(neighbours)
-    dist = torch.full((n, n), n, dtype=torch.int16)
-    frontier = torch.eye(n, dtype=torch.bool)
+    dist = torch.full((n, n), n, dtype=torch.int16, device=neighbours.device)
+    frontier = torch.eye(n, dtype=torch.bool, device=neighbours.device)
     dist[frontier] = 0
     for level in range(1, n):
-        reached = torch.zeros(n, n)
+        reached = torch.zeros(n, n, device=neighbours.device)
         source = frontier.to(torch.float32)
         for k in range(1, neighbours.shape[1]):
             reached.index_add_(1, neighbours[:, k], source)

@@ -19,16 +19,16 @@ import torch
 class NearestFlyPolicy:
     def __init__(self, problem):
         self.problem = problem
-        self._positions = torch.arange(0, dtype=torch.int32)
+        self._positions = torch.arange(0, dtype=torch.int32, device=problem.device)
 
     def __getstate__(self) -> dict:
         """The policy without its kept `_arange` buffer (see `SpidersAndFlies.__getstate__`)."""
-        return {**self.__dict__, "_positions": torch.arange(0, dtype=torch.int32)}
+        return {**self.__dict__, "_positions": torch.arange(0, dtype=torch.int32, device=self.problem.device)}
 
     def _arange(self, n: int) -> torch.Tensor:
         """`int32[n]`: 0..n-1 (kept between calls)."""
         if len(self._positions) < n:
-            self._positions = torch.arange(max(n, 1 << 12), dtype=torch.int32)
+            self._positions = torch.arange(max(n, 1 << 12), dtype=torch.int32, device=self.problem.device)
         return self._positions[:n]
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -36,7 +36,7 @@ class NearestFlyPolicy:
         m, f = p.num_spiders, p.num_flies
         batch, x = x.shape[:-1], x.reshape(-1, x.shape[-1])
         n = len(x)
-        cells = torch.empty(m + f, n, dtype=torch.int32).copy_(x.t())  # [m + f, n]
+        cells = torch.empty(m + f, n, dtype=torch.int32, device=x.device).copy_(x.t())  # [m + f, n]
         rows = cells[:m].mul_(p.row_length).add_(1)  # a spider's row, at its cell -1
         flies = cells[m:]
         index = rows.unsqueeze(0) + (flies.unsqueeze(1) + p.slot_offsets.view(f, 1, 1))  # [f, m, n]
@@ -46,7 +46,7 @@ class NearestFlyPolicy:
             torch.minimum(key, keys[j], out=key)
         slot = key.bitwise_and_(p.fly_slots - 1)  # [m, n]: the nearest fly's slot
         target = flies.reshape(-1).index_select(0, slot.mul_(n).add_(self._arange(n)).view(-1)).view(m, n)
-        toward = torch.empty(n, m, dtype=torch.int32).copy_(rows.add_(target).t())
+        toward = torch.empty(n, m, dtype=torch.int32, device=x.device).copy_(rows.add_(target).t())
         return p.toward.index_select(0, toward.view(-1)).view(*batch, m)
 
     def __repr__(self) -> str:

@@ -232,7 +232,7 @@ class PolicyNetwork(nn.Module):
     def forward(self, features: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
         """All agents' logits; a reformulated network reads the prefix controls from `previous[B, m]`
         (agent l its components before l)."""
-        agents = torch.arange(self.num_agents)
+        agents = torch.arange(self.num_agents, device=features.device)
         if self.encoder is not None:
             features = self.encoder(features)
         extra = self.extra_inputs(features.shape[0], agents, previous)
@@ -246,7 +246,7 @@ class PolicyNetwork(nn.Module):
         stage's controls so far, reformulated only)."""
         if self.encoder is not None:
             features = self.encoder.one(features, agent)
-        extra = self.extra_inputs(features.shape[0], torch.tensor([agent]), previous)
+        extra = self.extra_inputs(features.shape[0], torch.tensor([agent], device=features.device), previous)
         inputs = torch.cat([features, *(part[:, 0] for part in extra)], dim=-1)
         return self.nets.one(inputs, 0 if self.sharing == "shared" else agent)
 
@@ -255,7 +255,7 @@ def first_argmax(values: torch.Tensor) -> torch.Tensor:
     """`long[*]`: the index along the first dimension of `values[q, *]` of the largest entry, the
     first on a tie (as `argmax`), by q - 1 element-wise comparisons: on a short dimension they
     are several times faster than a reduction."""
-    best, index = values[0], torch.zeros(values.shape[1:], dtype=torch.long)
+    best, index = values[0], torch.zeros(values.shape[1:], dtype=torch.long, device=values.device)
     for c in range(1, len(values)):
         better = values[c] > best
         best = torch.where(better, values[c], best)
@@ -274,7 +274,7 @@ class NetworkPolicy:
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         batch = x.shape[: x.dim() - len(self.problem.state_shape)]
         flat = x.reshape(-1, *self.problem.state_shape)
-        u = torch.zeros(flat.shape[0], self.problem.num_agents, dtype=torch.long)
+        u = torch.zeros(flat.shape[0], self.problem.num_agents, dtype=torch.long, device=x.device)
         return self.complete(flat, u, 0).reshape(*batch, -1)
 
     def complete(self, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
@@ -282,18 +282,20 @@ class NetworkPolicy:
         `start` keeping theirs (what the reformulated problem's agents see, Section IV-E). The
         inputs are computed for the whole batch (their many small operations pay off on long
         rows); the networks run on blocks of `BLOCK` states, whose activations stay in the
-        processor's cache (three times faster than one large batch on 65,536 states)."""
+        processor's cache (three times faster than one large batch on 65,536 states); on a GPU
+        in one block."""
         u = u.clone()
+        block = BLOCK if x.device.type == "cpu" else max(len(x), 1)
         with torch.inference_mode():
             features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
             mask = self.problem.control_mask(x)
             if self.network.reformulated:
-                for a in range(0, len(x), BLOCK):
-                    self._complete_in_turn(features[a : a + BLOCK], mask[a : a + BLOCK], u[a : a + BLOCK], start)
+                for a in range(0, len(x), block):
+                    self._complete_in_turn(features[a : a + block], mask[a : a + block], u[a : a + block], start)
                 return u
-            logits = torch.empty(self.problem.num_controls, len(x), self.problem.num_agents - start)
-            for a in range(0, len(x), BLOCK):
-                logits[:, a : a + BLOCK] = self.network(features[a : a + BLOCK])[:, start:].permute(2, 0, 1)
+            logits = torch.empty(self.problem.num_controls, len(x), self.problem.num_agents - start, device=x.device)
+            for a in range(0, len(x), block):
+                logits[:, a : a + block] = self.network(features[a : a + block])[:, start:].permute(2, 0, 1)
             if not bool(mask.all()):
                 logits.masked_fill_(~mask[:, start:].permute(2, 0, 1), float("-inf"))
             u[:, start:] = first_argmax(logits)

@@ -32,12 +32,12 @@ def grid_paths(move_table: torch.Tensor, stay: int) -> tuple[torch.Tensor, torch
     n = len(move_table)
     moves = [k for k in range(move_table.shape[1]) if k != stay]
     lengths = shortest_path_lengths(move_table[:, [stay] + moves])
-    distance = torch.full((n + 1, n + 1), n, dtype=torch.int16)
+    distance = torch.full((n + 1, n + 1), n, dtype=torch.int16, device=move_table.device)
     distance[:n, :n] = lengths
     after = lengths[move_table[:, moves]]  # [s, move, t]
     closer = (after == (lengths - 1).unsqueeze(1)) & (lengths < n).unsqueeze(1)
-    toward = torch.full((n + 1, n + 1), stay, dtype=torch.uint8)
-    first = torch.tensor(moves, dtype=torch.uint8)[closer.to(torch.uint8).argmax(1)]
+    toward = torch.full((n + 1, n + 1), stay, dtype=torch.uint8, device=move_table.device)
+    first = torch.tensor(moves, dtype=torch.uint8, device=move_table.device)[closer.to(torch.uint8).argmax(1)]
     toward[:n, :n] = torch.where(closer.any(1), first, stay)
     return distance, toward
 
@@ -73,7 +73,7 @@ class SurroundPursuitPolicy:
         pursuers, evaders = x[:, :n].long(), x[:, n:-1].long()
         on = torch.where(evaders >= 0, evaders, N)
         slots = lookup(p.surround_cells, on).reshape(len(x), -1)  # [B, 4E], N: none
-        claimed = torch.zeros(len(x), N + 1, dtype=torch.bool)
+        claimed = torch.zeros(len(x), N + 1, dtype=torch.bool, device=x.device)
         u = torch.empty_like(pursuers)
         for j in range(n):
             gap = lookup(self.distance, pursuers[:, j : j + 1], slots).masked_fill(
@@ -81,7 +81,7 @@ class SurroundPursuitPolicy:
             )
             low, k = gap.min(-1)
             target = torch.where(low < self.unreachable, slots.gather(1, k[:, None]).squeeze(1), N)
-            claimed[torch.arange(len(x)), target] = True
+            claimed[torch.arange(len(x), device=x.device), target] = True
             u[:, j] = lookup(self.toward, pursuers[:, j], target).long()
         return u.reshape(*batch, n)
 

@@ -18,7 +18,7 @@ class RandomControls:
 
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         mask = self.problem.control_mask(x)  # [*, m, q]
-        keys = torch.rand(mask.shape, generator=self.generator).masked_fill_(~mask, 2.0)
+        keys = torch.rand(mask.shape, generator=self.generator, device="cpu").to(x.device).masked_fill_(~mask, 2.0)
         return keys.argmin(-1)
 
     def __repr__(self) -> str:

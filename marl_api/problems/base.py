@@ -9,10 +9,12 @@ compute exact expectations over a finite support (`disturbance_support`).
 from __future__ import annotations
 
 import abc
+import copy
 import functools
 
 import torch
 
+from marl_api import devices
 from marl_api.policies.entities import Entities
 
 
@@ -37,10 +39,25 @@ class Problem(abc.ABC):
     state_shape: tuple[int, ...]
     state_dtype: torch.dtype = torch.long
     disturbance_shape: tuple[int, ...] = ()
+    device: torch.device = torch.device("cpu")
 
     @abc.abstractmethod
     def initial_states(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """`n` states drawn from the problem's initial distribution."""
+        """`n` states drawn from the problem's initial distribution with `generator` (a CPU
+        generator). The library calls it on the CPU problem, through `sample_initial`."""
+
+    def sample_initial(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """`initial_states(n, generator)` of this problem's CPU copy (`host`), computed on the CPU
+        (whatever torch's default device) and moved to `self.device`: the same states on every
+        device, from the same generator."""
+        with torch.device("cpu"):
+            states = self.host.initial_states(n, generator)
+        return states.to(self.device)
+
+    @property
+    def host(self) -> "Problem":
+        """The problem on the CPU: itself, or the problem that `to` moved."""
+        return self.__dict__.get("_host", self)
 
     @abc.abstractmethod
     def control_mask(self, x: torch.Tensor) -> torch.Tensor:
@@ -79,6 +96,22 @@ class Problem(abc.ABC):
     def config(self) -> dict:
         """Constructor arguments that rebuild this problem (used in reports and checkpoints)."""
 
+    def to(self, device) -> "Problem":
+        """This problem on `device` (a `torch.device` or its name): itself when it is there
+        already, else a copy whose tensor attributes (tables, buffers) are moved there. `step` and
+        the other methods create their tensors on their input's device (`device=x.device`), so the
+        states, controls and costs of a problem on a GPU stay there."""
+        device = torch.device(device)
+        if device == self.device:
+            return self
+        if device.type == "cpu":
+            return self.host
+        clone = copy.copy(self)
+        clone.__dict__ = {key: devices.moved(value, device) for key, value in self.__dict__.items() if key != "_host"}
+        clone.device = device
+        clone._host = self.host
+        return clone
+
     def __repr__(self) -> str:
         """The class and its config, `Couriers(size=5, couriers=2)`, so that an error shows which
         problem it is about."""
@@ -95,9 +128,10 @@ class Problem(abc.ABC):
     def sample_disturbance(
         self, batch_shape: tuple[int, ...], generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """Disturbances for `batch_shape` independent stages."""
+        """Disturbances for `batch_shape` independent stages, from uniforms drawn on the CPU (the
+        same on every device)."""
         shape = tuple(batch_shape) + tuple(self.disturbance_shape)
-        return self.disturbance_from_uniform(torch.rand(shape, generator=generator))
+        return self.disturbance_from_uniform(torch.rand(shape, generator=generator, device="cpu").to(self.device))
 
     def entities(self, x: torch.Tensor) -> Entities | None:
         """What the policy networks' generic egocentric view reads (`policy.view=entities`,
@@ -123,8 +157,8 @@ class Problem(abc.ABC):
 
     @property
     def num_features(self) -> int:
-        return self.features(self.initial_states(1, torch.Generator().manual_seed(0))).shape[-1]
+        return self.features(self.sample_initial(1, torch.Generator().manual_seed(0))).shape[-1]
 
     @property
     def num_agent_features(self) -> int:
-        return self.agent_features(self.initial_states(1, torch.Generator().manual_seed(0))).shape[-1]
+        return self.agent_features(self.sample_initial(1, torch.Generator().manual_seed(0))).shape[-1]

@@ -272,7 +272,7 @@ class Pursuit(Problem):
         return torch.stack(cells, 1)
 
     def control_mask(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
+        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool, device=x.device)
 
     def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
         return (uniform * len(MOVES)).long().clamp_(max=len(MOVES) - 1)
@@ -283,7 +283,10 @@ class Pursuit(Problem):
 
     def disturbance_support(self):
         if self.freeze_evaders:
-            return torch.zeros(1, self.n_evaders, dtype=torch.long), torch.ones(1, dtype=torch.float64)
+            return (
+                torch.zeros(1, self.n_evaders, dtype=torch.long, device=self.device),
+                torch.ones(1, dtype=torch.float64, device=self.device),
+            )
         return None
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
@@ -299,7 +302,9 @@ class Pursuit(Problem):
         moved = torch.where(live[:, None], lookup(self.move_table, pursuers, u), pursuers)
         alive = evaders >= 0
         on = torch.where(alive, evaders, N)  # N: the tables' last row, a caught evader
-        count = torch.zeros(B, N + 1).scatter_add_(1, on, torch.ones(B, self.n_evaders))
+        count = torch.zeros(B, N + 1, device=x.device).scatter_add_(
+            1, on, torch.ones(B, self.n_evaders, device=x.device)
+        )
         neighbours = lookup(self.tag_cells, torch.cat([moved, pursuers], 1)).reshape(B, -1)
         tag = count.gather(1, neighbours).reshape(B, 2, n, 4).sum(-1)  # [B, after/before, pursuer]
         j = self.position_weights
@@ -327,8 +332,8 @@ class Pursuit(Problem):
         `on[B, E]`: the evaders' cells, N for a caught one. Credits are marked only in the rows
         where something was caught, rare in a step."""
         B, N = len(pursuers), self.num_cells
-        occupied = torch.zeros(B, N + 1, dtype=torch.int32).scatter_add_(
-            1, pursuers, torch.ones(pursuers.shape, dtype=torch.int32)
+        occupied = torch.zeros(B, N + 1, dtype=torch.int32, device=pursuers.device).scatter_add_(
+            1, pursuers, torch.ones(pursuers.shape, dtype=torch.int32, device=pursuers.device)
         )
         if self.surround:
             around = lookup(self.surround_cells, on)  # [B, E, 4]
@@ -338,10 +343,12 @@ class Pursuit(Problem):
         else:
             caught = alive & (occupied.gather(1, on) >= self.n_catch)
             credit = torch.where(caught, on, N)
-        credited = torch.zeros(pursuers.shape, dtype=torch.bool)
+        credited = torch.zeros(pursuers.shape, dtype=torch.bool, device=pursuers.device)
         rows = caught.any(1).nonzero().squeeze(1)
         if len(rows):
-            mark = torch.zeros(len(rows), N + 1, dtype=torch.bool).scatter_(1, credit[rows], True)
+            mark = torch.zeros(len(rows), N + 1, dtype=torch.bool, device=pursuers.device).scatter_(
+                1, credit[rows], True
+            )
             credited[rows] = mark.gather(1, pursuers[rows])  # a pursuer is never on N
         return caught, credited
 
@@ -349,7 +356,7 @@ class Pursuit(Problem):
         """Pursuer and evader coordinates scaled to [0, 1] (0 for a caught evader), the evaders'
         alive flags and the fraction of `max_cycles` left."""
         pursuers, evaders = self.positions(x)
-        scale = (torch.tensor([self.x_size, self.y_size]) - 1).clamp(min=1).to(torch.float32)
+        scale = (torch.tensor([self.x_size, self.y_size], device=x.device) - 1).clamp(min=1).to(torch.float32)
         alive = (evaders[..., :1] >= 0).to(torch.float32)
         batch = x.shape[:-1]
         left = 1.0 - x[..., -1:].to(torch.float32) / self.max_cycles
@@ -368,7 +375,7 @@ class Pursuit(Problem):
         scaled to [0, 1]; features, the same coordinates (where the borders and the fixed
         obstacles are: the obstacles are not entities) and the fraction of `max_cycles` left."""
         pursuers, evaders = self.positions(x)
-        scale = (torch.tensor([self.x_size, self.y_size]) - 1).clamp(min=1).to(torch.float32)
+        scale = (torch.tensor([self.x_size, self.y_size], device=x.device) - 1).clamp(min=1).to(torch.float32)
         cells = torch.cat([pursuers, evaders], dim=-2).to(torch.float32) / scale
         left = (1.0 - x[..., -1:].to(torch.float32) / self.max_cycles).unsqueeze(-2).expand(*cells.shape[:-1], 1)
         present = torch.cat([torch.ones_like(pursuers[..., 0], dtype=torch.bool), evaders[..., 0] >= 0], dim=-1)

@@ -21,6 +21,7 @@ import sys
 from collections.abc import Mapping
 
 from omegaconf import DictConfig, OmegaConf
+import torch
 
 from marl_api.problems.base import Problem
 from marl_api.problems.pursuit import Pursuit
@@ -35,13 +36,15 @@ PROBLEMS = {"spiders_flies": SpidersAndFlies, "team_game": TeamGame, "repair": R
 def build_problem(config: Mapping | DictConfig) -> Problem:
     """The problem that `config` describes: `name` selects a shipped family, or `_target_` a
     problem class of your own (`module.Class`, a `Problem` subclass); the other fields are the
-    constructor's arguments, plain data (`check_record` first: nothing is called before it)."""
+    constructor's arguments, plain data (`check_record` first: nothing is called before it). It is
+    built on the CPU, whatever torch's default device (`Problem.to` moves it)."""
     args = OmegaConf.to_container(config) if isinstance(config, DictConfig) else dict(config)
     cls = check_record(args)
     label = f"problem._target_={args['_target_']!r}" if "_target_" in args else f"problem ({args['name']})"
     args.pop("_target_" if "_target_" in args else "name")
     try:
-        return cls(**args)
+        with torch.device("cpu"):
+            return cls(**args)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{label}: {err}") from err
 

@@ -234,20 +234,24 @@ class Repair(Problem):
                 f"the disturbance support of {len(random)} sites with deterioration in (0, 1) has "
                 f"2^{len(random)} elements, more than {MAX_SUPPORT}: too large for exact DP"
             )
-        bits = torch.tensor(list(itertools.product((0, 1), repeat=len(random))), dtype=torch.long)  # [2^k, k]
+        bits = torch.tensor(
+            list(itertools.product((0, 1), repeat=len(random))), dtype=torch.long, device=self.device
+        )  # [2^k, k]
         values = (self.rise == 1).long().repeat(len(bits), 1)
         values[:, random] = bits
         p = self.rise[random]
         return values, torch.where(bits == 1, p, 1 - p).prod(-1)
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(x.shape[:-1], dtype=torch.bool)
+        return torch.zeros(x.shape[:-1], dtype=torch.bool, device=x.device)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor):
         validation.step_controls(self, x, u)
         m = self.num_robots
         moved = self.neighbours[x[..., :m].long(), u]
-        occupied = torch.zeros(*x.shape[:-1], self.num_sites, dtype=torch.bool).scatter_(-1, moved, True)
+        occupied = torch.zeros(*x.shape[:-1], self.num_sites, dtype=torch.bool, device=x.device).scatter_(
+            -1, moved, True
+        )
         risen = (x[..., m:].long() + w).clamp_(max=self.levels)
         damage = torch.where(occupied, 0, risen).to(self.state_dtype)
         return torch.cat([moved.to(self.state_dtype), damage], dim=-1), damage.sum(-1).to(torch.float32)

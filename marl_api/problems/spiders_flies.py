@@ -254,14 +254,14 @@ class SpidersAndFlies(Problem):
         return torch.cat([spiders, flies], dim=1).to(self.state_dtype)
 
     def control_mask(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
+        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool, device=x.device)
 
     def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
         """A fly's disturbance: one of `DISTURBANCE_LEVELS` levels (evasive flies pick among their
         best moves by it); a random fly's is the level modulo its number of moves (the move it
         makes), a stationary fly's 0: each the values of `disturbance_support`."""
         if self.fly_motion == "stationary":
-            return torch.zeros(uniform.shape, dtype=torch.long)
+            return torch.zeros(uniform.shape, dtype=torch.long, device=uniform.device)
         w = (uniform * DISTURBANCE_LEVELS).long().clamp_(max=DISTURBANCE_LEVELS - 1)
         if self.fly_motion == "random":  # a table read, several times faster than an integer remainder
             return self.random_move.index_select(0, w.view(-1)).view(w.shape)
@@ -273,15 +273,20 @@ class SpidersAndFlies(Problem):
 
     def disturbance_support(self):
         if self.fly_motion == "stationary":
-            return torch.zeros(1, self.num_flies, dtype=torch.long), torch.ones(1, dtype=torch.float64)
+            return (
+                torch.zeros(1, self.num_flies, dtype=torch.long, device=self.device),
+                torch.ones(1, dtype=torch.float64, device=self.device),
+            )
         levels = self.fly_move_table.shape[1] if self.fly_motion == "random" else DISTURBANCE_LEVELS
         if levels**self.num_flies > MAX_SUPPORT:
             raise ValueError(
                 f"the disturbance support of {self.num_flies} {self.fly_motion} flies has "
                 f"{levels**self.num_flies} elements, more than {MAX_SUPPORT}: too large for exact DP"
             )
-        values = torch.tensor(list(itertools.product(range(levels), repeat=self.num_flies)), dtype=torch.long)
-        return values, torch.full((len(values),), 1.0 / len(values), dtype=torch.float64)
+        values = torch.tensor(
+            list(itertools.product(range(levels), repeat=self.num_flies)), dtype=torch.long, device=self.device
+        )
+        return values, torch.full((len(values),), 1.0 / len(values), dtype=torch.float64, device=self.device)
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
         return x[..., self.num_spiders :].amax(-1) < 0  # every fly caught
@@ -328,7 +333,7 @@ class SpidersAndFlies(Problem):
         `[n, per_state]` tensor of cells starts, plus 1 (the caught cell -1 is at the row's start)."""
 
         def make(size):
-            offsets = torch.arange(size) // per_state * self.row_length + 1
+            offsets = torch.arange(size, device=self.device) // per_state * self.row_length + 1
             return offsets.to(torch.int32) if size * self.row_length < 1 << 31 else offsets
 
         return self._scratch(f"offsets{per_state}", n * per_state, make)
@@ -337,9 +342,13 @@ class SpidersAndFlies(Problem):
         """`occupied(cells[n, k]) -> bool[n, k]`: which cells (-1: caught) a spider of the same state
         occupies, read from a board of `row_length` entries a state, the cell c at c + 1."""
         n, m = spiders.shape
-        board = torch.zeros(n * self.row_length, dtype=torch.bool)
+        board = torch.zeros(n * self.row_length, dtype=torch.bool, device=spiders.device)
         spider_cells = (self._offsets(n, m) + spiders.reshape(-1)).long()
-        board.scatter_(0, spider_cells, self._scratch("true", n * m, lambda size: torch.ones(size, dtype=torch.bool)))
+        board.scatter_(
+            0,
+            spider_cells,
+            self._scratch("true", n * m, lambda size: torch.ones(size, dtype=torch.bool, device=self.device)),
+        )
 
         def occupied(cells: torch.Tensor) -> torch.Tensor:
             return board.index_select(0, self._offsets(n, cells.shape[1]) + cells.reshape(-1)).view(cells.shape)
@@ -361,7 +370,7 @@ class SpidersAndFlies(Problem):
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Spider cells, fly cells with alive flags, and spider-to-fly offsets, scaled to [-1, 1]."""
         spiders, flies = self.positions(x)
-        scale = (torch.tensor(self.size) - 1).clamp(min=1).to(torch.float32)
+        scale = (torch.tensor(self.size, device=x.device) - 1).clamp(min=1).to(torch.float32)
         alive = (flies[..., :1] >= 0).to(torch.float32)
         spiders = spiders.to(torch.float32) / scale
         flies = flies.to(torch.float32) / scale * alive
@@ -392,7 +401,9 @@ class SpidersAndFlies(Problem):
         tensor (a matrix product reads it without a copy)."""
         m, f, d = self.num_spiders, self.num_flies, self.dim
         batch = x.shape[:-1]
-        cells = torch.empty(m + f, x[..., 0].numel(), dtype=torch.int64).copy_(x.reshape(-1, m + f).t())
+        cells = torch.empty(m + f, x[..., 0].numel(), dtype=torch.int64, device=x.device).copy_(
+            x.reshape(-1, m + f).t()
+        )
         spiders = cells[:m]
         rows = spiders * self.row_length  # [m, n]
         keys = []
@@ -422,7 +433,7 @@ class SpidersAndFlies(Problem):
         [0, 1] (a caught fly's are -1 and masked); features, the same coordinates, so that an
         agent's view knows where the borders are."""
         spiders, flies = self.positions(x)
-        scale = (torch.tensor(self.size) - 1).clamp(min=1).to(torch.float32)
+        scale = (torch.tensor(self.size, device=x.device) - 1).clamp(min=1).to(torch.float32)
         cells = torch.cat([spiders, flies], dim=-2).to(torch.float32) / scale
         present = torch.cat([torch.ones_like(spiders[..., 0], dtype=torch.bool), flies[..., 0] >= 0], dim=-1)
         return Entities(cells, cells, present)

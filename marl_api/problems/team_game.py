@@ -55,13 +55,15 @@ class TeamGame(Problem):
         return torch.zeros(validation.positive_int("n", n), 1, dtype=torch.long)
 
     def control_mask(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
+        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool, device=x.device)
 
     def disturbance_from_uniform(self, uniform: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(uniform.shape, dtype=torch.long)
+        return torch.zeros(uniform.shape, dtype=torch.long, device=uniform.device)
 
     def disturbance_support(self):
-        return torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.float64)
+        return torch.zeros(1, dtype=torch.long, device=self.device), torch.ones(
+            1, dtype=torch.float64, device=self.device
+        )
 
     def is_terminal(self, x: torch.Tensor) -> torch.Tensor:
         return x[..., 0] == 1

@@ -30,9 +30,11 @@ class AutonomousRollout(RolloutController):
         q, m = self.problem.num_controls, self.problem.num_agents
         base = self.base_policy(x)
         signal = self.signaling_policy(x)
-        before = torch.arange(m).unsqueeze(1) > torch.arange(m)  # [agent l, component j]: j < l
+        before = torch.arange(m, device=x.device).unsqueeze(1) > torch.arange(
+            m, device=x.device
+        )  # [agent l, component j]: j < l
         context = torch.where(before, signal.unsqueeze(1), base.unsqueeze(1))  # [B, l, m]
-        candidates = self.one_agent_candidates(context, torch.arange(m)).reshape(len(x) * m, q, m)
+        candidates = self.one_agent_candidates(context, torch.arange(m, device=x.device)).reshape(len(x) * m, q, m)
         mask = self.problem.control_mask(x)
         # agent l's minimisation at state b as the row b m + l (its Q-factors do not depend on the row)
         kept = signal if self.fallback == "signal" else base
@@ -46,7 +48,7 @@ class AutonomousRollout(RolloutController):
         the broadcast state (Fig. 1): the Q-factors of its q controls with the signaling controls
         of the agents before it and the base controls of those after it."""
         base, signal = self.base_policy(x), self.signaling_policy(x)
-        context = torch.where(torch.arange(self.problem.num_agents) < agent, signal, base)
-        candidates = self.one_agent_candidates(context.unsqueeze(1), torch.tensor([agent]))
+        context = torch.where(torch.arange(self.problem.num_agents, device=x.device) < agent, signal, base)
+        candidates = self.one_agent_candidates(context.unsqueeze(1), torch.tensor([agent], device=x.device))
         kept = signal if self.fallback == "signal" else base
         return self.minimise(x, candidates, self.problem.control_mask(x)[:, agent], seed, kept[:, agent])

@@ -32,7 +32,7 @@ def significant_argmin(q, preferred: torch.Tensor, significance: float) -> torch
     chosen = argmin_prefer(q.mean, preferred)
     if significance == 0.0:
         return chosen
-    rows = torch.arange(len(preferred))
+    rows = torch.arange(len(preferred), device=preferred.device)
     kept = q.mean[rows, preferred]
     clear = (kept - q.mean[rows, chosen] > significance * q.diff_stderr[rows, chosen]) | torch.isinf(kept)
     return torch.where(clear, chosen, preferred)
@@ -84,7 +84,7 @@ class RolloutController:
     def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """`u[B, m]` at the states `x[B]`; an agent with no allowed control at a non-terminal state
         is an error naming it and the state."""
-        seed = int(torch.randint(1 << 31, (1,), generator=generator))
+        seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
         validation.nonempty_controls(x, self.problem.control_mask(x), self.problem.is_terminal(x))
         unfinished = self.work.unfinished
         u = self.decide(x, seed)
@@ -158,6 +158,6 @@ class RolloutController:
         with that agent's component replaced by each of the q controls in turn."""
         q = self.problem.num_controls
         candidates = context.repeat_interleave(q, dim=1)
-        rows = torch.arange(len(agents) * q)
-        candidates[:, rows, agents.repeat_interleave(q)] = torch.arange(q).repeat(len(agents))
+        rows = torch.arange(len(agents) * q, device=context.device)
+        candidates[:, rows, agents.repeat_interleave(q)] = torch.arange(q, device=context.device).repeat(len(agents))
         return candidates

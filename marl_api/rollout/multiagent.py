@@ -54,7 +54,7 @@ class MultiagentRollout(RolloutController):
         the agents after it at the base policy's; +inf outside U^l(x))."""
         u = self.base_policy(x).clone()
         mask = self.problem.control_mask(x)
-        table = torch.full(mask.shape, float("inf"), dtype=torch.float64)
+        table = torch.full(mask.shape, float("inf"), dtype=torch.float64, device=x.device)
         settled = None
         for _ in range(self.passes):
             round_ = self._optimized_round if self.order == "optimized" else self._round
@@ -65,9 +65,9 @@ class MultiagentRollout(RolloutController):
         """One agent at a time in `self.order`. `settled[B, n]`: the per-sample costs of the joint
         control `u` so far (None before a decision's first minimisation), which is the next
         agent's candidate `u[:, l]`; returns them after the round's last agent."""
-        rows = torch.arange(len(x))
+        rows = torch.arange(len(x), device=x.device)
         for agent in self.order:
-            candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent]))
+            candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent], device=x.device))
             known = None if settled is None else (u[:, agent], settled)
             q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent], known=known)
             u[:, agent] = self.choose(q, u[:, agent])
@@ -80,8 +80,8 @@ class MultiagentRollout(RolloutController):
         The remaining agents' current controls all give the joint control `u`: it is simulated
         once (or carried over, `settled`) and its Q-factor copied to the others."""
         q, m = self.problem.num_controls, self.problem.num_agents
-        agents, rows = torch.arange(m), torch.arange(len(x))
-        done = torch.zeros(len(x), m, dtype=torch.bool)
+        agents, rows = torch.arange(m, device=x.device), torch.arange(len(x), device=x.device)
+        done = torch.zeros(len(x), m, dtype=torch.bool, device=x.device)
         for _ in range(m):
             candidates = self.one_agent_candidates(u.unsqueeze(1).expand(-1, m, -1), agents)
             valid = (mask & ~done.unsqueeze(-1)).reshape(len(x), m * q)

@@ -17,8 +17,10 @@ from typing import Callable, NamedTuple
 
 import torch
 
-from marl_api import streams
+from marl_api import devices, streams
 from marl_api import validation
+
+BYTES_PER_STATE_BYTE = 16  # a trajectory's working set in a stage, in bytes of its state (an upper guess)
 
 
 @dataclass
@@ -45,7 +47,7 @@ class Work:
     def tally(self, q: "QFactors", chosen: torch.Tensor, base: torch.Tensor) -> None:
         """Count the one-agent minimisations at B states that chose `chosen[B]` among candidates
         whose Q-factors `q` were taken with the base control `base[B]` as reference."""
-        rows = torch.arange(len(chosen))
+        rows = torch.arange(len(chosen), device=chosen.device)
         gap = q.mean[rows, base] - q.mean[rows, chosen]
         departed = chosen != base
         self.minimisations += len(chosen)
@@ -116,7 +118,7 @@ def q_factors(
     if truncation is not None:
         truncation = validation.nonnegative_int("truncation", truncation)
     n = 1 if problem.is_deterministic else samples
-    valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool)
+    valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool, device=x.device)
     if known is not None:
         known_index, known_costs = known
         if tuple(known_index.shape) != (B,) or tuple(known_costs.shape) != (B, n):
@@ -125,17 +127,20 @@ def q_factors(
                 f"and {tuple(known_costs.shape)}"
             )
         # nan costs: not simulated then (no valid control at that state)
-        usable = valid[torch.arange(B), known_index] & torch.isfinite(known_costs).all(1)
+        usable = valid[torch.arange(B, device=x.device), known_index] & torch.isfinite(known_costs).all(1)
         known_rows = usable.nonzero().squeeze(1)
         valid = valid.clone()
         valid[known_rows, known_index[known_rows]] = False
     pairs = valid.nonzero()
+    devices.memory_check(
+        x.device, "a batch of Q-factor trajectories", min(len(pairs) * n, max_batch) * trajectory_bytes(x), "max_batch"
+    )
     keys = streams.state_keys(x, len(problem.state_shape), seed)
-    total = torch.zeros(len(pairs) * n, dtype=torch.float64)
+    total = torch.zeros(len(pairs) * n, dtype=torch.float64, device=x.device)
     steps = unfinished = 0
     for start in range(0, len(total), max_batch):
         stop = min(start + max_batch, len(total))
-        rows = torch.arange(start, stop)
+        rows = torch.arange(start, stop, device=x.device)
         pair, sample = pairs[rows // n], rows % n
         state = pair[:, 0]
         chunk_keys = streams.combine(keys.index_select(0, state), sample)
@@ -156,24 +161,31 @@ def q_factors(
     if known is not None:
         pairs = torch.cat([pairs, torch.stack([known_rows, known_index[known_rows]], 1)])
         per_pair = torch.cat([per_pair, known_costs[known_rows].to(torch.float64)])
-    mean = torch.full((B, C), float("inf"), dtype=torch.float64)
-    stderr = torch.zeros(B, C, dtype=torch.float64)
+    mean = torch.full((B, C), float("inf"), dtype=torch.float64, device=x.device)
+    stderr = torch.zeros(B, C, dtype=torch.float64, device=x.device)
     mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
     if n > 1:
         stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n**0.5
     diff_stderr = per_sample = None
     if reference is not None:
-        diff_stderr = torch.zeros(B, C, dtype=torch.float64)
-        per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64)
+        diff_stderr = torch.zeros(B, C, dtype=torch.float64, device=x.device)
+        per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64, device=x.device)
         per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
         if n > 1:
-            diff = per_sample - per_sample[torch.arange(B), reference].unsqueeze(1)
+            diff = per_sample - per_sample[torch.arange(B, device=x.device), reference].unsqueeze(1)
             diff_stderr = (diff.std(-1) / n**0.5).nan_to_num(nan=float("inf"))
     if work is not None:
         work.q_factors += len(total) // n
         work.agent_steps += steps * m
         work.unfinished += unfinished
     return QFactors(mean, stderr, diff_stderr, per_sample)
+
+
+def trajectory_bytes(x: torch.Tensor) -> int:
+    """About how much memory one trajectory of the batch of the states `x` takes in a stage: its
+    state and what a `step` makes from it, plus its key, cost and index."""
+    state = x[0].numel() * x.element_size() if len(x) else 0
+    return BYTES_PER_STATE_BYTE * state + 64
 
 
 def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_steps):
@@ -183,8 +195,8 @@ def _simulate(problem, x, u, base_policy, keys, truncation, terminal_cost, max_s
     if deterministic:
         values, _ = problem.disturbance_support()
         fixed = values[0]
-    cost = torch.zeros(len(x), dtype=torch.float64)
-    index = torch.arange(len(x))
+    cost = torch.zeros(len(x), dtype=torch.float64, device=x.device)
+    index = torch.arange(len(x), device=x.device)
     horizon = max_steps if truncation is None else truncation + 1
     alpha = problem.discount
     steps = 0

@@ -22,13 +22,16 @@ class StandardRollout(RolloutController):
                 f"standard rollout needs q^m = {problem.num_controls}^{problem.num_agents} = {count} "
                 f"candidates, more than max_candidates={self.max_candidates}; use MultiagentRollout"
             )
-        self.joint = torch.tensor(list(itertools.product(range(problem.num_controls), repeat=problem.num_agents)))
+        self.joint = torch.tensor(
+            list(itertools.product(range(problem.num_controls), repeat=problem.num_agents)), device=problem.device
+        )
 
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         q, m = self.problem.num_controls, self.problem.num_agents
         mask = self.problem.control_mask(x)  # [B, m, q]
-        valid = mask[:, torch.arange(m), self.joint].all(-1)  # [B, q^m]
+        joint = self.joint.to(x.device)
+        valid = mask[:, torch.arange(m, device=x.device), joint].all(-1)  # [B, q^m]
         base = self.base_policy(x)
-        base_index = (base * q ** torch.arange(m - 1, -1, -1)).sum(-1)
-        mean = self.q(x, self.joint.expand(len(x), -1, -1), valid, seed)
-        return self.joint[argmin_prefer(mean, base_index)]
+        base_index = (base * q ** torch.arange(m - 1, -1, -1, device=x.device)).sum(-1)
+        mean = self.q(x, joint.expand(len(x), -1, -1), valid, seed)
+        return joint[argmin_prefer(mean, base_index)]

@@ -26,7 +26,9 @@ MAX_FRAMES = 120
 
 def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> list[torch.Tensor]:
     """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
-    key = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF)), torch.arange(1))
+    key = streams.combine(
+        streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=x0.device)), torch.arange(1, device=x0.device)
+    )
     generator = torch.Generator().manual_seed(seed)
     controller = as_controller(controller)
     x, states = x0.unsqueeze(0), [x0]

@@ -52,7 +52,7 @@ def evaluation_states(problem, settings, episodes: int | None = None) -> torch.T
     """The fixed evaluation episodes' initial states, drawn with `eval.seed`: `eval.episodes` of
     them, or `episodes`."""
     count = settings.episodes if episodes is None else episodes
-    return problem.initial_states(count, torch.Generator().manual_seed(settings.seed))
+    return problem.sample_initial(count, torch.Generator().manual_seed(settings.seed))
 
 
 def paired(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):

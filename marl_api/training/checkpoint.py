@@ -196,7 +196,7 @@ def load(path: Path, allow_unchecked: bool | None = None) -> dict:
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a regular file")
     try:
-        state = torch.load(path, weights_only=True)
+        state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... on a bad file
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CheckpointError(f"checkpoint {path} is unreadable (truncated or corrupt): {reason}") from error

@@ -74,10 +74,10 @@ def distil(
 ) -> float:
     """Train `network` on (features, rollout controls or their Q-factors `q_table[B, m, q]`); the
     last epoch's mean loss."""
-    loss_sum = torch.zeros(())
+    loss_sum = torch.zeros((), device=features.device)
     for _ in progress(range(epochs), desc="distil"):
-        loss_sum = torch.zeros(())
-        order = torch.randperm(len(features), generator=generator)
+        loss_sum = torch.zeros((), device=features.device)
+        order = torch.randperm(len(features), generator=generator, device="cpu").to(features.device)
         for rows in order.split(batch_size):
             logits = network(features[rows], previous[rows])
             if loss == "q_regression":

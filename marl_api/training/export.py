@@ -111,7 +111,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
     """Write the programs, `example.pt` and `metadata.json` into `out`; the metadata."""
     out.mkdir(parents=True, exist_ok=True)
     cfg = saved["config"]
-    x = problem.initial_states(64, torch.Generator().manual_seed(cfg["eval"]["seed"]))
+    x = problem.sample_initial(64, torch.Generator().manual_seed(cfg["eval"]["seed"]))
     torch.save(
         {
             "states": x,

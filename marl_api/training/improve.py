@@ -42,7 +42,9 @@ TAIL = 1e-3
 
 def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torch.Tensor:
     """`long[B]`: the Q-factor seed of each state, one drawn from `generator` a block of `chunk`."""
-    return torch.cat([torch.randint(1 << 31, (1,), generator=generator).expand(len(block)) for block in x.split(chunk)])
+    return torch.cat(
+        [torch.randint(1 << 31, (1,), generator=generator, device="cpu").expand(len(block)) for block in x.split(chunk)]
+    )
 
 
 def map_states(
@@ -130,7 +132,7 @@ def reformulated_controls(
     """`(targets[B, m], prefixes[B, m], Q[B, m, q])`: agent l's rollout control after the prefix
     `prefixes[:, :l]`, and the Q-factors it minimised."""
     seeds = state_seeds(x, chunk, generator)
-    exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator))
+    exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
     settings = {
         "samples": rollout.samples,
         "truncation": rollout.truncation,
@@ -150,7 +152,7 @@ def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor,
     the states `index[b]` of the phase, each run of equal seeds in one block."""
     x, seeds, index = chunk
     settings, work = shared["settings"], Work()
-    keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"])), index)
+    keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"], device=x.device)), index.to(x.device))
     lengths, values = seed_runs(seeds)
     blocks = [
         reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
@@ -167,9 +169,9 @@ def reformulated_block(
     decides whether to explore; the random valid control is the valid one of least uniform."""
     q, m = problem.num_controls, problem.num_agents
     mask = problem.control_mask(x)
-    prefix = torch.zeros(len(x), m, dtype=torch.long)
-    target = torch.zeros(len(x), m, dtype=torch.long)
-    table = torch.full((len(x), m, q), float("inf"), dtype=torch.float64)
+    prefix = torch.zeros(len(x), m, dtype=torch.long, device=x.device)
+    target = torch.zeros(len(x), m, dtype=torch.long, device=x.device)
+    table = torch.full((len(x), m, q), float("inf"), dtype=torch.float64, device=x.device)
     for agent in range(m):
         preferred = complete(base_policy, x, prefix, agent)[:, agent]
         candidates = []

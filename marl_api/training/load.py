@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api import devices
 from marl_api.catalogue import Catalogue
 from marl_api.policies.networks import NetworkPolicy, TerminalCost
 from marl_api.problems.registry import build_problem
@@ -49,10 +50,11 @@ def kept_the_heuristic(base, metrics: list) -> bool:
     return base is None and last.get("policies", {}).get("kept") == "base"
 
 
-def trained(saved: dict) -> Trained:
-    """Rebuild the problem and the networks of a loaded checkpoint."""
+def trained(saved: dict, device="cpu") -> Trained:
+    """Rebuild the problem and the networks of a loaded checkpoint, on `device`
+    (`marl_api.devices.resolve`; a checkpoint holds CPU tensors, wherever it was trained)."""
     cfg = saved["config"]
-    problem = build_problem(cfg["problem"])
+    problem = build_problem(cfg["problem"]).to(devices.resolve(device))
     policy_cfg, value_cfg = OmegaConf.create(cfg["policy"]), OmegaConf.create(cfg["value"])
     policy_net = policy_network(problem, policy_cfg)
     policy_net.load_state_dict(saved["networks"]["policy"])
@@ -73,14 +75,17 @@ def trained(saved: dict) -> Trained:
     return Trained(problem, cfg, heuristic, base, policy, policy_net, value_net, terminal_cost)
 
 
-def checkpoint_catalogue(target, rollout=None, given=None, allow_unchecked: bool | None = None) -> Catalogue:
+def checkpoint_catalogue(
+    target, rollout=None, given=None, allow_unchecked: bool | None = None, device="cpu"
+) -> Catalogue:
     """The controller catalogue (`marl_api.catalogue`) of the run folder or checkpoint file
     `target`, from its newest good checkpoint (or the file given): its problem, mu^0, mu^k, mu^{k+1}
     and J~_k. The rollouts take the run's own rollout settings (its config's `rollout`) when
     `rollout` is None; else the run's own but for the keys of `given`, which take `rollout`'s
     (None: `rollout` whole). Its `source`: the checkpoint file, the newer ones skipped as unreadable
     (each also logged as a warning) and the rollout settings. A checkpoint of the format from
-    before checksums only with `allow_unchecked` (`marl_api.trust`)."""
+    before checksums only with `allow_unchecked` (`marl_api.trust`). Its problem and networks on
+    `device` (`trained`)."""
     skipped = []
 
     def say(text: str) -> None:
@@ -90,7 +95,7 @@ def checkpoint_catalogue(target, rollout=None, given=None, allow_unchecked: bool
     _, path, saved = checkpoint.resolve(target, say=say, allow_unchecked=allow_unchecked)
     if saved is None:
         raise ConfigError(f"checkpoint={target}: the run has no checkpoint yet")
-    run = trained(saved)
+    run = trained(saved, device)
     own = saved["config"]["rollout"]
     if rollout is None:
         rollout = OmegaConf.create(own)

@@ -107,7 +107,7 @@ def run_iteration(
         phase_generator(seed, k, "sample"),
         bar,
     )
-    fit, held = held_out(len(x), cfg.trainer.holdout)
+    fit, held = held_out(len(x), cfg.trainer.holdout, x.device)
     lap("sample")
 
     generator = phase_generator(seed, k, "value")
@@ -183,7 +183,7 @@ def run_iteration(
             torch.cat([x, y]),
             (torch.cat(pair) for pair in zip((controls, previous, q_table), more)),
         )
-        fit, held = (torch.cat(pair) for pair in zip((fit, held), held_out(len(y), cfg.trainer.holdout)))
+        fit, held = (torch.cat(pair) for pair in zip((fit, held), held_out(len(y), cfg.trainer.holdout, y.device)))
         policy_loss = distilled(
             state, problem, cfg, x, controls, previous, q_table / unit, fit, seed, k, "redistil", bar
         )
@@ -325,10 +325,11 @@ def scheduled(schedule, k: int):
     return schedule[min(k, len(schedule) - 1)]
 
 
-def held_out(n: int, fraction: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """`(fit, held)`, `bool[n]` each: `floor(n fraction)` states spread evenly over the sample are
-    held out of the value fit and the distillation, to measure both on states they did not see."""
-    i = torch.arange(n + 1, dtype=torch.float64)
+def held_out(n: int, fraction: float, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """`(fit, held)`, `bool[n]` each (on `device`): `floor(n fraction)` states spread evenly over
+    the sample are held out of the value fit and the distillation, to measure both on states they
+    did not see."""
+    i = torch.arange(n + 1, dtype=torch.float64, device=device)
     steps = torch.floor(i * fraction)
     held = steps[1:] > steps[:-1]
     return ~held, held

@@ -17,7 +17,7 @@ from marl_api import validation
 
 def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """`long[B, m]`: for each agent a control drawn uniformly from its valid ones (`mask[B, m, q]`)."""
-    keys = torch.rand(mask.shape, generator=generator).masked_fill(~mask, 2.0)
+    keys = torch.rand(mask.shape, generator=generator, device="cpu").to(mask.device).masked_fill(~mask, 2.0)
     return keys.argmin(-1)
 
 
@@ -33,7 +33,7 @@ def sample_states(
 ) -> torch.Tensor:
     """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration
     (`progress`: a bar over the stages, `marl_api.training.outputs.progress_bars`)."""
-    x = problem.initial_states(trajectories, generator)
+    x = problem.sample_initial(trajectories, generator)
     visited = []
     for _ in range(horizon) if progress is None else progress(range(horizon), desc="sample"):
         x = x[~problem.is_terminal(x)]
@@ -42,11 +42,11 @@ def sample_states(
         visited.append(x)
         u = policy(x)
         validation.allowed_controls(problem, x, u, "the base policy mu^k")
-        explore = torch.rand(u.shape, generator=generator) < exploration
+        explore = torch.rand(u.shape, generator=generator, device="cpu").to(u.device) < exploration
         u = torch.where(explore, random_controls(problem.control_mask(x), generator), u)
         x, _ = problem.step(x, u, problem.sample_disturbance((len(x),), generator))
     pool = torch.cat(visited)
-    keep = torch.randperm(len(pool), generator=generator)[:states]
+    keep = torch.randperm(len(pool), generator=generator, device="cpu")[:states].to(pool.device)
     return pool[keep.sort().values]
 
 
@@ -55,7 +55,7 @@ def cost_unit(problem, policy, x: torch.Tensor, generator: torch.Generator, stat
     from up to `states` of the sampled states `x`, spread evenly over them (1.0 where it is 0: a
     problem that charges nothing there). The distillation's Q-factor targets are read in this unit
     (`marl_api.training.distil`), so that `policy.temperature` means the same on every problem."""
-    pick = x[torch.linspace(0, len(x) - 1, min(len(x), states)).round().long()]
+    pick = x[torch.linspace(0, len(x) - 1, min(len(x), states), device=x.device).round().long()]
     _, g = problem.step(pick, policy(pick), problem.sample_disturbance((len(pick),), generator))
     unit = float(g.abs().double().mean())
     return unit if unit > 0 and math.isfinite(unit) else 1.0

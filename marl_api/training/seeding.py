@@ -16,7 +16,7 @@ PHASES = ("init", "sample", "value", "improve", "distil", "cost_unit", "revisit"
 
 def phase_seed(seed: int, iteration: int, phase: str) -> int:
     """A 32-bit seed that is a pure function of (seed, iteration, phase)."""
-    h = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, dtype=torch.int64)), iteration)
+    h = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, dtype=torch.int64, device="cpu")), iteration)
     return int(streams.combine(h, PHASES.index(phase)))
 
 

@@ -19,9 +19,11 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
+from marl_api import devices
 from marl_api.config import backend_schema, schema, train_schema
 from marl_api.config.validate import (
     ConfigError,
+    check_device,
     check_eval,
     check_keys,
     check_problem,
@@ -66,6 +68,7 @@ def compose_training(name: str = "train", overrides: list[str] | None = None) ->
 def validate(cfg: DictConfig) -> None:
     """The checks that need no problem (keys, ranges, choices)."""
     check_keys(cfg)
+    check_device(cfg.device)
     check_problem(cfg.problem)
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, ["base"])
@@ -74,9 +77,9 @@ def validate(cfg: DictConfig) -> None:
 
 
 def prepare(cfg: DictConfig):
-    """The problem of `cfg`, every check done first."""
+    """The problem of `cfg` on its device, every check done first."""
     validate(cfg)
-    problem = build_problem(cfg.problem)
+    problem = build_problem(cfg.problem).to(devices.resolve(cfg.device))
     check_rollout_for(problem, cfg.rollout)
     if cfg.policy.view == "entities":
         entity_layout(problem)  # a ConfigError when the problem describes no entities
@@ -113,7 +116,7 @@ def typed_config(container: dict, composed: DictConfig) -> DictConfig:
 
 def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]) -> DictConfig:
     """The run's config `saved`, with the command line's overrides (other than `resume`) applied
-    from the composed config, and this command's `backend` (a run folder, which may come from
+    from the composed config, and this command's `backend` and `device` (a run folder, which may come from
     someone else, never chooses the machines it runs on); a group choice, a key in `FIXED_ON_RESUME` or a change of a key in
     `SAME_RUN_ON_RESUME` is refused."""
     cfg = saved.copy()
@@ -146,6 +149,7 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
         OmegaConf.update(cfg, key, after, force_add=False)
     cfg.resume = None
     cfg.backend = composed.backend  # where this command runs, never what a run folder says (a cluster's address)
+    cfg.device = composed.device  # the same: a run trained on a GPU resumes on a machine without one
     return cfg
 
 

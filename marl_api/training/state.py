@@ -2,7 +2,8 @@
 
 `policy` holds mu^{k+1} after iteration k (mu^k before it), `value` J~_k, `base` a frozen copy of
 mu^k (None while mu^k is the problem's heuristic). Networks are built from the config; their
-initial weights come from the generator of (seed, iteration 0, "init").
+initial weights come from the generator of (seed, iteration 0, "init"), drawn on the CPU, and they
+then live on the problem's device. A checkpoint holds CPU tensors, wherever the run trained.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass, field
 import torch
 from omegaconf import OmegaConf
 
+from marl_api import devices
 from marl_api.policies.entities import entity_layout
 from marl_api.policies.networks import PolicyNetwork, ValueNetwork
 from marl_api.training import checkpoint, seeding
@@ -29,27 +31,33 @@ class TrainerState:
 
 
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
+    """mu's networks for `problem`, on its device."""
     width = None
     if policy_cfg.view == "entities":
         entities, width = entity_layout(problem)
         features = entities * width
     else:
         features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
-    return PolicyNetwork(
-        features,
-        problem.num_agents,
-        problem.num_controls,
-        list(policy_cfg.hidden),
-        sharing=policy_cfg.sharing,
-        reformulated=policy_cfg.reformulated,
-        view=policy_cfg.view,
-        heuristic_input=policy_cfg.heuristic_input,
-        entity_width=width,
-    )
+    with torch.device("cpu"):  # built from the CPU's generator, the same weights on every device
+        network = PolicyNetwork(
+            features,
+            problem.num_agents,
+            problem.num_controls,
+            list(policy_cfg.hidden),
+            sharing=policy_cfg.sharing,
+            reformulated=policy_cfg.reformulated,
+            view=policy_cfg.view,
+            heuristic_input=policy_cfg.heuristic_input,
+            entity_width=width,
+        )
+    return network.to(devices.of(problem))
 
 
 def value_network(problem, value_cfg) -> ValueNetwork:
-    return ValueNetwork(problem.num_features, list(value_cfg.hidden))
+    """J~'s network for `problem`, on its device."""
+    with torch.device("cpu"):
+        network = ValueNetwork(problem.num_features, list(value_cfg.hidden))
+    return network.to(devices.of(problem))
 
 
 def fresh(problem, cfg) -> TrainerState:
@@ -70,12 +78,16 @@ def to_checkpoint(state: TrainerState, cfg) -> dict:
         "format": checkpoint.FORMAT,
         "iteration": state.iteration,
         "config": OmegaConf.to_container(cfg, resolve=True),
-        "networks": {
-            "policy": state.policy.state_dict(),
-            "value": state.value.state_dict(),
-            "base": None if state.base is None else state.base.state_dict(),
-        },
-        "optimizers": {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()},
+        "networks": devices.on_cpu(
+            {
+                "policy": state.policy.state_dict(),
+                "value": state.value.state_dict(),
+                "base": None if state.base is None else state.base.state_dict(),
+            }
+        ),
+        "optimizers": devices.on_cpu(
+            {"policy": state.policy_optimizer.state_dict(), "value": state.value_optimizer.state_dict()}
+        ),
         "generators": {"seed": cfg.trainer.seed},
         "metrics": state.metrics,
         "versions": checkpoint.versions(),

@@ -31,7 +31,7 @@ def cost_to_go(
     """`float32[B]`: Monte Carlo estimates of J_mu at `x`, in chunks of `backend.chunk_size` (default
     `chunk`, one progress step each; the estimates do not depend on the chunking)."""
     backend = backend or LocalBackend()
-    seed = int(torch.randint(1 << 31, (1,), generator=generator))
+    seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
     shared = {
         "problem": problem,
         "policy": policy,
@@ -86,10 +86,10 @@ def fit_value(
     progress,
 ) -> float:
     """Minimise the mean squared error of `network(features)` to `targets`; the last epoch's mean loss."""
-    loss_sum = torch.zeros(())
+    loss_sum = torch.zeros((), device=features.device)
     for _ in progress(range(epochs), desc="value fit"):
-        loss_sum = torch.zeros(())
-        order = torch.randperm(len(features), generator=generator)
+        loss_sum = torch.zeros((), device=features.device)
+        order = torch.randperm(len(features), generator=generator, device="cpu").to(features.device)
         for rows in order.split(batch_size):
             loss = torch.nn.functional.mse_loss(network(features[rows]), targets[rows])
             optimizer.zero_grad()
