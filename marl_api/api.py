@@ -28,7 +28,6 @@ import tempfile
 from pathlib import Path
 
 
-from marl_api import devices
 from marl_api.backends.exported import export_catalogue
 from marl_api.catalogue import Catalogue
 from marl_api.problems.registry import build_problem, problem_record
@@ -37,6 +36,7 @@ from marl_api.training.setup import (
     compose_training,
     problem_node,
     resumed_config,
+    run_device,
     stop_early,
     typed_config,
     validate,
@@ -72,7 +72,7 @@ def train(problem, run_dir, overrides=(), say=print, device=None) -> list[dict]:
     cfg = composed = compose_training("train", overrides)
     cfg.problem = problem_node(record)
     validate(cfg)
-    problem = problem.to(devices.resolve(cfg.device))
+    problem = problem.to(run_device(cfg))
     check_rollout_for(problem, cfg.rollout)
     run_dir = Path(run_dir)
     existed = run_dir.exists()

@@ -237,7 +237,9 @@ def episodes_chunk(shared: dict, chunk) -> dict:
 def run_episodes(problem, controller, initial_states: torch.Tensor, max_steps: int, seed: int) -> ControllerResult:
     """All episodes of one controller, in one batch, on the evaluation's disturbance streams."""
     states = checked_states(problem, initial_states)
-    block = episode_block(problem, controller, states, torch.arange(len(states), device=states.device), max_steps, seed)
+    block = episode_block(
+        problem, as_controller(controller), states, torch.arange(len(states), device=states.device), max_steps, seed
+    )
     return combine([block])
 
 

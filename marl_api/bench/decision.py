@@ -52,11 +52,12 @@ def _predicted_standard_seconds(m: int, q: int, last_standard, multiagent_second
     return seconds * q ** (m - last_m) * m / last_m
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     figures, checks, notes = [], {}, []
     medians, last_standard = {}, None
     for m in settings.agents:
         problem = SpidersAndFlies(tuple(settings.size), m, settings.flies, fly_motion="random", stage_cost="time")
+        problem = problem.to(device)
         q = problem.num_controls
         x = problem.sample_initial(1, torch.Generator().manual_seed(settings.seed))
         base = problem.base_policy()

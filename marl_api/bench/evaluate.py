@@ -20,10 +20,11 @@ from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import MultiagentRollout
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     problem = SpidersAndFlies(
         tuple(settings.size), settings.spiders, settings.flies, fly_motion="stationary", stage_cost="moves"
     )
+    problem = problem.to(device)
     states = problem.sample_initial(settings.episodes, torch.Generator().manual_seed(settings.seed))
     base = problem.base_policy()
     multiagent = MultiagentRollout(

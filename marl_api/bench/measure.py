@@ -115,6 +115,12 @@ class SuiteResult:
         }
 
 
+def synchronize() -> None:
+    """Wait for the GPU's queued work, so that a clock stopped next measures it (nothing on the CPU)."""
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.synchronize()
+
+
 def timed(fn, repeats: int, warmup: bool = True) -> tuple[list[float], list[float], object]:
     """`(wall seconds, process CPU seconds, of each of `repeats` calls of fn(); the last result)`,
     after one untimed call (unless `warmup` is False) that warms caches and lookup tables. On a
@@ -124,6 +130,7 @@ def timed(fn, repeats: int, warmup: bool = True) -> tuple[list[float], list[floa
     for _ in range(repeats):
         start, start_cpu = time.perf_counter(), time.process_time()
         result = fn()
+        synchronize()
         wall.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
     return wall, cpu, result
@@ -140,6 +147,7 @@ def alternating(calls: dict, repeats: int) -> tuple[dict, dict, dict]:
         for name, call in calls.items():
             start, start_cpu = time.perf_counter(), time.process_time()
             results[name] = call()
+            synchronize()
             wall[name].append(time.perf_counter() - start)
             cpu[name].append(time.process_time() - start_cpu)
     return wall, cpu, results
@@ -174,6 +182,27 @@ def _reset_peak() -> bool:
         return True
     except OSError:
         return False
+
+
+class DevicePeakMemory:
+    """`PeakMemory` on a GPU: torch's allocator high-water mark during the block, `peak.mib`, and
+    its rise above the memory allocated at the start, `peak.increase_mib`."""
+
+    method = "torch.cuda.max_memory_allocated"
+
+    def __init__(self, device: torch.device):
+        self.device = device
+
+    def __enter__(self) -> "DevicePeakMemory":
+        synchronize()
+        torch.cuda.reset_peak_memory_stats(self.device)
+        self.start = torch.cuda.memory_allocated(self.device)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        synchronize()
+        peak = torch.cuda.max_memory_allocated(self.device)
+        self.mib, self.increase_mib = peak / 2**20, (peak - self.start) / 2**20
 
 
 class PeakMemory:
@@ -224,8 +253,14 @@ def load_average() -> list[float] | None:
         return None
 
 
-def machine() -> dict:
+def device_name(device: torch.device) -> str:
+    """`cpu`, or the GPU's name (`cuda:0 NVIDIA H100 80GB HBM3`)."""
+    return str(device) if device.type == "cpu" else f"{device} {torch.cuda.get_device_name(device)}"
+
+
+def machine(device: torch.device = torch.device("cpu")) -> dict:
     return {
+        "device": device_name(device),
         "cpu": cpu_model(),
         "cores": cores(),
         "logical_cpus": os.cpu_count(),

@@ -15,17 +15,18 @@ from dataclasses import asdict
 
 import torch
 
-from marl_api.bench.measure import Figure, PeakMemory, SuiteResult, Target
+from marl_api.bench.measure import DevicePeakMemory, Figure, PeakMemory, SuiteResult, Target
 from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import Work, q_factors
 
 
 def _peaks(problem, x, candidates, samples: int, max_batch: int, repeats: int, seed: int):
-    """`(peak increases in MiB, work of one computation)`."""
+    """`(peak increases in MiB, work of one computation)`: of the resident set on the CPU, of
+    torch's allocations on a GPU."""
     peaks = []
     for _ in range(repeats):
         work = Work()
-        with PeakMemory() as peak:
+        with PeakMemory() if x.device.type == "cpu" else DevicePeakMemory(x.device) as peak:
             q_factors(
                 problem,
                 x,
@@ -40,13 +41,15 @@ def _peaks(problem, x, candidates, samples: int, max_batch: int, repeats: int, s
     return peaks, work
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     rows, cols = settings.size
     problem = SpidersAndFlies((rows, cols), settings.spiders, settings.flies, fly_motion="random", stage_cost="time")
+    problem = problem.to(device)
     generator = torch.Generator().manual_seed(settings.seed)
     x = problem.sample_initial(settings.states, generator)
     largest = max(c for c, _ in settings.work)
     pool = torch.randint(problem.num_controls, (settings.states, largest, problem.num_agents), generator=generator)
+    pool = pool.to(device)
     figures, checks = [], {}
 
     def point(label, candidates, samples, max_batch):

@@ -64,9 +64,10 @@ def mlp_flops(network, rows: int) -> int:
     return 2 * rows * sum(weight.numel() for weight in network.nets.weights)
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     cfg = compose_training(settings.config, [])
-    run_ = trained(checkpoint.resolve(settings.checkpoint)[2]) if settings.checkpoint is not None else None
+    cfg.device = str(device)
+    run_ = trained(checkpoint.resolve(settings.checkpoint)[2], device) if settings.checkpoint is not None else None
     problem = prepare(cfg) if run_ is None else run_.problem
     generator = torch.Generator().manual_seed(settings.seed)
     heuristic = problem.base_policy()
@@ -82,9 +83,9 @@ def run(settings, quick: bool) -> SuiteResult:
 
     def mlps():
         with torch.inference_mode():
-            return [policy_net(block) for block in features.split(BLOCK)]
+            return [policy_net(block) for block in features.split(BLOCK if device.type == "cpu" else len(features))]
 
-    a, b = torch.randn(2, PEAK_SIZE, PEAK_SIZE, generator=generator)
+    a, b = torch.randn(2, PEAK_SIZE, PEAK_SIZE, generator=generator).to(device)
     calls = {
         "heuristic mu^0(x)": lambda: heuristic(x),
         "problem.step(x, mu^0(x), w)": lambda: problem.step(x, u, w),

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import torch
+
 from marl_api.bench.measure import Figure, SuiteResult, Target
 
 MISSING = (
@@ -39,7 +41,8 @@ def _pettingzoo_missing() -> str | None:
     return None
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
+    """On the CPU whatever `device`: the comparison is with PettingZoo's own step, which runs there."""
     missing = _pettingzoo_missing()
     if missing:
         return SuiteResult("pursuit", asdict(settings), [], notes=[missing], skipped=missing)

@@ -76,10 +76,10 @@ def markdown(results, machine: dict, command: str, date: str, quick: bool) -> st
         "",
         "## Machine",
         "",
-        "| CPU | cores | torch | torch threads | OMP_WAIT_POLICY | Python | platform |",
-        "|---|---|---|---|---|---|---|",
-        f"| {machine['cpu']} | {machine['cores']} | {machine['torch']} | {machine['torch_threads']} | "
-        f"{machine['omp_wait_policy']} | {machine['python']} | {machine['platform']} |",
+        "| device | CPU | cores | torch | torch threads | OMP_WAIT_POLICY | Python | platform |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {machine.get('device', 'cpu')} | {machine['cpu']} | {machine['cores']} | {machine['torch']} | "
+        f"{machine['torch_threads']} | {machine['omp_wait_policy']} | {machine['python']} | {machine['platform']} |",
         "",
         "Each suite's load average (1 min, start -> end) is given with it: above the number of cores, "
         "other processes shared the machine and the times are pessimistic.",

@@ -26,9 +26,10 @@ from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import Work, q_factors
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     rows, cols = settings.size
     problem = SpidersAndFlies((rows, cols), settings.spiders, settings.flies, fly_motion="random", stage_cost="time")
+    problem = problem.to(device)
     x = problem.sample_initial(settings.states, torch.Generator().manual_seed(settings.seed))
     base = problem.base_policy()
     candidates = base(x).unsqueeze(1)

@@ -16,6 +16,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import torch
+
 from marl_api.bench.measure import Figure, SuiteResult, Target
 from marl_api.training.setup import compose_training, prepare
 from marl_api.training import outputs, state
@@ -23,8 +25,9 @@ from marl_api.training.assess import evaluation_states
 from marl_api.training.loop import run_iteration
 
 
-def run(settings, quick: bool) -> SuiteResult:
+def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     cfg = compose_training(settings.config, list(settings.overrides))
+    cfg.device = str(device)
     problem = prepare(cfg)
     totals, phases, work = [], {}, {}
     for _ in range(settings.repeats):

@@ -37,7 +37,8 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from marl_api.bench import SUITES, report  # noqa: E402
 from marl_api.bench.measure import PeakMemory, cores, load_average, machine  # noqa: E402
 from marl_api.cli import bench_schema, refused, signals  # noqa: E402
-from marl_api.config.validate import ConfigError, check_keys  # noqa: E402
+from marl_api import devices  # noqa: E402
+from marl_api.config.validate import ConfigError, check_device, check_keys  # noqa: E402
 from marl_api.training.checkpoint import WriteError  # noqa: E402
 from marl_api.training.run_lock import RunLocked, held  # noqa: E402
 
@@ -61,15 +62,16 @@ def set_threads(threads: int) -> int:
 
 
 def run_suites(cfg: DictConfig, names: list[str], say=print) -> list:
-    """Run the suites `names` with the settings of `cfg`; their results, with memory, load and
-    duration added."""
+    """Run the suites `names` with the settings of `cfg` on its device; their results, with memory,
+    load and duration added."""
+    device = devices.resolve(cfg.device)
     results = []
     for name in names:
         settings = OmegaConf.to_object(cfg.bench[name])
         say(f"marl-bench: suite {name} ...")
         start_load, start, start_cpu = load_average(), time.perf_counter(), time.process_time()
         with PeakMemory() as peak:
-            result = SUITES[name](settings, cfg.quick)
+            result = SUITES[name](settings, cfg.quick, device)
         result.seconds, result.cpu_seconds = time.perf_counter() - start, time.process_time() - start_cpu
         result.peak_rss_mib, result.peak_increase_mib, result.memory_method = peak.mib, peak.increase_mib, peak.method
         result.load = {"start": start_load, "end": load_average()}
@@ -96,13 +98,14 @@ def check_output(output: str) -> Path:
 def run(cfg: DictConfig, command: str, say=print) -> list:
     """Check the keys and the output path, run, print the table and write the report; the results."""
     check_keys(cfg)
+    check_device(cfg.device)
     path = check_output(cfg.output)
     names = suite_names(cfg)
     set_threads(cfg.threads)
     results = run_suites(cfg, names, say)
     say(report.table(results))
     date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    json_path = report.write(path, results, machine(), command, date, cfg.quick)
+    json_path = report.write(path, results, machine(devices.resolve(cfg.device)), command, date, cfg.quick)
     say(f"marl-bench: wrote {path} and {json_path}")
     return results
 

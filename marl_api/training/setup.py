@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -74,12 +75,21 @@ def validate(cfg: DictConfig) -> None:
     check_eval(cfg.eval, ["base"])
     train_schema.check_training(cfg)
     backend_schema.check_backend(cfg.backend)
+    if cfg.backend.name == "ray" and cfg.device not in ("auto", "cpu"):
+        raise ConfigError(
+            f"device={cfg.device} with backend=ray: the Ray workers run on CPUs; use device=cpu (or auto)"
+        )
+
+
+def run_device(cfg: DictConfig) -> torch.device:
+    """Where the run's tensors live: `cfg.device`; the CPU with the Ray backend (its workers')."""
+    return torch.device("cpu") if cfg.backend.name == "ray" else devices.resolve(cfg.device)
 
 
 def prepare(cfg: DictConfig):
     """The problem of `cfg` on its device, every check done first."""
     validate(cfg)
-    problem = build_problem(cfg.problem).to(devices.resolve(cfg.device))
+    problem = build_problem(cfg.problem).to(run_device(cfg))
     check_rollout_for(problem, cfg.rollout)
     if cfg.policy.view == "entities":
         entity_layout(problem)  # a ConfigError when the problem describes no entities
