@@ -24,6 +24,7 @@ import torch
 from scipy import stats
 
 from marl_api import devices, streams
+from marl_api.episodes import play
 from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api import validation
 from marl_api.policies import as_controller
@@ -256,42 +257,46 @@ def episode_block(
     batch: their costs, which terminated, and the controller's work, decisions and seconds. A
     control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
     errors naming the controller `name` or `step`."""
-    n, device = len(initial_states), initial_states.device
-    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=device)), episodes)
-    generator = torch.Generator().manual_seed(seed)
+    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=initial_states.device)), episodes)
     work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
     work_before = (0, 0) if work is None else (work.q_factors, work.agent_steps)
-    x = initial_states.clone()
-    index = torch.arange(n, device=device)
-    costs = torch.zeros(n, dtype=torch.float64, device=device)
-    final = initial_states.clone()
-    decisions, seconds = 0, 0.0
-    for t in range(max_steps):
-        alive = ~problem.is_terminal(x)
-        x, index = x[alive], index[alive]
-        if len(x) == 0:
-            break
-        start = time.perf_counter()
-        u = controller(x, generator)
-        seconds += time.perf_counter() - start
-        decisions += len(x)
-        validation.allowed_controls(problem, x, u, f"controller {name!r}")
-        w = problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
-        before = x
-        x, g = validation.step_result(problem, x, problem.step(x, u, w))
+    costs = torch.zeros(len(initial_states), dtype=torch.float64, device=initial_states.device)
+    clocked = Clocked(controller)
+
+    def disturbance(t, index, x):
+        return problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
+
+    def stage(t, index, x, u, after, g):
         if not bool(torch.isfinite(g).all()):
-            state = before[~torch.isfinite(g)][0].tolist()
+            state = x[~torch.isfinite(g)][0].tolist()
             raise ValueError(f"step returned the cost {g[~torch.isfinite(g)][0].item()} at the state {state}")
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount**t)
-        final[index] = x
+
+    generator = torch.Generator().manual_seed(seed)
+    final = play(problem, clocked, initial_states, disturbance, max_steps, generator, stage, f"controller {name!r}")
     return {
         "costs": costs.cpu(),
         "terminated": problem.is_terminal(final).cpu(),
         "q_factors": 0 if work is None else work.q_factors - work_before[0],
         "agent_steps": 0 if work is None else work.agent_steps - work_before[1],
-        "decisions": decisions,
-        "seconds": seconds,
+        "decisions": clocked.decisions,
+        "seconds": clocked.seconds,
     }
+
+
+class Clocked:
+    """`controller` with the wall seconds of its calls and the decisions it made (states it was
+    called on) counted."""
+
+    def __init__(self, controller):
+        self.controller, self.seconds, self.decisions = controller, 0.0, 0
+
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        start = time.perf_counter()
+        u = self.controller(x, generator)
+        self.seconds += time.perf_counter() - start
+        self.decisions += len(x)
+        return u
 
 
 def combine(blocks: list[dict]) -> ControllerResult:

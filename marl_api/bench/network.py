@@ -28,7 +28,7 @@ import torch
 from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.measure import Figure, SuiteResult, Target, alternating, paired_ratio
 from marl_api.training.setup import compose_training, prepare
-from marl_api.policies.networks import BLOCK, NetworkPolicy, TerminalCost, policy_features
+from marl_api.policies.networks import BLOCK, GPU_BLOCK, NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout import MultiagentRollout, Work
 from marl_api.training import checkpoint, state
 from marl_api.training.distil import distil
@@ -83,7 +83,7 @@ def run(settings, quick: bool, device: torch.device) -> SuiteResult:
 
     def mlps():
         with torch.inference_mode():
-            return [policy_net(block) for block in features.split(BLOCK if device.type == "cpu" else len(features))]
+            return [policy_net(block) for block in features.split(BLOCK if device.type == "cpu" else GPU_BLOCK)]
 
     a, b = torch.randn(2, PEAK_SIZE, PEAK_SIZE, generator=generator).to(device)
     calls = {

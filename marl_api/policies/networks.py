@@ -30,7 +30,8 @@ from torch import nn
 from marl_api import validation
 from marl_api.policies.entities import EntityEncoder, entity_inputs
 
-BLOCK = 2048  # states a network policy evaluates at once
+BLOCK = 2048  # states a network policy evaluates at once on the CPU (its activations stay in cache)
+GPU_BLOCK = 1 << 16  # on a GPU: a batch that fills it, with activations of a few hundred MB at most
 
 
 def mlp(inputs: int, hidden: list[int], outputs: int) -> nn.Sequential:
@@ -283,9 +284,9 @@ class NetworkPolicy:
         inputs are computed for the whole batch (their many small operations pay off on long
         rows); the networks run on blocks of `BLOCK` states, whose activations stay in the
         processor's cache (three times faster than one large batch on 65,536 states); on a GPU
-        in one block."""
+        on blocks of `GPU_BLOCK`."""
         u = u.clone()
-        block = BLOCK if x.device.type == "cpu" else max(len(x), 1)
+        block = BLOCK if x.device.type == "cpu" else GPU_BLOCK
         with torch.inference_mode():
             features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
             mask = self.problem.control_mask(x)

@@ -18,6 +18,7 @@ import torch  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from marl_api import streams  # noqa: E402
+from marl_api.episodes import play  # noqa: E402
 from marl_api.policies import as_controller  # noqa: E402
 from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
@@ -29,16 +30,16 @@ def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) ->
     key = streams.combine(
         streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=x0.device)), torch.arange(1, device=x0.device)
     )
-    generator = torch.Generator().manual_seed(seed)
-    controller = as_controller(controller)
-    x, states = x0.unsqueeze(0), [x0]
-    for t in range(max_steps):
-        if problem.is_terminal(x).all():
-            break
-        u = controller(x, generator)
-        w = problem.disturbance_from_uniform(streams.uniforms(key, t, problem.disturbance_shape))
-        x, _ = problem.step(x, u, w)
-        states.append(x[0])
+    states = [x0]
+    play(
+        problem,
+        as_controller(controller),
+        x0.unsqueeze(0),
+        lambda t, index, x: problem.disturbance_from_uniform(streams.uniforms(key, t, problem.disturbance_shape)),
+        max_steps,
+        torch.Generator().manual_seed(seed),
+        stage=lambda t, index, x, u, after, g: states.append(after[0]),
+    )
     return states
 
 

@@ -13,12 +13,28 @@ import math
 import torch
 
 from marl_api import validation
+from marl_api.episodes import play
 
 
 def random_controls(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """`long[B, m]`: for each agent a control drawn uniformly from its valid ones (`mask[B, m, q]`)."""
     keys = torch.rand(mask.shape, generator=generator, device="cpu").to(mask.device).masked_fill(~mask, 2.0)
     return keys.argmin(-1)
+
+
+class Exploring:
+    """mu^k with epsilon exploration: each agent's control of `policy` (checked against U^l(x)),
+    or with probability `exploration` a control drawn uniformly from U^l(x); the draws from
+    `generator`."""
+
+    def __init__(self, problem, policy, exploration: float, generator: torch.Generator):
+        self.problem, self.policy, self.exploration, self.generator = problem, policy, exploration, generator
+
+    def __call__(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        u = self.policy(x)
+        validation.allowed_controls(self.problem, x, u, "the base policy mu^k")
+        explore = torch.rand(u.shape, generator=self.generator, device="cpu").to(u.device) < self.exploration
+        return torch.where(explore, random_controls(self.problem.control_mask(x), self.generator), u)
 
 
 def sample_states(
@@ -33,18 +49,17 @@ def sample_states(
 ) -> torch.Tensor:
     """`x[N, *state_shape]` with N <= `states`, visited by mu^k with epsilon exploration
     (`progress`: a bar over the stages, `marl_api.training.outputs.progress_bars`)."""
-    x = problem.sample_initial(trajectories, generator)
     visited = []
-    for _ in range(horizon) if progress is None else progress(range(horizon), desc="sample"):
-        x = x[~problem.is_terminal(x)]
-        if len(x) == 0:
-            break
-        visited.append(x)
-        u = policy(x)
-        validation.allowed_controls(problem, x, u, "the base policy mu^k")
-        explore = torch.rand(u.shape, generator=generator, device="cpu").to(u.device) < exploration
-        u = torch.where(explore, random_controls(problem.control_mask(x), generator), u)
-        x, _ = problem.step(x, u, problem.sample_disturbance((len(x),), generator))
+    play(
+        problem,
+        Exploring(problem, policy, exploration, generator),
+        problem.sample_initial(trajectories, generator),
+        lambda t, index, x: problem.sample_disturbance((len(x),), generator),
+        horizon,
+        stage=lambda t, index, x, *_: visited.append(x),
+        progress=progress,
+        desc="sample",
+    )
     pool = torch.cat(visited)
     keep = torch.randperm(len(pool), generator=generator, device="cpu")[:states].to(pool.device)
     return pool[keep.sort().values]
