@@ -96,12 +96,39 @@ def q_factors(
     counted in `work`. Multiagent rollout passes the joint control that the last agent settled
     on, which is one of the next agent's candidates (`MultiagentRollout`).
     """
+    n, truncation, max_batch, max_steps = _checked(
+        problem, x, candidates, valid, samples, truncation, max_batch, max_steps
+    )
+    B, C, m = candidates.shape
+    valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool, device=x.device)
+    if known is not None:
+        valid, known_pairs, known_costs = _without_known(valid, known, n)
+    pairs = valid.nonzero()
+    devices.memory_check(
+        x.device, "a batch of Q-factor trajectories", min(len(pairs) * n, max_batch) * trajectory_bytes(x), "max_batch"
+    )
+    per_pair, steps, unfinished = _simulate_pairs(
+        problem, x, candidates, pairs, n, base_policy, seed, truncation, terminal_cost, max_batch, max_steps
+    )
+    if work is not None:
+        work.q_factors += len(pairs)
+        work.agent_steps += steps * m
+        work.unfinished += unfinished
+    if known is not None:
+        pairs, per_pair = torch.cat([pairs, known_pairs]), torch.cat([per_pair, known_costs])
+    return _aggregate(pairs, per_pair, B, C, reference)
+
+
+def _checked(problem, x, candidates, valid, samples, truncation, max_batch, max_steps) -> tuple:
+    """`(n, truncation, max_batch, max_steps)`, the samples a candidate (1 on a deterministic
+    problem) and the settings, once every argument of `q_factors` is checked; a `ValueError`
+    naming the first that is wrong."""
     if candidates.dim() != 3 or candidates.shape[0] != x.shape[0] or candidates.shape[2] != problem.num_agents:
         raise ValueError(
             f"candidates must have shape [B, C, m] = [{x.shape[0]}, C, {problem.num_agents}] "
             f"for {x.shape[0]} states of {problem.num_agents} agents, got {tuple(candidates.shape)}"
         )
-    B, C, m = candidates.shape
+    B, C, _ = candidates.shape
     q = problem.num_controls
     if candidates.numel() and (int(candidates.min()) < 0 or int(candidates.max()) >= q):
         raise ValueError(
@@ -117,24 +144,33 @@ def q_factors(
         raise ValueError(f"a discounted problem (discount={problem.discount} < 1) never terminates: give a truncation")
     if truncation is not None:
         truncation = validation.nonnegative_int("truncation", truncation)
-    n = 1 if problem.is_deterministic else samples
-    valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool, device=x.device)
-    if known is not None:
-        known_index, known_costs = known
-        if tuple(known_index.shape) != (B,) or tuple(known_costs.shape) != (B, n):
-            raise ValueError(
-                f"known must be (index[{B}], costs[{B}, {n}]), got shapes {tuple(known_index.shape)} "
-                f"and {tuple(known_costs.shape)}"
-            )
-        # nan costs: not simulated then (no valid control at that state)
-        usable = valid[torch.arange(B, device=x.device), known_index] & torch.isfinite(known_costs).all(1)
-        known_rows = usable.nonzero().squeeze(1)
-        valid = valid.clone()
-        valid[known_rows, known_index[known_rows]] = False
-    pairs = valid.nonzero()
-    devices.memory_check(
-        x.device, "a batch of Q-factor trajectories", min(len(pairs) * n, max_batch) * trajectory_bytes(x), "max_batch"
-    )
+    return (1 if problem.is_deterministic else samples), truncation, max_batch, max_steps
+
+
+def _without_known(valid: torch.Tensor, known, n: int) -> tuple:
+    """`(valid, pairs[K, 2], costs[K, n])`: `valid` less the known candidates (`q_factors`'
+    `known`), and those (state, candidate) pairs with their per-sample costs; a known candidate
+    that is not valid or has nan costs (not simulated then) is simulated again."""
+    B = len(valid)
+    known_index, known_costs = known
+    if tuple(known_index.shape) != (B,) or tuple(known_costs.shape) != (B, n):
+        raise ValueError(
+            f"known must be (index[{B}], costs[{B}, {n}]), got shapes {tuple(known_index.shape)} "
+            f"and {tuple(known_costs.shape)}"
+        )
+    usable = valid[torch.arange(B, device=valid.device), known_index] & torch.isfinite(known_costs).all(1)
+    rows = usable.nonzero().squeeze(1)
+    valid = valid.clone()
+    valid[rows, known_index[rows]] = False
+    return valid, torch.stack([rows, known_index[rows]], 1), known_costs[rows].to(torch.float64)
+
+
+def _simulate_pairs(
+    problem, x, candidates, pairs, n, base_policy, seed, truncation, terminal_cost, max_batch, max_steps
+) -> tuple[torch.Tensor, int, int]:
+    """`(costs float64[P, n], stages simulated, unfinished)`: the n sampled trajectories of each
+    (state, candidate) pair of `pairs[P, 2]`, at most `max_batch` at once, on the streams keyed
+    by (seed, state content, sample)."""
     keys = streams.state_keys(x, len(problem.state_shape), seed)
     total = torch.zeros(len(pairs) * n, dtype=torch.float64, device=x.device)
     steps = unfinished = 0
@@ -157,27 +193,27 @@ def q_factors(
         total[start:stop] = costs
         steps += chunk_steps
         unfinished += chunk_unfinished
-    per_pair = total.reshape(len(pairs), n)
-    if known is not None:
-        pairs = torch.cat([pairs, torch.stack([known_rows, known_index[known_rows]], 1)])
-        per_pair = torch.cat([per_pair, known_costs[known_rows].to(torch.float64)])
-    mean = torch.full((B, C), float("inf"), dtype=torch.float64, device=x.device)
-    stderr = torch.zeros(B, C, dtype=torch.float64, device=x.device)
+    return total.reshape(len(pairs), n), steps, unfinished
+
+
+def _aggregate(pairs: torch.Tensor, per_pair: torch.Tensor, B: int, C: int, reference) -> QFactors:
+    """The `QFactors` `[B, C]` of the per-sample costs `per_pair[P, n]` of the pairs `pairs[P, 2]`
+    (+inf where a candidate was not computed): means, standard errors, and with `reference[B]`
+    the paired differences' standard errors and the per-sample costs."""
+    n, device = per_pair.shape[1], per_pair.device
+    mean = torch.full((B, C), float("inf"), dtype=torch.float64, device=device)
+    stderr = torch.zeros(B, C, dtype=torch.float64, device=device)
     mean[pairs[:, 0], pairs[:, 1]] = per_pair.mean(1)
     if n > 1:
         stderr[pairs[:, 0], pairs[:, 1]] = per_pair.std(1) / n**0.5
     diff_stderr = per_sample = None
     if reference is not None:
-        diff_stderr = torch.zeros(B, C, dtype=torch.float64, device=x.device)
-        per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64, device=x.device)
+        diff_stderr = torch.zeros(B, C, dtype=torch.float64, device=device)
+        per_sample = torch.full((B, C, n), float("nan"), dtype=torch.float64, device=device)
         per_sample[pairs[:, 0], pairs[:, 1]] = per_pair
         if n > 1:
-            diff = per_sample - per_sample[torch.arange(B, device=x.device), reference].unsqueeze(1)
+            diff = per_sample - per_sample[torch.arange(B, device=device), reference].unsqueeze(1)
             diff_stderr = (diff.std(-1) / n**0.5).nan_to_num(nan=float("inf"))
-    if work is not None:
-        work.q_factors += len(total) // n
-        work.agent_steps += steps * m
-        work.unfinished += unfinished
     return QFactors(mean, stderr, diff_stderr, per_sample)
 
 
