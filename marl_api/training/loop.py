@@ -6,6 +6,8 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
    spread evenly, is held out of the fits of phases 2 and 4 to measure them;
 2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`; at iteration 0 J~'s output is
    calibrated to the targets' mean and spread, `ValueNetwork.calibrate`);
+   (`run_iteration` reads these phases in turn: `sampled`, `fitted_value`, `checked_labels`,
+   `improved`, `distilled`, then the second pass of `trainer.revisit` and the evaluations)
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`), once those settings are seen to
    improve on mu^k on the first `trainer.label_episodes` evaluation episodes (else the base policy
@@ -30,7 +32,9 @@ import copy
 import logging
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 from omegaconf import OmegaConf
@@ -72,6 +76,41 @@ def check_finite(name: str, loss: float, iteration: int, run_dir: Path) -> None:
         raise TrainingDiverged(f"{name} became {loss} at iteration {iteration}; stopping ({kept_checkpoint(run_dir)})")
 
 
+@dataclass
+class Iteration:
+    """What the phases of iteration k share: the run, mu^k (`base`), the work simulated, and the
+    clock that times each phase (`lap`)."""
+
+    k: int
+    problem: object
+    cfg: object
+    state: TrainerState
+    run_dir: Path
+    bar: object
+    backend: object
+    base: object = None
+    work: Work = field(default_factory=Work)
+    seconds: dict = field(default_factory=dict)
+    clock: float = field(default_factory=time.perf_counter)
+
+    def generator(self, phase: str) -> torch.Generator:
+        return phase_generator(self.cfg.trainer.seed, self.k, phase)
+
+    def lap(self, phase: str) -> None:
+        """End `phase`: its seconds, logged."""
+        now = time.perf_counter()
+        self.seconds[phase], self.clock = now - self.clock, now
+        log.info("iteration %d: %s phase done in %.1f s", self.k, phase, self.seconds[phase])
+
+
+class Labels(NamedTuple):
+    """The improvement step's labels at a set of states (`labelled`)."""
+
+    controls: torch.Tensor
+    previous: torch.Tensor
+    q_table: torch.Tensor
+
+
 def run_iteration(
     k: int,
     problem,
@@ -83,143 +122,126 @@ def run_iteration(
     bar,
     backend=None,
 ):
-    """One iteration; returns its metrics entry (`backend` None: in-process)."""
-    seed, heuristic = cfg.trainer.seed, problem.base_policy()
-    seconds, work = {}, Work()
-    clock = time.perf_counter()
-
-    def lap(phase: str) -> None:
-        nonlocal clock
-        seconds[phase] = time.perf_counter() - clock
-        clock = time.perf_counter()
-        log.info("iteration %d: %s phase done in %.1f s", k, phase, seconds[phase])
-
+    """One iteration of Fig. 7, the phases of the module docstring in turn; returns its metrics
+    entry (`backend` None: in-process)."""
+    it = Iteration(k, problem, cfg, state, run_dir, bar, backend)
+    heuristic = problem.base_policy()
     if k == 0 or not kept_the_heuristic(state.base, state.metrics):
         state.base = None if k == 0 else copy.deepcopy(state.policy)
-    base = heuristic if state.base is None else NetworkPolicy(problem, state.base)
-    x = sample_states(
-        problem,
-        base,
-        cfg.trainer.states,
-        cfg.trainer.trajectories,
-        cfg.trainer.horizon,
-        cfg.trainer.exploration,
-        phase_generator(seed, k, "sample"),
-        bar,
-    )
-    fit, held = held_out(len(x), cfg.trainer.holdout, x.device)
-    lap("sample")
+    it.base = heuristic if state.base is None else NetworkPolicy(problem, state.base)  # mu^k
+    x, fit, held = sampled(it, it.base, cfg.trainer.states, it.generator("sample"))
+    it.lap("sample")
+    terminal_cost, value = fitted_value(it, x, fit, held)
+    it.lap("value")
+    rollout, labels_check = improvement_settings(cfg, k), None
+    if cfg.trainer.label_episodes > 0:
+        label_states = eval_states[: cfg.trainer.label_episodes]
+        rollout, terminal_cost, labels_check = checked_labels(
+            problem, it.base, rollout, terminal_cost, cfg.rollout.significance, label_states, cfg.eval, backend, bar
+        )
+    it.lap("labels")
+    improve_work = Work()
+    labels = improved(it, x, rollout, terminal_cost, it.generator("improve"), improve_work)
+    it.lap("improve")
+    unit = cost_unit(problem, it.base, x, it.generator("cost_unit"))
+    policy_loss = distilled(it, x, labels, unit, fit, "distil")
+    it.lap("distil")
+    if cfg.trainer.revisit > 0:  # the states mu^{k+1} reaches itself, labelled by rollout of mu^k
+        generator = it.generator("revisit")  # the second pass's sampling, then its labels
+        y, fit_y, held_y = sampled(it, NetworkPolicy(problem, state.policy), revisit_states(cfg), generator)
+        more = improved(it, y, rollout, terminal_cost, generator, Work())
+        x, fit, held = torch.cat([x, y]), torch.cat([fit, fit_y]), torch.cat([held, held_y])
+        labels = Labels(*(torch.cat(pair) for pair in zip(labels, more)))
+        policy_loss = distilled(it, x, labels, unit, fit, "redistil")
+        it.lap("revisit")
+    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
+    mask = problem.control_mask(x)
+    agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
+    held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
+    controllers = state_controllers(problem, cfg, state, heuristic)
+    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
+    it.lap("eval")
+    policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
+    policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
+    it.lap("policies")
+    train = {
+        **value,
+        "cost_unit": unit,
+        "improvement": improvement_summary(improve_work),
+        "labels": labels_check,
+        "policy_loss": policy_loss,
+        "policy_accuracy": agent_accuracy,
+        "policy_held_out_accuracy": held_accuracy,
+    }
+    return {
+        "iteration": k,
+        "states": len(x),
+        "held_out": int(held.sum()),
+        "train": train,
+        "work": {"q_factors": it.work.q_factors, "agent_steps": it.work.agent_steps},
+        "eval": evaluation,
+        "policies": policies,
+        "time": it.seconds,
+    }
 
-    generator = phase_generator(seed, k, "value")
+
+def revisit_states(cfg) -> int:
+    """How many states the second pass samples from mu^{k+1}'s trajectories (`trainer.revisit`)."""
+    return max(1, round(cfg.trainer.revisit * cfg.trainer.states))
+
+
+def sampled(it: Iteration, policy, states: int, generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`(x, fit, held)`: states of `policy`'s trajectories with epsilon exploration (phase 1), and
+    which of them the fits use and which are held out."""
+    t = it.cfg.trainer
+    x = sample_states(it.problem, policy, states, t.trajectories, t.horizon, t.exploration, generator, it.bar)
+    return (x, *held_out(len(x), t.holdout, x.device))
+
+
+def fitted_value(it: Iteration, x: torch.Tensor, fit: torch.Tensor, held: torch.Tensor) -> tuple:
+    """Phase 2: `(J~_k as terminal cost or None, metrics)`, J~_k fitted to Monte Carlo costs-to-go of
+    mu^k at `x[fit]` (its output calibrated to them at iteration 0)."""
+    cfg, state, generator = it.cfg, it.state, it.generator("value")
     targets = cost_to_go(
-        problem,
-        base,
+        it.problem,
+        it.base,
         x,
         cfg.value.samples,
         cfg.value.truncation,
         generator,
         cfg.rollout.max_batch,
-        work,
-        backend,
+        it.work,
+        it.backend,
         cfg.trainer.chunk,
-        bar,
+        it.bar,
     )
-    value_features = problem.features(x)
-    if k == 0:
+    features = it.problem.features(x)
+    if it.k == 0:
         state.value.calibrate(targets[fit])
-    value_loss = fit_value(
+    loss = fit_value(
         state.value,
         state.value_optimizer,
-        value_features[fit],
+        features[fit],
         targets[fit],
         cfg.value.epochs,
         cfg.value.batch_size,
         generator,
-        bar,
+        it.bar,
     )
-    check_finite("the value loss", value_loss, k, run_dir)
-    value_held_out = held_out_error(state.value, value_features[held], targets[held])
-    terminal_cost = TerminalCost(problem, state.value) if cfg.trainer.terminal_cost else None
-    lap("value")
+    check_finite("the value loss", loss, it.k, it.run_dir)
+    metrics = {"value_loss": loss, "value_held_out": held_out_error(state.value, features[held], targets[held])}
+    return (TerminalCost(it.problem, state.value) if cfg.trainer.terminal_cost else None), metrics
 
-    rollout, labels = improvement_settings(cfg, k), None
-    if cfg.trainer.label_episodes > 0:
-        label_states = eval_states[: cfg.trainer.label_episodes]
-        rollout, terminal_cost, labels = checked_labels(
-            problem, base, rollout, terminal_cost, cfg.rollout.significance, label_states, cfg.eval, backend, bar
-        )
-    lap("labels")
 
-    improve_work = Work()
-    controls, previous, q_table = labelled(
-        problem, base, x, rollout, terminal_cost, cfg, phase_generator(seed, k, "improve"), bar, improve_work, backend
+def improved(it: Iteration, x, rollout, terminal_cost, generator, work: Work) -> Labels:
+    """Phase 3: the labels of multiagent rollout of mu^k at `x` (`labelled`), its work added to
+    `work` and the iteration's; a warning when trajectories were cut."""
+    labels = Labels(
+        *labelled(it.problem, it.base, x, rollout, terminal_cost, it.cfg, generator, it.bar, work, it.backend)
     )
-    work.add(improve_work)
-    warn_unfinished(work, k)
-    lap("improve")
-
-    unit = cost_unit(problem, base, x, phase_generator(seed, k, "cost_unit"))
-    policy_loss = distilled(state, problem, cfg, x, controls, previous, q_table / unit, fit, seed, k, "distil", bar)
-    check_finite("the policy loss", policy_loss, k, run_dir)
-    lap("distil")
-
-    if cfg.trainer.revisit > 0:
-        generator = phase_generator(seed, k, "revisit")
-        y = sample_states(
-            problem,
-            NetworkPolicy(problem, state.policy),
-            max(1, round(cfg.trainer.revisit * cfg.trainer.states)),
-            cfg.trainer.trajectories,
-            cfg.trainer.horizon,
-            cfg.trainer.exploration,
-            generator,
-            bar,
-        )
-        revisit_work = Work()
-        more = labelled(problem, base, y, rollout, terminal_cost, cfg, generator, bar, revisit_work, backend)
-        work.add(revisit_work)
-        warn_unfinished(revisit_work, k)
-        x, (controls, previous, q_table) = (
-            torch.cat([x, y]),
-            (torch.cat(pair) for pair in zip((controls, previous, q_table), more)),
-        )
-        fit, held = (torch.cat(pair) for pair in zip((fit, held), held_out(len(y), cfg.trainer.holdout, y.device)))
-        policy_loss = distilled(
-            state, problem, cfg, x, controls, previous, q_table / unit, fit, seed, k, "redistil", bar
-        )
-        check_finite("the policy loss", policy_loss, k, run_dir)
-        lap("revisit")
-    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
-    mask = problem.control_mask(x)
-    agent_accuracy = accuracy(state.policy, features[fit], mask[fit], controls[fit], previous[fit])
-    held_accuracy = accuracy(state.policy, features[held], mask[held], controls[held], previous[held])
-
-    controllers = state_controllers(problem, cfg, state, heuristic)
-    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
-    lap("eval")
-    policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
-    policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
-    lap("policies")
-    entry = {
-        "iteration": k,
-        "states": len(x),
-        "held_out": int(held.sum()),
-        "train": {
-            "value_loss": value_loss,
-            "value_held_out": value_held_out,
-            "cost_unit": unit,
-            "improvement": improvement_summary(improve_work),
-            "labels": labels,
-            "policy_loss": policy_loss,
-            "policy_accuracy": agent_accuracy,
-            "policy_held_out_accuracy": held_accuracy,
-        },
-        "work": {"q_factors": work.q_factors, "agent_steps": work.agent_steps},
-        "eval": evaluation,
-        "policies": policies,
-        "time": seconds,
-    }
-    return entry
+    it.work.add(work)
+    warn_unfinished(work, it.k)
+    return labels
 
 
 def labelled(problem, base, x, rollout, terminal_cost, cfg, generator, bar, work: Work, backend):
@@ -246,25 +268,28 @@ def labelled(problem, base, x, rollout, terminal_cost, cfg, generator, bar, work
     return controls, controls, q_table
 
 
-def distilled(state, problem, cfg, x, controls, previous, q_table, fit, seed: int, k: int, phase: str, bar) -> float:
-    """Distil the labels at the states `x[fit]` into `state.policy` (the Q-factors `q_table` in the
-    problem's unit of cost); the last epoch's loss."""
+def distilled(it: Iteration, x: torch.Tensor, labels: Labels, unit: float, fit: torch.Tensor, phase: str) -> float:
+    """Phase 4: distil the labels at the states `x[fit]` into `state.policy` (the Q-factors in the
+    problem's unit of cost, `unit`); the last epoch's loss, checked finite."""
+    cfg, problem = it.cfg, it.problem
     features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
-    return distil(
-        state.policy,
-        state.policy_optimizer,
+    loss = distil(
+        it.state.policy,
+        it.state.policy_optimizer,
         features[fit],
         problem.control_mask(x)[fit],
-        controls[fit],
-        previous[fit],
+        labels.controls[fit],
+        labels.previous[fit],
         cfg.policy.epochs,
         cfg.policy.batch_size,
-        phase_generator(seed, k, phase),
-        bar,
+        it.generator(phase),
+        it.bar,
         cfg.policy.loss,
-        q_table[fit],
+        (labels.q_table / unit)[fit],
         cfg.policy.temperature,
     )
+    check_finite("the policy loss", loss, it.k, it.run_dir)
+    return loss
 
 
 def warn_unfinished(work: Work, k: int) -> None:
