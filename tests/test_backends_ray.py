@@ -21,6 +21,7 @@ import tempfile
 import time
 from contextlib import closing, suppress
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -55,6 +56,7 @@ from train_helpers import (
     without_timing,
 )
 
+VALUE = SimpleNamespace(samples=3, truncation=8)  # the value targets' settings
 # (num_workers, chunk_size): one worker, two workers, chunks that cut across the trainer's chunks
 LAYOUTS = [(1, 97), (2, 64), (2, None)]
 RUN = [*TINY, "trainer.gif=false", "trainer.iterations=2", "trainer.revisit=0.5"]  # the second pass on Ray too
@@ -142,7 +144,7 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
     keys = [SharedPickles().key(value) for value in (problem, base.network)]
     with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
         phases = [
-            lambda: cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend),
+            lambda: cost_to_go(problem, base, x, VALUE, torch.Generator().manual_seed(2), 4096, Work(), backend),
             lambda: improve(setting, backend),
             lambda: evaluate(problem, controllers, states, max_steps=20, seed=4, backend=backend),
         ]
@@ -195,9 +197,9 @@ def test_using_a_problem_on_large_batches_leaves_its_pickle_unchanged():
 
 def test_value_targets_equal_local(setting):
     cfg, problem, x, base, _ = setting
-    local = cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), LocalBackend())
+    local = cost_to_go(problem, base, x, VALUE, torch.Generator().manual_seed(2), 4096, Work(), LocalBackend())
     with closing(RayBackend(num_workers=2, chunk_size=70)) as backend:
-        on_ray = cost_to_go(problem, base, x, 3, 8, torch.Generator().manual_seed(2), 4096, Work(), backend)
+        on_ray = cost_to_go(problem, base, x, VALUE, torch.Generator().manual_seed(2), 4096, Work(), backend)
     assert torch.equal(local, on_ray)
 
 

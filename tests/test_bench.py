@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
@@ -175,7 +176,9 @@ def test_pursuit_counts_agent_steps_exactly(quick_run):
 
 def test_pursuit_without_pettingzoo_is_a_skipped_suite_with_a_note(monkeypatch):
     monkeypatch.setattr(pursuit_suite, "_pettingzoo_missing", lambda: pursuit_suite.MISSING)
-    result = pursuit_suite.run(OmegaConf.to_object(compose_bench().bench.pursuit), quick=False)
+    result = pursuit_suite.run(
+        OmegaConf.to_object(compose_bench().bench.pursuit), quick=False, device=torch.device("cpu")
+    )
     assert result.skipped == pursuit_suite.MISSING and "not installed" in result.skipped
     assert result.figures == [] and result.targets == [] and result.checks == {}
     assert result.to_json()["skipped"] == result.skipped

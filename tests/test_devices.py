@@ -9,6 +9,7 @@ that nothing was made on the default device (on a GPU it would have been made on
 """
 
 import contextlib
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -122,7 +123,8 @@ def everything(problem, policy_net, value_net) -> list:
     out += [r.costs for r in report.values()]
     states = sample_states(problem, heuristic, 40, 8, 5, 0.2, torch.Generator().manual_seed(4))
     out += [states, cost_unit(problem, heuristic, states, torch.Generator().manual_seed(5))]
-    targets = cost_to_go(problem, heuristic, states, 2, 10, torch.Generator().manual_seed(6), 1 << 16, Work(), chunk=16)
+    value = SimpleNamespace(samples=2, truncation=10)
+    targets = cost_to_go(problem, heuristic, states, value, torch.Generator().manual_seed(6), 1 << 16, Work(), chunk=16)
     out.append(targets)
     entities = problem.entities(x)
     if entities is not None:
@@ -165,6 +167,14 @@ def test_a_gpu_that_is_not_there_is_refused_by_every_entry_point(tmp_path):
     with pytest.raises(ConfigError, match="device: device='cuda'"):
         marl_api.train(SpidersAndFlies(size=5, spiders=1, flies=1), tmp_path / "run", device="cuda")
     assert not (tmp_path / "run").exists()
+    from marl_api.cli import bench, bench_schema
+
+    bench_schema.register()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name="bench", overrides=["device=cuda", f"output={tmp_path / 'B.md'}"])
+    with pytest.raises(ConfigError, match="device: device='cuda'"):
+        bench.run(cfg, "marl-bench device=cuda", say=lambda *_: None)
+    assert not (tmp_path / "B.md").exists()
 
 
 def test_a_problem_moves_with_its_tables_and_keeps_its_cpu_copy():

@@ -3,11 +3,13 @@ of one state, the argmin labels' most frequent winner is a noisy, worse control 
 noisy estimates is biased low), while regression on the Q-factors and the cross-entropy against
 their Boltzmann distribution at a temperature above the noise learn the control of least mean."""
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
 from marl_api.policies.networks import PolicyNetwork
-from marl_api.training.distil import accuracy, centred, distil, soft_targets
+from marl_api.training.distil import Targets, accuracy, centred, distil, soft_targets
 
 STATES, Q = 4000, 5
 
@@ -30,20 +32,9 @@ def learned_control(loss: str, temperature: float = 1.0) -> int:
     mask = torch.ones(STATES, 1, Q, dtype=torch.bool)
     labels = q_table.argmin(-1)
     optimizer = torch.optim.Adam(network.parameters(), lr=0.01)
+    settings = SimpleNamespace(epochs=10, batch_size=256, loss=loss, temperature=temperature)
     distil(
-        network,
-        optimizer,
-        features,
-        mask,
-        labels,
-        labels,
-        10,
-        256,
-        generator,
-        lambda it, **_: it,
-        loss,
-        q_table,
-        temperature,
+        network, optimizer, Targets(features, mask, labels, labels, q_table), settings, generator, lambda it, **_: it
     )
     with torch.no_grad():
         return int(network(features[:1]).argmax(-1))

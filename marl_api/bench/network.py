@@ -24,6 +24,7 @@ import statistics
 from dataclasses import asdict
 
 import torch
+from omegaconf import OmegaConf
 
 from marl_api.bench.decision import expected_q_factors
 from marl_api.bench.measure import Figure, SuiteResult, Target, alternating, paired_ratio
@@ -31,7 +32,7 @@ from marl_api.training.setup import compose_training, prepare
 from marl_api.policies.networks import BLOCK, GPU_BLOCK, NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout import MultiagentRollout, Work
 from marl_api.training import checkpoint, state
-from marl_api.training.distil import distil
+from marl_api.training.distil import Targets, distil
 from marl_api.training.load import trained
 from marl_api.training.sample import sample_states
 
@@ -47,12 +48,8 @@ def distilled(settings, states: torch.Tensor, problem, cfg):
     distil(
         fresh.policy,
         fresh.policy_optimizer,
-        features,
-        problem.control_mask(states),
-        labels,
-        labels,
-        settings.distil_epochs,
-        cfg.policy.batch_size,
+        Targets(features, problem.control_mask(states), labels, labels),
+        OmegaConf.merge(cfg.policy, {"epochs": settings.distil_epochs, "loss": "cross_entropy"}),
         torch.Generator().manual_seed(settings.seed),
         lambda iterable, **_: iterable,
     )

@@ -16,9 +16,24 @@ trained network is mu^{k+1}, and the signaling policy of autonomous rollout with
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 
 from marl_api.policies.networks import masked
+
+
+class Targets(NamedTuple):
+    """What a policy network is distilled on, at B states: the agents' inputs `features[B, m, F]`,
+    their allowed controls `mask[B, m, q]`, the rollout controls `controls[B, m]`, the prefixes each
+    was chosen after `previous[B, m]` (the controls themselves but on the reformulated input), and
+    the Q-factors `q_table[B, m, q]` in the problem's unit of cost (None for `cross_entropy`)."""
+
+    features: torch.Tensor
+    mask: torch.Tensor
+    controls: torch.Tensor
+    previous: torch.Tensor
+    q_table: torch.Tensor | None = None
 
 
 def centred(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -57,36 +72,23 @@ def soft_q_loss(
     return -(target * log_p).sum(-1).mean()
 
 
-def distil(
-    network,
-    optimizer,
-    features: torch.Tensor,
-    mask: torch.Tensor,
-    targets: torch.Tensor,
-    previous: torch.Tensor,
-    epochs: int,
-    batch_size: int,
-    generator: torch.Generator,
-    progress,
-    loss: str = "cross_entropy",
-    q_table: torch.Tensor | None = None,
-    temperature: float = 0.25,
-) -> float:
-    """Train `network` on (features, rollout controls or their Q-factors `q_table[B, m, q]`); the
-    last epoch's mean loss."""
+def distil(network, optimizer, targets: Targets, settings, generator: torch.Generator, progress) -> float:
+    """Train `network` on `targets` with the settings of the `policy` group (its `epochs`,
+    `batch_size`, `loss` and `temperature`); the last epoch's mean loss."""
+    features, mask, controls, previous, q_table = targets
     loss_sum = torch.zeros((), device=features.device)
-    for _ in progress(range(epochs), desc="distil"):
+    for _ in progress(range(settings.epochs), desc="distil"):
         loss_sum = torch.zeros((), device=features.device)
         order = torch.randperm(len(features), generator=generator, device="cpu").to(features.device)
-        for rows in order.split(batch_size):
+        for rows in order.split(settings.batch_size):
             logits = network(features[rows], previous[rows])
-            if loss == "q_regression":
+            if settings.loss == "q_regression":
                 value = q_regression_loss(logits, q_table[rows], mask[rows])
-            elif loss == "soft_q":
-                value = soft_q_loss(logits, q_table[rows], mask[rows], temperature, targets[rows])
+            elif settings.loss == "soft_q":
+                value = soft_q_loss(logits, q_table[rows], mask[rows], settings.temperature, controls[rows])
             else:
                 value = torch.nn.functional.cross_entropy(
-                    masked(logits, mask[rows]).flatten(0, 1), targets[rows].flatten()
+                    masked(logits, mask[rows]).flatten(0, 1), controls[rows].flatten()
                 )
             optimizer.zero_grad()
             value.backward()

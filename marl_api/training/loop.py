@@ -44,7 +44,7 @@ from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_featu
 from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
-from marl_api.training.distil import accuracy, distil
+from marl_api.training.distil import Targets, accuracy, distil
 from marl_api.training.load import kept_the_heuristic
 from marl_api.training.improve import checked_labels, multiagent_controls, reformulated_controls
 from marl_api.training.sample import cost_unit, sample_states
@@ -206,8 +206,7 @@ def fitted_value(it: Iteration, x: torch.Tensor, fit: torch.Tensor, held: torch.
         it.problem,
         it.base,
         x,
-        cfg.value.samples,
-        cfg.value.truncation,
+        cfg.value,
         generator,
         cfg.rollout.max_batch,
         it.work,
@@ -218,16 +217,7 @@ def fitted_value(it: Iteration, x: torch.Tensor, fit: torch.Tensor, held: torch.
     features = it.problem.features(x)
     if it.k == 0:
         state.value.calibrate(targets[fit])
-    loss = fit_value(
-        state.value,
-        state.value_optimizer,
-        features[fit],
-        targets[fit],
-        cfg.value.epochs,
-        cfg.value.batch_size,
-        generator,
-        it.bar,
-    )
+    loss = fit_value(state.value, state.value_optimizer, features[fit], targets[fit], cfg.value, generator, it.bar)
     check_finite("the value loss", loss, it.k, it.run_dir)
     metrics = {"value_loss": loss, "value_held_out": held_out_error(state.value, features[held], targets[held])}
     return (TerminalCost(it.problem, state.value) if cfg.trainer.terminal_cost else None), metrics
@@ -273,21 +263,14 @@ def distilled(it: Iteration, x: torch.Tensor, labels: Labels, unit: float, fit: 
     problem's unit of cost, `unit`); the last epoch's loss, checked finite."""
     cfg, problem = it.cfg, it.problem
     features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
-    loss = distil(
-        it.state.policy,
-        it.state.policy_optimizer,
+    targets = Targets(
         features[fit],
         problem.control_mask(x)[fit],
         labels.controls[fit],
         labels.previous[fit],
-        cfg.policy.epochs,
-        cfg.policy.batch_size,
-        it.generator(phase),
-        it.bar,
-        cfg.policy.loss,
         (labels.q_table / unit)[fit],
-        cfg.policy.temperature,
     )
+    loss = distil(it.state.policy, it.state.policy_optimizer, targets, cfg.policy, it.generator(phase), it.bar)
     check_finite("the policy loss", loss, it.k, it.run_dir)
     return loss
 

@@ -19,8 +19,7 @@ def cost_to_go(
     problem,
     policy,
     x: torch.Tensor,
-    samples: int,
-    truncation: int,
+    settings,
     generator: torch.Generator,
     max_batch: int,
     work: Work,
@@ -28,15 +27,16 @@ def cost_to_go(
     chunk: int | None = None,
     progress=None,
 ) -> torch.Tensor:
-    """`float32[B]`: Monte Carlo estimates of J_mu at `x`, in chunks of `backend.chunk_size` (default
-    `chunk`, one progress step each; the estimates do not depend on the chunking)."""
+    """`float32[B]`: Monte Carlo estimates of J_mu at `x` with the `value` group's `samples` and
+    `truncation` (`settings`), in chunks of `backend.chunk_size` (default `chunk`, one progress
+    step each; the estimates do not depend on the chunking)."""
     backend = backend or LocalBackend()
     seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
     shared = {
         "problem": problem,
         "policy": policy,
-        "samples": samples,
-        "truncation": truncation,
+        "samples": settings.samples,
+        "truncation": settings.truncation,
         "seed": seed,
         "max_batch": max_batch,
     }
@@ -76,21 +76,15 @@ def held_out_error(network, features: torch.Tensor, targets: torch.Tensor) -> di
 
 
 def fit_value(
-    network,
-    optimizer,
-    features: torch.Tensor,
-    targets: torch.Tensor,
-    epochs: int,
-    batch_size: int,
-    generator: torch.Generator,
-    progress,
+    network, optimizer, features: torch.Tensor, targets: torch.Tensor, settings, generator: torch.Generator, progress
 ) -> float:
-    """Minimise the mean squared error of `network(features)` to `targets`; the last epoch's mean loss."""
+    """Minimise the mean squared error of `network(features)` to `targets` with the `value` group's
+    `epochs` and `batch_size` (`settings`); the last epoch's mean loss."""
     loss_sum = torch.zeros((), device=features.device)
-    for _ in progress(range(epochs), desc="value fit"):
+    for _ in progress(range(settings.epochs), desc="value fit"):
         loss_sum = torch.zeros((), device=features.device)
         order = torch.randperm(len(features), generator=generator, device="cpu").to(features.device)
-        for rows in order.split(batch_size):
+        for rows in order.split(settings.batch_size):
             loss = torch.nn.functional.mse_loss(network(features[rows]), targets[rows])
             optimizer.zero_grad()
             loss.backward()
