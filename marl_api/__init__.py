@@ -1,9 +1,10 @@
 """marl_api: multiagent rollout and multiagent policy iteration (Bertsekas) in PyTorch."""
 
 from marl_api.problems.check import check_problem
+from marl_api.problems.check_devices import check_devices
 
 __version__ = "0.1.0"
-__all__ = ["check_problem", "export", "load", "train"]
+__all__ = ["check_devices", "check_problem", "export", "load", "train"]
 
 
 def __getattr__(name: str):

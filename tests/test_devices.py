@@ -260,3 +260,38 @@ def _tensors(value):
 
 def test_memory_check_is_silent_on_the_cpu():
     devices.memory_check(torch.device("cpu"), "anything", 1 << 60, "max_batch")
+
+
+@pytest.mark.parametrize("name", list(problems()))
+def test_every_shipped_problem_runs_where_its_states_are(name):
+    marl_api.check_devices(problems()[name])
+
+
+def test_the_guides_problem_runs_where_its_states_are():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    namespace = {}
+    exec(compile(text.split("```python\n", 1)[1].split("```", 1)[0], "pickers.py", "exec"), namespace)
+    marl_api.check_devices(namespace["Pickers"]())
+
+
+class Careless(TeamGame):
+    """A control mask made on torch's default device, and a step whose cost table is made there."""
+
+    def control_mask(self, x):
+        return torch.ones(*x.shape[:-1], self.num_agents, self.num_controls, dtype=torch.bool)
+
+    def step(self, x, u, w):
+        y, g = super().step(x, u, w)
+        return y, g + torch.zeros(len(x))
+
+
+def test_a_method_that_makes_tensors_on_the_default_device_is_named():
+    from marl_api.problems.check import ContractError
+
+    with pytest.raises(ContractError) as error:
+        marl_api.check_devices(Careless([[1.0, 2.0], [3.0, 0.0]]))
+    failures = error.value.failures
+    assert [f.split(":")[0] for f in failures] == ["control_mask", "step"]
+    assert all("device=x.device" in f for f in failures)
