@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from marl_api import validation
+from marl_api.rollout.settings import DEFAULTS
 from marl_api.rollout.base import RolloutController
 
 
@@ -19,7 +20,7 @@ class AutonomousRollout(RolloutController):
     signaling control (`"signal"`). With a learned signaling policy, `"signal"` keeps what the
     agents after it assumed this agent would do unless it has clear evidence against it."""
 
-    def __init__(self, problem, base_policy, signaling_policy=None, fallback: str = "base", **settings):
+    def __init__(self, problem, base_policy, signaling_policy=None, fallback: str = DEFAULTS["fallback"], **settings):
         super().__init__(problem, base_policy, **settings)
         if signaling_policy is not None and not callable(signaling_policy):
             raise TypeError(f"signaling_policy must be None or a policy (a callable x -> u), got {signaling_policy!r}")

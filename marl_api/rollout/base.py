@@ -10,6 +10,7 @@ import torch
 
 from marl_api import validation
 from marl_api.rollout.qfactors import Work, q_factors
+from marl_api.rollout.settings import DEFAULTS
 
 log = logging.getLogger(__name__)
 
@@ -56,12 +57,12 @@ class RolloutController:
         self,
         problem,
         base_policy: Callable,
-        samples: int = 16,
-        truncation: int | None = None,
+        samples: int = DEFAULTS["samples"],
+        truncation: int | None = DEFAULTS["truncation"],
         terminal_cost: Callable | None = None,
-        max_batch: int = 1 << 16,
+        max_batch: int = DEFAULTS["max_batch"],
         max_steps: int = 10_000,
-        significance: float = 0.0,
+        significance: float = DEFAULTS["significance"],
     ):
         if not callable(base_policy):
             raise TypeError(f"base_policy must be a policy (a callable x -> u), got {base_policy!r}")

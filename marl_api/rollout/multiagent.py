@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import torch
 
 from marl_api import validation
+from marl_api.rollout.settings import DEFAULTS
 from marl_api.rollout.base import RolloutController, argmin_prefer
 
 
@@ -26,7 +27,7 @@ class MultiagentRollout(RolloutController):
     remaining agent with the smallest Q-factor goes next: (q-1) m(m+1)/2 + 1 Q-factors). `passes=k`
     repeats the round k times, each starting from the previous round's controls."""
 
-    def __init__(self, problem, base_policy, order=None, passes: int = 1, **settings):
+    def __init__(self, problem, base_policy, order=DEFAULTS["order"], passes: int = DEFAULTS["passes"], **settings):
         super().__init__(problem, base_policy, **settings)
         m = problem.num_agents
         if order is None:

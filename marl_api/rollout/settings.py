@@ -7,11 +7,23 @@ from __future__ import annotations
 
 import numbers
 from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from omegaconf import OmegaConf
 
 from marl_api.validation import ConfigError, config_at_least as _at_least
 
 # Every rollout setting (`configs/rollout/default.yaml`).
 KEYS = ("samples", "truncation", "max_batch", "max_candidates", "order", "passes", "significance", "fallback")
+# Their defaults: `marl-eval`'s, read from that file, so that `MultiagentRollout(problem, base)` in
+# Python means what `marl-eval` with no rollout key does (the one place they are written).
+DEFAULTS = {
+    key: value
+    for key, value in OmegaConf.to_container(
+        OmegaConf.load(Path(__file__).resolve().parent.parent / "configs" / "rollout" / "default.yaml")
+    ).items()
+    if key in KEYS
+}
 
 
 def present(rollout, keys=KEYS) -> dict:

@@ -7,13 +7,14 @@ import itertools
 import torch
 
 from marl_api import validation
+from marl_api.rollout.settings import DEFAULTS
 from marl_api.rollout.base import RolloutController, argmin_prefer
 
 
 class StandardRollout(RolloutController):
     """All-agents-at-once rollout; refuses problems with more than `max_candidates` joint controls."""
 
-    def __init__(self, problem, base_policy, max_candidates: int = 4096, **settings):
+    def __init__(self, problem, base_policy, max_candidates: int = DEFAULTS["max_candidates"], **settings):
         super().__init__(problem, base_policy, **settings)
         self.max_candidates = validation.positive_int("max_candidates", max_candidates)
         count = problem.num_controls**problem.num_agents
