@@ -10,7 +10,8 @@ object instead of a `problem` config group: the trainer's config is `configs/tra
 the problem and `marl-eval checkpoint=`, `marl-export` and a resume work on them as on any run. A
 run folder that already holds checkpoints is resumed with the run's own config: its group choices
 stay, the single-key `overrides` apply as `marl-train resume=` applies them (e.g.
-`trainer.iterations=6` goes on), and a run of another problem is refused, naming both.
+`trainer.iterations=6` goes on), and a run of another problem is refused, naming both. Starting
+and resuming are `marl-train`'s own (`marl_api.training.setup.start`, given the problem object).
 """
 
 from __future__ import annotations
@@ -30,19 +31,10 @@ from pathlib import Path
 
 from marl_api.backends.exported import export_catalogue
 from marl_api.catalogue import Catalogue
-from marl_api.problems.registry import build_problem, problem_record
-from marl_api.training.setup import (
-    GROUPS,
-    compose_training,
-    problem_node,
-    resumed_config,
-    run_device,
-    stop_early,
-    typed_config,
-    validate,
-)
-from marl_api.config.validate import ConfigError, check_rollout_for
-from marl_api.training import checkpoint, loop, run_config, state
+from marl_api.problems.registry import problem_record
+from marl_api.training.setup import GROUPS, compose_training, problem_node, start, stop_early
+from marl_api.config.validate import ConfigError
+from marl_api.training import checkpoint, loop
 from marl_api.training.export import export_run
 from marl_api.training.checkpoint import CheckpointError
 from marl_api.training.load import checkpoint_catalogue, trained
@@ -68,34 +60,21 @@ def train(problem, run_dir, overrides=(), say=print, device=None) -> list[dict]:
             f"{chosen}: the problem is the object given to train(), and the run folder is run_dir; "
             f"leave problem, resume and name out of the overrides"
         )
-    record = problem_record(problem)
     cfg = composed = compose_training("train", overrides)
-    cfg.problem = problem_node(record)
-    validate(cfg)
-    problem = problem.to(run_device(cfg))
-    check_rollout_for(problem, cfg.rollout)
+    cfg.problem = problem_node(problem_record(problem))
     run_dir = Path(run_dir)
     existed = run_dir.exists()
     with run_lock(run_dir):
+        given = overrides
+        if checkpoint.checkpoints(run_dir):  # a folder that holds a run goes on with it, keeping its groups
+            cfg.resume = str(run_dir)
+            given = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]
         try:
-            saved = checkpoint.resolve(run_dir, say=say)[2] if checkpoint.checkpoints(run_dir) else None
-            if saved is None:
-                trainer_state = state.fresh(problem, cfg)
-            else:
-                theirs = problem_record(build_problem(saved["config"]["problem"]))
-                if theirs != record:
-                    raise ConfigError(
-                        f"{run_dir} holds a run of the problem {theirs}, not of {record}: choose another run_dir"
-                    )
-                run_config.read(run_dir)  # refused when edited by hand, so that no edit is silently overwritten
-                keys = [o for o in overrides if o.split("=")[0].lstrip("+~") not in GROUPS]  # the run keeps its groups
-                cfg = resumed_config(typed_config(saved["config"], cfg), composed, keys)
-                trainer_state = state.from_checkpoint(problem, cfg, saved)
+            cfg, problem, _, trainer_state = start(cfg, run_dir, given, problem)
         except (ConfigError, CheckpointError):
             if not existed:
                 shutil.rmtree(run_dir, ignore_errors=True)
             raise
-        run_config.write(run_dir, cfg)
         stop = stop_early(composed, overrides, cfg)
         with train_log(run_dir):
             return loop.train(cfg, problem, run_dir, trainer_state, say, stop=stop)

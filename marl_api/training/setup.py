@@ -32,7 +32,7 @@ from marl_api.config.validate import (
     check_rollout_for,
 )
 from marl_api.policies.entities import entity_layout
-from marl_api.problems.registry import build_problem
+from marl_api.problems.registry import build_problem, problem_record
 from marl_api.training import checkpoint, run_config, state
 from marl_api.training.checkpoint import CheckpointError
 
@@ -86,10 +86,11 @@ def run_device(cfg: DictConfig) -> torch.device:
     return torch.device("cpu") if cfg.backend.name == "ray" else devices.resolve(cfg.device)
 
 
-def prepare(cfg: DictConfig):
-    """The problem of `cfg` on its device, every check done first."""
+def prepare(cfg: DictConfig, problem=None):
+    """The problem of `cfg` (built from `cfg.problem`, or `problem`, the object `marl_api.train` was
+    given, whose record `cfg.problem` is) on the run's device, every check done first."""
     validate(cfg)
-    problem = build_problem(cfg.problem).to(run_device(cfg))
+    problem = (build_problem(cfg.problem) if problem is None else problem).to(run_device(cfg))
     check_rollout_for(problem, cfg.rollout)
     if cfg.policy.view == "entities":
         entity_layout(problem)  # a ConfigError when the problem describes no entities
@@ -163,10 +164,12 @@ def resumed_config(saved: DictConfig, composed: DictConfig, overrides: list[str]
     return cfg
 
 
-def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
-    """`(cfg, problem, run folder, trainer state)` for a new run or a resumed one."""
+def start(cfg: DictConfig, out_dir: Path, overrides: list[str], problem=None):
+    """`(cfg, problem, run folder, trainer state)` for a new run or a resumed one. `problem`: the
+    object to train (`marl_api.train`; None: the one `cfg.problem` describes), whose run a resumed
+    folder must hold."""
     if cfg.resume is None:
-        problem = prepare(cfg)
+        problem = prepare(cfg, problem)
         if checkpoint.checkpoints(out_dir):
             raise ConfigError(
                 f"{out_dir} already holds a run: continue it with resume={out_dir}, or choose another name="
@@ -193,7 +196,11 @@ def start(cfg: DictConfig, out_dir: Path, overrides: list[str]):
         log.info("resume: from %s (iteration %d done)", path, saved["iteration"])
         run_cfg = typed_config(saved["config"], cfg)
     run_cfg = resumed_config(run_cfg, cfg, overrides)
-    problem = prepare(run_cfg)
+    if problem is not None:
+        theirs, record = problem_record(build_problem(run_cfg.problem)), problem_record(problem)
+        if theirs != record:
+            raise ConfigError(f"{folder} holds a run of the problem {theirs}, not of {record}: choose another run_dir")
+    problem = prepare(run_cfg, problem)
     for discarded in later:  # discard_newer=true, and every check passed
         discarded.unlink()
         log.warning("resume: discarded %s, newer than %s (discard_newer=true)", discarded, path.name)
