@@ -66,3 +66,29 @@ def test_no_schema_field_holds_a_value(name):
         nested = f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory)
         family = f.name == "name" and issubclass(cls, schema.ProblemConfig) and cls is not schema.ProblemConfig
         assert f.default == MISSING or nested or family, f"{name}.{f.name} = {f.default!r} in the schema"
+
+
+@pytest.mark.parametrize("family", sorted(schema.PROBLEM_SCHEMAS))
+def test_a_familys_schema_has_its_constructors_arguments_and_the_registrys_name(family):
+    import inspect
+
+    from marl_api.problems.registry import PROBLEMS
+
+    fields = {field.name for field in dataclasses.fields(schema.PROBLEM_SCHEMAS[family])} - {"name"}
+    arguments = set(inspect.signature(PROBLEMS[family].__init__).parameters) - {"self"}
+    assert fields == arguments, f"{family}: schema {sorted(fields)}, constructor {sorted(arguments)}"
+
+
+def test_the_rollout_controllers_defaults_are_the_rollout_yamls():
+    import inspect
+
+    from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
+    from marl_api.rollout.base import RolloutController
+
+    yaml = OmegaConf.to_container(OmegaConf.load(CONFIGS / "rollout" / "default.yaml"))
+    for cls in (RolloutController, MultiagentRollout, AutonomousRollout, StandardRollout):
+        for name, parameter in inspect.signature(cls.__init__).parameters.items():
+            if name in yaml:
+                assert parameter.default == yaml[name], (
+                    f"{cls.__name__}({name}={parameter.default!r}), yaml {yaml[name]!r}"
+                )
