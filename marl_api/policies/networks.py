@@ -125,7 +125,22 @@ def policy_features(problem, x: torch.Tensor, view: str = "agent", heuristic_inp
     if not heuristic_input:
         return features
     hint = nn.functional.one_hot(problem.base_policy()(x), problem.num_controls).to(features.dtype).flatten(-2)
-    return torch.cat([features, hint.unsqueeze(-2).expand(*features.shape[:-1], hint.shape[-1])], dim=-1)
+    return beside(features, hint)
+
+
+def beside(features: torch.Tensor, hint: torch.Tensor) -> torch.Tensor:
+    """`[*batch, m, F + H]`: each agent's `features[*batch, m, F]` followed by `hint[*batch, H]`. An
+    agent view laid out `[m, F, B]` in memory (the batch last, as `SpidersAndFlies.agent_features`
+    makes it, which the MLPs' matrix products read without a copy) keeps that layout: a
+    concatenation along the last dimension would gather it element by element, twice as slow as
+    the view itself on 65,536 states."""
+    if features.dim() != 3 or features.stride(0) != 1 or features.shape[0] == 1:
+        return torch.cat([features, hint.unsqueeze(-2).expand(*features.shape[:-1], hint.shape[-1])], dim=-1)
+    B, m, F = features.shape
+    out = torch.empty(m, F + hint.shape[-1], B, dtype=features.dtype, device=features.device).permute(2, 0, 1)
+    out[..., :F] = features
+    out[..., F:] = hint.unsqueeze(-2)
+    return out
 
 
 class AgentMLPs(nn.Module):
