@@ -13,10 +13,12 @@ if ! "$python" -c "import sys, torch, marl_api; sys.exit(0 if torch.cuda.is_avai
   exit 2
 fi
 "$python" -c "import torch; print('gpu_check:', torch.cuda.get_device_name(), 'torch', torch.__version__)"
-MARL_TEST_DEVICE="$device" timeout 180 "$python" -m pytest -p no:cacheprovider -q -m gpu tests/test_gpu.py
-timeout 180 "$python" -m marl_api.cli.bench bench=gpu device="$device" output=BENCHMARKS_GPU.md \
+MARL_TEST_DEVICE="$device" timeout 120 "$python" -m pytest -p no:cacheprovider -q -m gpu tests/test_gpu.py
+timeout 150 "$python" -m marl_api.cli.bench bench=gpu device="$device" output=BENCHMARKS_GPU.md \
   'hydra.run.dir=outputs/gpu_check/bench'
 start=$(date +%s)
-timeout 120 "$python" -c "import sys; sys.argv[0] = 'marl-train'; from marl_api.cli.train import console; console()" \
-  device="$device" name="gpu_default_$(date +%Y%m%d_%H%M%S)" trainer.gif=false progress=false
-echo "gpu_check: the default training run took $(( $(date +%s) - start )) s on $device (checkpoints/gpu_default_*)"
+status=0
+timeout 180 "$python" -c "import sys; sys.argv[0] = 'marl-train'; from marl_api.cli.train import console; console()" \
+  device="$device" name="gpu_default_$(date +%Y%m%d_%H%M%S)" trainer.gif=false progress=false || status=$?
+echo "gpu_check: the default training run took $(( $(date +%s) - start )) s on $device (exit $status; 124: stopped at 180 s)"
+exit "$status"
