@@ -17,11 +17,13 @@ import torch
 CHOICES = "auto, cpu, cuda or cuda:N"
 
 
-def resolve(spec) -> torch.device:
+def resolve(spec, cpu_only: str | None = None) -> torch.device:
     """The `torch.device` that `spec` (a string of `CHOICES`, a `torch.device` or None for
-    "auto") names; a GPU that this machine does not have is an error naming it, before any work."""
+    "auto") names; a GPU that this machine does not have is an error naming it, before any work.
+    `cpu_only`: what the work is when it runs on the CPU whatever the device (an export's programs,
+    PettingZoo, the Ray workers): then `auto` is the CPU and a GPU is an error saying why."""
     if spec is None or spec == "auto":
-        spec = "cuda" if torch.cuda.is_available() else "cpu"
+        spec = "cpu" if cpu_only is not None or not torch.cuda.is_available() else "cuda"
     try:
         device = torch.device(spec)
     except (RuntimeError, TypeError):
@@ -30,6 +32,8 @@ def resolve(spec) -> torch.device:
         return torch.device("cpu")
     if device.type != "cuda":
         raise ValueError(f"device must be one of {CHOICES}, got {spec!r}")
+    if cpu_only is not None:
+        raise ValueError(f"device={spec}: {cpu_only} run on the CPU; use device=cpu (or auto)")
     if not torch.cuda.is_available():
         raise ValueError(f"device={spec!r}, but torch sees no GPU on this machine: use device=cpu or device=auto")
     index = torch.cuda.current_device() if device.index is None else device.index

@@ -198,8 +198,9 @@ def evaluate(
 
 
 def checked_states(problem, x) -> torch.Tensor:
-    """`x` as `state_dtype[N, *state_shape]` on the problem's device, N >= 1: integer states of another integer dtype are
-    converted when every value fits; anything else is refused, naming what is wrong."""
+    """`x` as `state_dtype[N, *state_shape]` on the problem's device, N >= 1: integer states of
+    another integer dtype are converted when every value fits; anything else is refused, naming
+    what is wrong."""
     shape = tuple(problem.state_shape)
     if not isinstance(x, torch.Tensor) or x.dim() != 1 + len(shape) or tuple(x.shape[1:]) != shape:
         got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
@@ -257,14 +258,10 @@ def episode_block(
     batch: their costs, which terminated, and the controller's work, decisions and seconds. A
     control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
     errors naming the controller `name` or `step`."""
-    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=initial_states.device)), episodes)
     work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
     work_before = (0, 0) if work is None else (work.q_factors, work.agent_steps)
     costs = torch.zeros(len(initial_states), dtype=torch.float64, device=initial_states.device)
     clocked = Clocked(controller)
-
-    def disturbance(t, index, x):
-        return problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
 
     def stage(t, index, x, u, after, g):
         if not bool(torch.isfinite(g).all()):
@@ -273,6 +270,7 @@ def episode_block(
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount**t)
 
     generator = torch.Generator().manual_seed(seed)
+    disturbance = episode_disturbances(problem, seed, episodes)
     final = play(problem, clocked, initial_states, disturbance, max_steps, generator, stage, f"controller {name!r}")
     return {
         "costs": costs.cpu(),
@@ -282,6 +280,18 @@ def episode_block(
         "decisions": clocked.decisions,
         "seconds": clocked.seconds,
     }
+
+
+def episode_disturbances(problem, seed: int, episodes: torch.Tensor):
+    """`disturbance(t, index, x)` for `episodes.play`: the disturbances of the episodes
+    `episodes[index]` (their numbers in the evaluation) at stage t, from the streams of (seed,
+    episode), the same however the episodes are batched."""
+    keys = streams.combine(streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=episodes.device)), episodes)
+
+    def disturbance(t: int, index: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return problem.disturbance_from_uniform(streams.uniforms(keys[index], t, problem.disturbance_shape))
+
+    return disturbance
 
 
 class Clocked:

@@ -295,3 +295,20 @@ def test_a_method_that_makes_tensors_on_the_default_device_is_named():
     failures = error.value.failures
     assert [f.split(":")[0] for f in failures] == ["control_mask", "step"]
     assert all("device=x.device" in f for f in failures)
+
+
+def test_work_that_runs_on_the_cpu_refuses_a_gpu_and_takes_the_cpu_for_auto(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from marl_api.cli.eval import eval_device, validate as validate_eval
+    from marl_api.training.setup import CONFIG_DIR, compose_training, run_device, validate as validate_train
+
+    with pytest.raises(ConfigError, match="the Ray workers run on the CPU; use device=cpu"):
+        validate_train(compose_training("train", ["backend=ray", "device=cuda"]))
+    assert run_device(compose_training("train", ["backend=ray", "device=auto"])) == torch.device("cpu")
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        exported = compose(config_name="eval", overrides=[f"export={tmp_path}", "controllers=[base]", "device=cuda"])
+        zoo = compose(config_name="eval", overrides=["problem=pursuit", "env=pettingzoo", "device=auto"])
+    with pytest.raises(ConfigError, match="an export's programs run on the CPU; use device=cpu"):
+        validate_eval(exported)
+    assert eval_device(zoo) == torch.device("cpu")

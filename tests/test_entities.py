@@ -78,13 +78,25 @@ def test_shuffling_the_other_entities_leaves_every_agents_logits(sharing):
         torch.testing.assert_close(a, b)
 
 
+def random_scene(seed: int, presence: float):
+    """`(positions [50, 7, 2], features [50, 7, 3], present [50, 7], generator)`: 50 random scenes of
+    7 entities, the 2 agents always present, the others with probability `presence`."""
+    generator = torch.Generator().manual_seed(seed)
+    positions, features = torch.rand(50, 7, 2, generator=generator), torch.rand(50, 7, 3, generator=generator)
+    present = torch.rand(50, 7, generator=generator) < presence
+    present[:, :2] = True
+    return positions, features, present, generator
+
+
+def scene_network(sharing: str) -> PolicyNetwork:
+    """A policy network of the 2 agents of `random_scene`, 4 controls, on the entity view."""
+    return PolicyNetwork(7 * (FLAGS + 5), 2, 4, [16, 8], sharing=sharing, view="entities", entity_width=FLAGS + 5)
+
+
 @pytest.mark.parametrize("sharing", SHARING)
 def test_translating_the_scene_leaves_the_logits_when_positions_enter_relatively(sharing):
-    generator = torch.Generator().manual_seed(3)
-    positions, features = torch.rand(50, 7, 2, generator=generator), torch.rand(50, 7, 3, generator=generator)
-    present = torch.rand(50, 7, generator=generator) < 0.7
-    present[:, :2] = True
-    net = PolicyNetwork(7 * (FLAGS + 5), 2, 4, [16, 8], sharing=sharing, view="entities", entity_width=FLAGS + 5)
+    positions, features, present, _ = random_scene(3, 0.7)
+    net = scene_network(sharing)
     rows = egocentric(Entities(positions, features, present), 2).flatten(-2)
     moved = egocentric(Entities(positions + torch.tensor([3.0, -1.5]), features, present), 2).flatten(-2)
     for a, b in zip(logits(net, rows), logits(net, moved)):
@@ -93,10 +105,7 @@ def test_translating_the_scene_leaves_the_logits_when_positions_enter_relatively
 
 @pytest.mark.parametrize("sharing", SHARING)
 def test_an_absent_entitys_values_do_not_matter(sharing):
-    generator = torch.Generator().manual_seed(4)
-    positions, features = torch.rand(50, 7, 2, generator=generator), torch.rand(50, 7, 3, generator=generator)
-    present = torch.rand(50, 7, generator=generator) < 0.6
-    present[:, :2] = True
+    positions, features, present, generator = random_scene(4, 0.6)
     garbage = Entities(
         torch.where(present.unsqueeze(-1), positions, 1e6 * torch.randn(50, 7, 2, generator=generator)),
         torch.where(present.unsqueeze(-1), features, float("nan")),
@@ -104,7 +113,7 @@ def test_an_absent_entitys_values_do_not_matter(sharing):
     )
     rows = egocentric(Entities(positions, features, present), 2)
     assert torch.equal(egocentric(garbage, 2), rows)
-    net = PolicyNetwork(7 * (FLAGS + 5), 2, 4, [16, 8], sharing=sharing, view="entities", entity_width=FLAGS + 5)
+    net = scene_network(sharing)
     noisy = rows.clone()  # the network's input itself: an absent row's values past its present flag
     noisy[..., 1:] = torch.where(present.unsqueeze(-2).unsqueeze(-1), rows[..., 1:], float("inf"))
     for a, b in zip(logits(net, rows.flatten(-2)), logits(net, noisy.flatten(-2))):

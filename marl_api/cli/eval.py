@@ -69,13 +69,7 @@ def validate(cfg: DictConfig) -> None:
     if cfg.checkpoint is not None and cfg.export is not None:
         raise ConfigError(f"checkpoint={cfg.checkpoint} and export={cfg.export}: give one source of controllers")
     check_names(cfg.controllers, source_kind(cfg))
-    check_device(cfg.device)
-    if (cfg.export is not None or cfg.env == "pettingzoo") and cfg.device not in ("auto", "cpu"):
-        raise ConfigError(
-            f"device={cfg.device}: "
-            + ("an export's programs" if cfg.export is not None else "PettingZoo's episodes")
-            + " run on the CPU; use device=cpu (or auto)"
-        )
+    check_device(cfg.device, cpu_only(cfg))
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, cfg.controllers)
     check_env(cfg.env, cfg.controllers)
@@ -83,9 +77,16 @@ def validate(cfg: DictConfig) -> None:
         check_problem(cfg.problem)
 
 
+def cpu_only(cfg: DictConfig) -> str | None:
+    """What runs on the CPU whatever `device`: an export's programs, PettingZoo's episodes; None."""
+    if cfg.export is not None:
+        return "an export's programs"
+    return "PettingZoo's episodes" if cfg.env == "pettingzoo" else None
+
+
 def eval_device(cfg: DictConfig) -> torch.device:
-    """Where the episodes run: `cfg.device`; the CPU for an export's programs and PettingZoo."""
-    return torch.device("cpu") if cfg.export is not None or cfg.env == "pettingzoo" else devices.resolve(cfg.device)
+    """Where the episodes run: `cfg.device`, the CPU for what `cpu_only` names."""
+    return devices.resolve(cfg.device, cpu_only(cfg))
 
 
 def checkpoint_catalogue(checkpoint: str, rollout, given=None, device="cpu") -> Catalogue:

@@ -64,10 +64,11 @@ def check_seed(key: str, value) -> None:
         raise ConfigError(f"{key} must be an integer in [0, 2^32), got {value!r}")
 
 
-def check_device(value, key: str = "device") -> None:
-    """`value` names a device this machine has (`marl_api.devices.resolve`)."""
+def check_device(value, cpu_only: str | None = None, key: str = "device") -> None:
+    """`value` names a device this machine has, for work that runs on the CPU only when
+    `cpu_only` says what it is (`marl_api.devices.resolve`)."""
     try:
-        devices.resolve(value)
+        devices.resolve(value, cpu_only)
     except ValueError as err:
         raise ConfigError(f"{key}: {err}") from None
 

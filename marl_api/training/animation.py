@@ -17,8 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
-from marl_api import streams  # noqa: E402
 from marl_api.episodes import play  # noqa: E402
+from marl_api.evaluation import episode_disturbances  # noqa: E402
 from marl_api.policies import as_controller  # noqa: E402
 from marl_api.training.checkpoint import write_atomic  # noqa: E402
 
@@ -27,15 +27,12 @@ MAX_FRAMES = 120
 
 def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> list[torch.Tensor]:
     """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
-    key = streams.combine(
-        streams.mix(torch.tensor(seed & 0xFFFFFFFF, device=x0.device)), torch.arange(1, device=x0.device)
-    )
     states = [x0]
     play(
         problem,
         as_controller(controller),
         x0.unsqueeze(0),
-        lambda t, index, x: problem.disturbance_from_uniform(streams.uniforms(key, t, problem.disturbance_shape)),
+        episode_disturbances(problem, seed, torch.arange(1, device=x0.device)),
         max_steps,
         torch.Generator().manual_seed(seed),
         stage=lambda t, index, x, u, after, g: states.append(after[0]),

@@ -69,21 +69,22 @@ def compose_training(name: str = "train", overrides: list[str] | None = None) ->
 def validate(cfg: DictConfig) -> None:
     """The checks that need no problem (keys, ranges, choices)."""
     check_keys(cfg)
-    check_device(cfg.device)
+    check_device(cfg.device, cpu_only(cfg))
     check_problem(cfg.problem)
     check_rollout(cfg.rollout)
     check_eval(cfg.eval, ["base"])
     train_schema.check_training(cfg)
     backend_schema.check_backend(cfg.backend)
-    if cfg.backend.name == "ray" and cfg.device not in ("auto", "cpu"):
-        raise ConfigError(
-            f"device={cfg.device} with backend=ray: the Ray workers run on CPUs; use device=cpu (or auto)"
-        )
+
+
+def cpu_only(cfg: DictConfig) -> str | None:
+    """What runs on the CPU whatever `device`: the Ray workers with `backend=ray`; None."""
+    return "the Ray workers" if cfg.backend.name == "ray" else None
 
 
 def run_device(cfg: DictConfig) -> torch.device:
-    """Where the run's tensors live: `cfg.device`; the CPU with the Ray backend (its workers')."""
-    return torch.device("cpu") if cfg.backend.name == "ray" else devices.resolve(cfg.device)
+    """Where the run's tensors live: `cfg.device`, the CPU for what `cpu_only` names."""
+    return devices.resolve(cfg.device, cpu_only(cfg))
 
 
 def prepare(cfg: DictConfig, problem=None):
