@@ -51,7 +51,7 @@ def message(err: BaseException) -> str:
 def test_default_config_is_typed_and_complete():
     cfg = compose_eval()
     assert OmegaConf.get_type(cfg) is schema.EvalConfig
-    assert OmegaConf.get_type(cfg.problem) is schema.SpidersFliesConfig
+    assert OmegaConf.get_type(cfg.problem) is schema.PROBLEM_SCHEMAS["spiders_flies"]
     assert OmegaConf.get_type(cfg.rollout) is schema.RolloutConfig
     assert OmegaConf.get_type(cfg.eval) is schema.EvalSettings
     assert list(cfg.controllers) == ["base", "base_multiagent", "base_standard"]

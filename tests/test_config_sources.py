@@ -1,6 +1,7 @@
-"""One source for each default: the YAML files hold every value, the schema dataclasses only types
-and docs. Every config of every command, with every option of every group, composes with no value
-missing, and no schema field carries a value of its own."""
+"""One source for each default: a problem family's schema is its constructor's arguments with their
+defaults; every other value lives in a YAML file, its schema giving only types and docs. Every
+config of every command, with every option of every group, composes with no value missing, and
+no other schema field carries a value of its own."""
 
 import dataclasses
 from pathlib import Path
@@ -59,13 +60,14 @@ def schemas():
 
 @pytest.mark.parametrize("name", sorted(schemas()))
 def test_no_schema_field_holds_a_value(name):
-    """A field is MISSING (its value is in a YAML file), a nested schema, or a problem family's name
-    (which says which schema a problem config is checked against)."""
+    """A field is MISSING (its value is in a YAML file) or a nested schema; a problem family's
+    schema holds its constructor's defaults (tested below)."""
     cls = schemas()[name]
+    if cls in schema.PROBLEM_SCHEMAS.values():
+        return
     for f in dataclasses.fields(cls):
         nested = f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory)
-        family = f.name == "name" and issubclass(cls, schema.ProblemConfig) and cls is not schema.ProblemConfig
-        assert f.default == MISSING or nested or family, f"{name}.{f.name} = {f.default!r} in the schema"
+        assert f.default == MISSING or nested, f"{name}.{f.name} = {f.default!r} in the schema"
 
 
 @pytest.mark.parametrize("family", sorted(schema.PROBLEM_SCHEMAS))
@@ -74,9 +76,33 @@ def test_a_familys_schema_has_its_constructors_arguments_and_the_registrys_name(
 
     from marl_api.problems.registry import PROBLEMS
 
-    fields = {field.name for field in dataclasses.fields(schema.PROBLEM_SCHEMAS[family])} - {"name"}
-    arguments = set(inspect.signature(PROBLEMS[family].__init__).parameters) - {"self"}
-    assert fields == arguments, f"{family}: schema {sorted(fields)}, constructor {sorted(arguments)}"
+    node = OmegaConf.structured(schema.PROBLEM_SCHEMAS[family])
+    assert node.name == family
+    parameters = dict(inspect.signature(PROBLEMS[family].__init__).parameters)
+    parameters.pop("self")
+    assert set(node) - {"name"} == set(parameters), f"{family}: schema {sorted(node)}, constructor {sorted(parameters)}"
+    for key, parameter in parameters.items():
+        if parameter.default is inspect.Parameter.empty:
+            assert OmegaConf.is_missing(node, key), f"{family}.{key}"
+        else:
+            given = OmegaConf.to_container(node)[key]
+            expected = list(parameter.default) if isinstance(parameter.default, tuple) else parameter.default
+            assert given == expected, f"{family}.{key}: schema {given!r}, constructor {parameter.default!r}"
+
+
+def test_a_familys_schema_refuses_a_value_of_the_wrong_type_naming_it():
+    """The derived schema keeps the annotation's type: a string for an int is refused on compose."""
+    with pytest.raises(Exception, match="spiders"):
+        compose_config("train", ["problem.spiders=many"])
+
+
+def test_a_problem_preset_lists_only_the_values_it_changes():
+    for path in sorted((CONFIGS / "problem").glob("*.yaml")):
+        raw = OmegaConf.to_container(OmegaConf.load(path))
+        family = raw.pop("defaults")[0].split("/")[-1].split("@")[0]
+        defaults = OmegaConf.to_container(OmegaConf.structured(schema.PROBLEM_SCHEMAS[family]))
+        same = [key for key, value in raw.items() if defaults.get(key, MISSING) == value]
+        assert not same, f"{path.name} repeats the constructor's defaults of {same}"
 
 
 def test_the_rollout_controllers_defaults_are_the_rollout_yamls():

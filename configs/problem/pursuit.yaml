@@ -6,22 +6,8 @@
 # base: surround (each pursuer heads for the nearest cell next to an evader that no earlier pursuer
 # claimed: the greedy policy that catches under surround) or greedy (toward the nearest evader's
 # cell, which catches only with surround: false, where n_catch pursuers on a cell catch).
-# With env=pettingzoo the episodes run in PettingZoo itself.
+# With env=pettingzoo the episodes run in PettingZoo itself. The values are the constructor's
+# defaults (marl-train --cfg job +experiment=pursuit shows them).
 defaults:
   - /schema/problem/pursuit@_here_
   - _self_
-
-x_size: 16
-y_size: 16
-n_evaders: 30
-n_pursuers: 8
-n_catch: 2
-surround: true
-freeze_evaders: false
-tag_reward: 0.01
-catch_reward: 5.0
-urgency_reward: -0.1
-max_cycles: 500
-constraint_window: 1.0
-obstacles: null
-base: surround

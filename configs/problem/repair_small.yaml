@@ -7,12 +7,7 @@ defaults:
   - /schema/problem/repair@_here_
   - _self_
 
-layout: null       # a graph given by its edges
 sites: 4
 edges: [[0, 1], [1, 2], [1, 3], [2, 3]]
-robots: 2
 levels: 2
 deterioration: 0.3
-discount: 0.9
-robot_start: null   # null: uniform random sites
-damage_start: null  # null: uniform random levels

@@ -11,7 +11,6 @@ size: [12]
 spiders: 2
 flies: 2
 fly_motion: stationary
-stage_cost: time
 stay: false
 spider_start: [[6], [7]]
 fly_start: [[1], [10]]

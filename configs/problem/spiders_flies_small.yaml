@@ -7,8 +7,3 @@ defaults:
 size: [4, 4]
 spiders: 2
 flies: 2
-fly_motion: random
-stage_cost: time
-stay: null          # null: stay allowed on a grid, not on a line
-spider_start: null  # null: uniform random cells
-fly_start: null

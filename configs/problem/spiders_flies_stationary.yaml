@@ -4,11 +4,5 @@ defaults:
   - /schema/problem/spiders_flies@_here_
   - _self_
 
-size: [10, 10]
-spiders: 3
-flies: 6
 fly_motion: stationary
 stage_cost: moves
-stay: null          # null: stay allowed on a grid, not on a line
-spider_start: null  # null: uniform random cells
-fly_start: null

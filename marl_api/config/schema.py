@@ -2,11 +2,13 @@
 
 Each YAML file of `configs/` names its schema first in its defaults list, so that composition
 refuses a key the schema lacks or a value of the wrong type, naming the key. One schema per
-problem family (its fields are the family's constructor arguments, plus the `name`
-discriminator), one for the rollout settings, one for the evaluation settings and one for the
-`marl-eval` command. The schemas give types and docs only (each field is MISSING, but for the
-family `name` and nested schemas): every value lives in one place, the YAML files of `configs/`
-(tested by composing every config). Values a type cannot express (ranges, choices) are checked by
+problem family, derived from the registry (`marl_api.problems.registry.PROBLEMS`): its fields
+are the family's constructor arguments with their types and defaults, plus the `name`
+discriminator, so a family's fields and defaults are written once, in its constructor, and a
+problem preset lists only the values it changes. The other schemas (rollout settings, evaluation
+settings, the `marl-eval` command) give types and docs only (each field is MISSING, but for
+nested schemas): their values live in one place, the YAML files of `configs/` (tested by
+composing every config). Values a type cannot express (ranges, choices) are checked by
 `marl_api.config.validate`.
 
 Schemas are stored under the group `schema/<group>`, outside the groups users select from:
@@ -15,11 +17,20 @@ Schemas are stored under the group `schema/<group>`, outside the groups users se
 
 from __future__ import annotations
 
+import collections.abc
+import copy
+import dataclasses
+import functools
+import inspect
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
+
+from marl_api.problems.registry import PROBLEMS
 
 
 @dataclass
@@ -27,70 +38,6 @@ class ProblemConfig:
     """What every problem config has: `name`, the family that `build_problem` constructs."""
 
     name: str = MISSING
-
-
-@dataclass
-class SpidersFliesConfig(ProblemConfig):
-    """`SpidersAndFlies` arguments. On a line, `size` has one entry and positions one coordinate
-    each (`spider_start: [[6], [7]]`); `null` positions are drawn at random."""
-
-    name: str = "spiders_flies"
-    size: List[int] = MISSING
-    spiders: int = MISSING
-    flies: int = MISSING
-    fly_motion: str = MISSING
-    stage_cost: str = MISSING
-    stay: Optional[bool] = MISSING
-    spider_start: Optional[List[List[int]]] = MISSING
-    fly_start: Optional[List[List[int]]] = MISSING
-
-
-@dataclass
-class TeamGameConfig(ProblemConfig):
-    """`TeamGame` arguments: `costs`, a nested list of shape (q,) * m, and the base joint control."""
-
-    name: str = "team_game"
-    costs: Any = MISSING
-    base: Optional[List[int]] = MISSING
-
-
-@dataclass
-class RepairConfig(ProblemConfig):
-    """`Repair` arguments: a grid `layout: [rows, cols]`, or `sites` with an edge list `edges`;
-    `deterioration` is one probability or one a site; null starts are drawn at random."""
-
-    name: str = "repair"
-    layout: Optional[List[int]] = MISSING
-    sites: Optional[int] = MISSING
-    edges: Optional[List[List[int]]] = MISSING
-    robots: int = MISSING
-    levels: int = MISSING
-    deterioration: Any = MISSING
-    discount: float = MISSING
-    robot_start: Optional[List[int]] = MISSING
-    damage_start: Optional[List[int]] = MISSING
-
-
-@dataclass
-class PursuitConfig(ProblemConfig):
-    """`Pursuit` arguments (PettingZoo's `pursuit_v5` defaults); `obstacles: null` is PettingZoo's
-    default map, a list of cells `[x, y]` another one (`[]`: none); `base`: `greedy` or `surround`."""
-
-    name: str = "pursuit"
-    x_size: int = MISSING
-    y_size: int = MISSING
-    n_evaders: int = MISSING
-    n_pursuers: int = MISSING
-    n_catch: int = MISSING
-    surround: bool = MISSING
-    freeze_evaders: bool = MISSING
-    tag_reward: float = MISSING
-    catch_reward: float = MISSING
-    urgency_reward: float = MISSING
-    max_cycles: int = MISSING
-    constraint_window: float = MISSING
-    obstacles: Optional[List[List[int]]] = MISSING
-    base: str = MISSING
 
 
 @dataclass
@@ -149,12 +96,49 @@ class EvalConfig:
     device: str = MISSING
 
 
-PROBLEM_SCHEMAS = {
-    "spiders_flies": SpidersFliesConfig,
-    "team_game": TeamGameConfig,
-    "repair": RepairConfig,
-    "pursuit": PursuitConfig,
-}
+def family_schema(family: str, cls: type) -> type:
+    """The schema of the problem family `family` (`cls`, its class in the registry), derived from
+    the constructor: a field per argument, typed by its annotation where OmegaConf can hold the
+    type (`Any` otherwise), holding the constructor's default (MISSING where it has none), and the
+    `name` discriminator. The constructor is the one place a family's fields are written."""
+    hints = typing.get_type_hints(cls.__init__)
+    fields = [("name", str, field(default=family))]
+    for parameter in list(inspect.signature(cls.__init__).parameters.values())[1:]:
+        default = MISSING if parameter.default is inspect.Parameter.empty else plain(parameter.default)
+        if isinstance(default, list):
+            value = field(default_factory=functools.partial(copy.deepcopy, default))
+        else:
+            value = field(default=default)
+        fields.append((parameter.name, config_type(hints.get(parameter.name, Any)), value))
+    doc = f"`{cls.__name__}` arguments, with its defaults: {(cls.__doc__ or '').strip()}"
+    made = dataclasses.make_dataclass(
+        f"{cls.__name__}Config", fields, bases=(ProblemConfig,), namespace={"__doc__": doc}
+    )
+    made.__module__ = __name__
+    return made
+
+
+def config_type(hint):
+    """The OmegaConf type of an annotation: a primitive, `Optional` of one, a list of them
+    (from `Sequence[...]`, `list[...]` or `tuple[..., ...]`), or `Any`."""
+    if hint in (int, float, str, bool):
+        return hint
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        kept = [arg for arg in args if arg is not type(None)]
+        inner = config_type(kept[0]) if len(kept) == 1 else Any
+        return Optional[inner] if inner is not Any and len(kept) < len(args) else Any
+    if origin in (list, tuple, collections.abc.Sequence) and args:
+        return List[config_type(args[0])]
+    return Any
+
+
+def plain(default):
+    """A constructor default as config data: tuples as lists."""
+    return [plain(item) for item in default] if isinstance(default, (list, tuple)) else default
+
+
+PROBLEM_SCHEMAS = {family: family_schema(family, cls) for family, cls in PROBLEMS.items()}
 
 
 def register() -> None:

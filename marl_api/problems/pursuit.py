@@ -45,6 +45,7 @@ states come through the bridge (`read_state` after `reset(seed)`).
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 import numbers
 
 import torch
@@ -80,7 +81,9 @@ def _real(name: str, value) -> float:
 
 
 class Pursuit(Problem):
-    """`n_pursuers` pursuers surround `n_evaders` random evaders on an `x_size` by `y_size` grid."""
+    """`n_pursuers` pursuers surround `n_evaders` random evaders on an `x_size` by `y_size` grid
+    (PettingZoo's `pursuit_v5` defaults); `obstacles=None` is PettingZoo's default map, a list of
+    cells `[x, y]` another one (`[]`: none); `base`: `greedy` or `surround`."""
 
     discount = 1.0
     num_controls = len(MOVES)
@@ -100,7 +103,7 @@ class Pursuit(Problem):
         urgency_reward: float = -0.1,
         max_cycles: int = 500,
         constraint_window: float = 1.0,
-        obstacles=None,
+        obstacles: Sequence[Sequence[int]] | None = None,
         base: str = "surround",
     ):
         self.x_size = validation.positive_int("x_size", x_size)

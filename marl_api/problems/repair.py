@@ -54,21 +54,23 @@ def _int_list(name: str, value, count: int, low: int, high: int, what: str) -> t
 
 
 class Repair(Problem):
-    """`robots` robots repair the sites of a grid (`layout`) or a graph (`sites`, `edges`)."""
+    """`robots` robots repair the sites of a grid (`layout: [rows, cols]`) or a graph (`sites`,
+    with an edge list `edges`); `deterioration` is one probability or one a site; `None` starts
+    are drawn at random."""
 
     state_dtype = torch.int16
 
     def __init__(
         self,
-        layout=None,
-        sites=None,
-        edges=None,
+        layout: Sequence[int] | None = None,
+        sites: int | None = None,
+        edges: Sequence[Sequence[int]] | None = None,
         robots: int = 2,
         levels: int = 3,
-        deterioration=0.1,
+        deterioration: float | Sequence[float] = 0.1,
         discount: float = 0.9,
-        robot_start=None,
-        damage_start=None,
+        robot_start: Sequence[int] | None = None,
+        damage_start: Sequence[int] | None = None,
     ):
         if (layout is None) == (sites is None and edges is None):
             raise ValueError(

@@ -23,6 +23,7 @@ captures are read from a board of the cells that the spiders occupy, one row a s
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import torch
 
@@ -57,21 +58,24 @@ def sorted_columns(columns: list[torch.Tensor]) -> list[torch.Tensor]:
 
 
 class SpidersAndFlies(Problem):
-    """m spiders catch f flies on a line (`size=n` or `(n,)`) or a grid (`size=(rows, cols)`)."""
+    """m spiders catch f flies on a line (`size=n` or `(n,)`) or a grid (`size=(rows, cols)`).
+
+    On a line, positions have one coordinate each (`spider_start=[[6], [7]]`); `None` positions
+    are drawn at random."""
 
     discount = 1.0
     state_dtype = torch.int16
 
     def __init__(
         self,
-        size=(10, 10),
+        size: Sequence[int] = (10, 10),
         spiders: int = 3,
         flies: int = 6,
         fly_motion: str = "random",
         stage_cost: str = "time",
         stay: bool | None = None,
-        spider_start=None,
-        fly_start=None,
+        spider_start: Sequence[Sequence[int]] | None = None,
+        fly_start: Sequence[Sequence[int]] | None = None,
     ):
         size = (size,) if isinstance(size, int) else tuple(size)
         if len(size) not in (1, 2):

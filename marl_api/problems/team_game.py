@@ -7,6 +7,7 @@ The state is `long[1]`: 0 before the agents act, 1 (terminal) after. Applying `u
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -16,11 +17,13 @@ from marl_api.problems.base import Problem
 
 
 class TeamGame(Problem):
+    """A one-stage game: `costs`, a nested list of shape (q,) * m, and the base joint control."""
+
     discount = 1.0
     state_shape = (1,)
     disturbance_shape = ()
 
-    def __init__(self, costs, base=None):
+    def __init__(self, costs, base: Sequence[int] | None = None):
         table = torch.as_tensor(costs, dtype=torch.float32)
         if table.dim() < 1 or any(s != table.shape[0] for s in table.shape) or table.shape[0] < 1:
             raise ValueError(f"costs must be a table of shape (q,) * m with q >= 1, got shape {tuple(table.shape)}")
