@@ -42,7 +42,7 @@ from marl_api.rollout.qfactors import Work  # noqa: E402
 from marl_api.training import checkpoint  # noqa: E402
 from marl_api.training import improve as improve_module  # noqa: E402
 from marl_api.training.export import export_run  # noqa: E402
-from marl_api.training.improve import multiagent_controls, reformulated_controls, rollout_chunk  # noqa: E402
+from marl_api.training.improve import Step, multiagent_controls, reformulated_controls, rollout_chunk  # noqa: E402
 from marl_api.training.load import trained  # noqa: E402
 from marl_api.training.sample import sample_states  # noqa: E402
 from marl_api.training.value import cost_to_go  # noqa: E402
@@ -88,9 +88,8 @@ def setting():
 def improve(setting, backend):
     cfg, problem, x, base, terminal_cost = setting
     work = Work()
-    u, q_table = multiagent_controls(
-        problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, work, backend
-    )
+    step = Step(problem, base, cfg.rollout, terminal_cost, 128, backend)
+    u, q_table = multiagent_controls(step, x, torch.Generator().manual_seed(1), work)
     return u, q_table, work
 
 
@@ -106,9 +105,8 @@ def test_improvement_step_equals_local(setting, num_workers, chunk_size):
 def reformulate(setting, base, backend):
     cfg, problem, x, _, terminal_cost = setting
     work = Work()
-    targets, prefixes, _ = reformulated_controls(
-        problem, base, x, cfg.rollout, terminal_cost, 0.3, 128, torch.Generator().manual_seed(6), None, work, backend
-    )
+    step = Step(problem, base, cfg.rollout, terminal_cost, 128, backend)
+    targets, prefixes, _ = reformulated_controls(step, x, 0.3, torch.Generator().manual_seed(6), work)
     return targets, prefixes, work
 
 
@@ -157,27 +155,21 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
         assert sum(worker[keys[0]] for worker in fetches) >= 1
         puts = sum(backend.puts.values())
         multiagent_controls(
-            problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, Work(), backend
+            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), Work()
         )
         assert sum(backend.puts.values()) == puts
         with torch.no_grad():
             terminal_cost.network.body[0].bias.add_(0.5)
         u_ray, _ = multiagent_controls(
-            problem, base, x, cfg.rollout, terminal_cost, 128, torch.Generator().manual_seed(1), None, Work(), backend
+            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), Work()
         )
         assert backend.puts[SharedPickles().key(terminal_cost.network)] == 1
         assert sum(backend.puts.values()) > puts
     u_local, _ = multiagent_controls(
-        problem,
-        base,
+        Step(problem, base, cfg.rollout, terminal_cost, 128, LocalBackend()),
         x,
-        cfg.rollout,
-        terminal_cost,
-        128,
         torch.Generator().manual_seed(1),
-        None,
         Work(),
-        LocalBackend(),
     )
     assert torch.equal(u_ray, u_local)
 

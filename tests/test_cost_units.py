@@ -20,7 +20,7 @@ import marl_api
 from marl_api.policies.networks import TerminalCost, ValueNetwork
 from marl_api.problems import Repair, SpidersAndFlies
 from marl_api.training import checkpoint, setup
-from marl_api.training.improve import checked_labels, exact_settings
+from marl_api.training.improve import Step, checked_labels, exact_settings
 from marl_api.training.load import trained
 from marl_api.training.sample import cost_unit
 
@@ -102,15 +102,16 @@ def test_labels_worse_than_the_base_fall_back_on_rollout_to_the_end():
     rollout.pop("defaults", None)
     states = problem.initial_states(40, torch.Generator().manual_seed(0))
     settings = OmegaConf.create({"max_steps": 100, "seed": 0})
-    used, cost, report = checked_labels(
-        problem, base, rollout, TerminalCost(problem, wild), 0.0, states, settings, None, None
-    )
-    assert report["used"] == 1 and cost is None and used.truncation == 99  # to the end, or the episodes' limit
+    step = Step(problem, base, rollout, TerminalCost(problem, wild), chunk=4096)
+    used, report = checked_labels(step, 0.0, states, settings)
+    assert (
+        report["used"] == 1 and used.terminal_cost is None and used.rollout.truncation == 99
+    )  # to the end, or the episodes' limit
     first, last = report["tried"]
     assert first["terminal_cost"] and first["vs_base"]["mean"] > 0
     assert not last["terminal_cost"] and last["vs_base"]["mean"] <= 0
-    kept, kept_cost, kept_report = checked_labels(problem, base, used, None, 0.0, states, settings, None, None)
-    assert kept_report["used"] == 0 and len(kept_report["tried"]) == 1 and kept.truncation == 99
+    kept, kept_report = checked_labels(used, 0.0, states, settings)
+    assert kept_report["used"] == 0 and len(kept_report["tried"]) == 1 and kept == used
 
 
 def test_a_discounted_problem_is_simulated_until_its_tail_is_negligible():

@@ -15,9 +15,11 @@ from marl_api.policies.entities import FLAGS, Entities, egocentric, entity_layou
 from marl_api.policies.networks import NetworkPolicy, PolicyNetwork, masked, policy_features
 from marl_api.problems import Pursuit, Repair, SpidersAndFlies
 from marl_api.problems.check import ContractError
-from marl_api.training import checkpoint
+from marl_api.problems.base import Problem
+from marl_api.training import checkpoint, setup
 from marl_api.training.export import export_program, export_run, programs
 from marl_api.training.load import trained
+from marl_api.training.state import chosen_view
 from marl_api.validation import ConfigError
 from train_helpers import TINY, train_in_process
 
@@ -243,3 +245,22 @@ def test_check_problem_catches_a_broken_entities(method, message):
     with pytest.raises(ContractError) as caught:
         check_problem(broken)
     assert any(message in failure for failure in caught.value.failures), caught.value.failures
+
+
+def test_view_auto_is_the_problems_own_agent_view_else_its_entities():
+    """`policy.view=auto` (the default): a problem that writes `agent_features` keeps it, one that
+    only describes its entities gets the library's entity view, one with neither reads
+    `features(x)` (the default `agent_features`); the run's config records the choice."""
+
+    class OnlyEntities(CouriersEntities):
+        agent_features = Problem.agent_features
+
+    assert chosen_view(SpidersAndFlies()) == "agent"
+    assert chosen_view(CouriersEntities()) == "agent"
+    assert chosen_view(OnlyEntities()) == "entities"
+    assert chosen_view(Pursuit()) == "entities"
+    assert chosen_view(Repair(layout=[2, 2])) == "agent"
+    cfg = setup.compose_training(overrides=["problem=pursuit"])
+    assert cfg.policy.view == "auto"
+    setup.prepare(cfg)
+    assert cfg.policy.view == "entities"

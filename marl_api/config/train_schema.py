@@ -30,8 +30,11 @@ class PolicyConfig:
     `sharing`: `separate` (one MLP an agent) or `shared` (one MLP with an agent one-hot);
     `reformulated`: agent l also sees u^1..u^{l-1} (Section IV-E), improved after prefixes whose
     components are random with probability `prefix_exploration`; `view`: agent l's input is its
-    own view `problem.agent_features(x)` (`agent`), the state's `problem.features(x)` (`state`), or
-    the library's egocentric, permutation-invariant view of `problem.entities(x)` (`entities`);
+    own view `problem.agent_features(x)` (`agent`), the state's `problem.features(x)` (`state`),
+    the library's egocentric, permutation-invariant view of `problem.entities(x)` (`entities`), or
+    (`auto`) the problem's own agent view where it writes one, else the entity view where it
+    describes its entities, else the state (`marl_api.training.state.chosen_view`; the run's
+    config records the choice);
     `heuristic_input`: the input also holds one-hots of the problem's heuristic controls mu^0(x);
     `hidden`: layer widths; `loss`: `cross_entropy` against the rollout controls, `q_regression`
     of the centred logits against the centred negated Q-factors, or `soft_q`, cross-entropy
@@ -179,8 +182,8 @@ def check_training(cfg) -> None:
     p, v, t = cfg.policy, cfg.value, cfg.trainer
     if p.sharing not in ("separate", "shared"):
         raise ConfigError(f"policy.sharing must be 'separate' or 'shared', got {p.sharing!r}")
-    if p.view not in ("agent", "state", "entities"):
-        raise ConfigError(f"policy.view must be 'agent', 'state' or 'entities', got {p.view!r}")
+    if p.view not in ("auto", "agent", "state", "entities"):
+        raise ConfigError(f"policy.view must be 'auto', 'agent', 'state' or 'entities', got {p.view!r}")
     if p.loss not in ("cross_entropy", "q_regression", "soft_q"):
         raise ConfigError(f"policy.loss must be 'cross_entropy', 'q_regression' or 'soft_q', got {p.loss!r}")
     _positive("policy.temperature", p.temperature)

@@ -18,6 +18,7 @@ i-th state of the phase draws from the counter-based stream of (the phase's expl
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -40,6 +41,21 @@ log = logging.getLogger(__name__)
 TAIL = 1e-3
 
 
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """The improvement step of an iteration: multiagent rollout of `base_policy` (mu^k) with the
+    `rollout` settings and `terminal_cost` (J~_k, or None), each block of `chunk` states under
+    one Q-factor seed, through `backend` (None: in-process), one `progress` step a chunk."""
+
+    problem: object
+    base_policy: object
+    rollout: object
+    terminal_cost: object
+    chunk: int
+    backend: object = None
+    progress: object = None
+
+
 def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torch.Tensor:
     """`long[B]`: the Q-factor seed of each state, one drawn from `generator` a block of `chunk`."""
     return torch.cat(
@@ -47,14 +63,13 @@ def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torc
     )
 
 
-def map_states(
-    task, shared: dict, x: torch.Tensor, seeds: torch.Tensor, chunk: int, progress, work: Work, backend
-) -> list:
+def map_states(task, step: Step, shared: dict, x: torch.Tensor, seeds: torch.Tensor, work: Work) -> list:
     """`task(shared, (x[a:b], seeds[a:b], arange(a, b)))` over chunks of `backend.chunk_size` (default
-    `chunk`) states; each result is a tuple whose last element, a `Work`, is added to `work`."""
-    backend = backend or LocalBackend()
-    chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in chunk_bounds(len(x), backend.chunk_size or chunk)]
-    results = backend.map(task, shared, chunks, progress, desc="improve")
+    `step.chunk`) states; each result is a tuple whose last element, a `Work`, is added to `work`."""
+    backend = step.backend or LocalBackend()
+    bounds = chunk_bounds(len(x), backend.chunk_size or step.chunk)
+    chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in bounds]
+    results = backend.map(task, shared, chunks, step.progress, desc="improve")
     for *_, chunk_work in results:
         work.add(chunk_work)
     return results
@@ -66,33 +81,22 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
     return counts.tolist(), values.tolist()
 
 
-def multiagent_controls(
-    problem,
-    base_policy,
-    x: torch.Tensor,
-    rollout,
-    terminal_cost,
-    chunk: int,
-    generator: torch.Generator,
-    progress,
-    work: Work,
-    backend=None,
-):
-    """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of `base_policy` at `x`, the
+def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator, work: Work):
+    """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of mu^k at `x` (eq. 8), the
     minimisations under the significance rule of `rollout.significance` (`RolloutController`), and
     each agent's Q-factors (`MultiagentRollout.decide_with_q_factors`)."""
-    seeds = state_seeds(x, chunk, generator)
+    rollout, seeds = step.rollout, state_seeds(x, step.chunk, generator)
     settings = {
         "order": rollout.order,
         "passes": rollout.passes,
         "samples": rollout.samples,
         "truncation": rollout.truncation,
-        "terminal_cost": terminal_cost,
+        "terminal_cost": step.terminal_cost,
         "max_batch": rollout.max_batch,
         "significance": rollout.significance,
     }
-    shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
-    results = map_states(rollout_chunk, shared, x, seeds, chunk, progress, work, backend)
+    shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings}
+    results = map_states(rollout_chunk, step, shared, x, seeds, work)
     return torch.cat([u for u, _, _ in results]), torch.cat([table for _, table, _ in results])
 
 
@@ -117,33 +121,23 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 
 def reformulated_controls(
-    problem,
-    base_policy,
-    x: torch.Tensor,
-    rollout,
-    terminal_cost,
-    prefix_exploration: float,
-    chunk: int,
-    generator: torch.Generator,
-    progress,
-    work: Work,
-    backend=None,
+    step: Step, x: torch.Tensor, prefix_exploration: float, generator: torch.Generator, work: Work
 ):
     """`(targets[B, m], prefixes[B, m], Q[B, m, q])`: agent l's rollout control after the prefix
-    `prefixes[:, :l]`, and the Q-factors it minimised."""
-    seeds = state_seeds(x, chunk, generator)
+    `prefixes[:, :l]` (Section IV-E), and the Q-factors it minimised."""
+    rollout, seeds = step.rollout, state_seeds(x, step.chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
     settings = {
         "samples": rollout.samples,
         "truncation": rollout.truncation,
-        "terminal_cost": terminal_cost,
+        "terminal_cost": step.terminal_cost,
         "max_batch": rollout.max_batch,
         "prefix_exploration": prefix_exploration,
         "exploration_seed": exploration_seed,
         "significance": rollout.significance,
     }
-    shared = {"problem": problem, "base_policy": base_policy, "settings": settings}
-    results = map_states(reformulated_chunk, shared, x, seeds, chunk, progress, work, backend)
+    shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings}
+    results = map_states(reformulated_chunk, step, shared, x, seeds, work)
     return tuple(torch.cat([result[i] for result in results]) for i in range(3))
 
 
@@ -215,11 +209,9 @@ def exact_settings(problem, rollout, max_steps: int):
     return OmegaConf.merge(rollout, {"truncation": horizon})
 
 
-def checked_labels(
-    problem, base_policy, rollout, terminal_cost, significance: float, states: torch.Tensor, settings, backend, progress
-):
-    """`(rollout, terminal_cost, report)`: the improvement step's settings, checked to improve on
-    the base policy before any label is computed with them.
+def checked_labels(step: Step, significance: float, states: torch.Tensor, settings) -> tuple[Step, dict]:
+    """`(step, report)`: the improvement step, checked to improve on the base policy before any
+    label is computed with it (its rollout settings and terminal cost replaced when not).
 
     Truncated rollout with the terminal cost J~_k is an approximation of the rollout whose cost
     improvement is proven (Proposition 1), and the minimisation seeks out the states where J~_k
@@ -232,22 +224,25 @@ def checked_labels(
     noise too, which its distillation averages out but an on-line controller pays for, so it
     would hide the bias this check is for behind that noise. `report`: what each try cost
     against mu^k, and which was used."""
-    tries = [(rollout, terminal_cost)]
-    if (rollout.truncation is not None and rollout.truncation < settings.max_steps - 1) or terminal_cost is not None:
+    problem, rollout = step.problem, step.rollout
+    tries = [(rollout, step.terminal_cost)]
+    if (
+        rollout.truncation is not None and rollout.truncation < settings.max_steps - 1
+    ) or step.terminal_cost is not None:
         tries.append((exact_settings(problem, rollout, settings.max_steps), None))
     report = {"episodes": len(states), "tried": []}
     for settings_, cost in tries:
         controller = rollout_controller(
-            "multiagent", problem, base_policy, settings_, terminal_cost=cost, significance=significance
+            "multiagent", problem, step.base_policy, settings_, terminal_cost=cost, significance=significance
         )
         result = evaluate(
             problem,
-            {"base": base_policy, "labels": controller},
+            {"base": step.base_policy, "labels": controller},
             states,
             max_steps=settings.max_steps,
             seed=settings.seed,
-            backend=backend,
-            progress=progress,
+            backend=step.backend,
+            progress=step.progress,
         )
         base, labels = result["base"], result["labels"]
         diff = labels.to_json()["paired_diff"]
@@ -277,4 +272,5 @@ def checked_labels(
             last["truncation"],
             last["vs_base"]["mean"],
         )
-    return tries[report["used"]][0], tries[report["used"]][1], report
+    used, cost = tries[report["used"]]
+    return dataclasses.replace(step, rollout=used, terminal_cost=cost), report

@@ -46,7 +46,7 @@ from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import Targets, accuracy, distil
 from marl_api.training.load import kept_the_heuristic
-from marl_api.training.improve import checked_labels, multiagent_controls, reformulated_controls
+from marl_api.training.improve import Step, checked_labels, multiagent_controls, reformulated_controls
 from marl_api.training.sample import cost_unit, sample_states
 from marl_api.training.seeding import phase_generator
 from marl_api.training.state import TrainerState, to_checkpoint
@@ -104,7 +104,7 @@ class Iteration:
 
 
 class Labels(NamedTuple):
-    """The improvement step's labels at a set of states (`labelled`)."""
+    """The improvement step's labels at a set of states (`improved`)."""
 
     controls: torch.Tensor
     previous: torch.Tensor
@@ -133,15 +133,16 @@ def run_iteration(
     it.lap("sample")
     terminal_cost, value = fitted_value(it, x, fit, held)
     it.lap("value")
-    rollout, labels_check = improvement_settings(cfg, k), None
+    step, labels_check = (
+        Step(problem, it.base, improvement_settings(cfg, k), terminal_cost, cfg.trainer.chunk, backend, bar),
+        None,
+    )
     if cfg.trainer.label_episodes > 0:
         label_states = eval_states[: cfg.trainer.label_episodes]
-        rollout, terminal_cost, labels_check = checked_labels(
-            problem, it.base, rollout, terminal_cost, cfg.rollout.significance, label_states, cfg.eval, backend, bar
-        )
+        step, labels_check = checked_labels(step, cfg.rollout.significance, label_states, cfg.eval)
     it.lap("labels")
     improve_work = Work()
-    labels = improved(it, x, rollout, terminal_cost, it.generator("improve"), improve_work)
+    labels = improved(it, step, x, it.generator("improve"), improve_work)
     it.lap("improve")
     unit = cost_unit(problem, it.base, x, it.generator("cost_unit"))
     policy_loss = distilled(it, x, labels, unit, fit, "distil")
@@ -149,12 +150,12 @@ def run_iteration(
     if cfg.trainer.revisit > 0:  # the states mu^{k+1} reaches itself, labelled by rollout of mu^k
         generator = it.generator("revisit")  # the second pass's sampling, then its labels
         y, fit_y, held_y = sampled(it, NetworkPolicy(problem, state.policy), revisit_states(cfg), generator)
-        more = improved(it, y, rollout, terminal_cost, generator, Work())
+        more = improved(it, step, y, generator, Work())
         x, fit, held = torch.cat([x, y]), torch.cat([fit, fit_y]), torch.cat([held, held_y])
         labels = Labels(*(torch.cat(pair) for pair in zip(labels, more)))
         policy_loss = distilled(it, x, labels, unit, fit, "redistil")
         it.lap("revisit")
-    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
+    features = policy_features(problem, x, state.policy.view, state.policy.heuristic_input)
     mask = problem.control_mask(x)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
@@ -223,46 +224,26 @@ def fitted_value(it: Iteration, x: torch.Tensor, fit: torch.Tensor, held: torch.
     return (TerminalCost(it.problem, state.value) if cfg.trainer.terminal_cost else None), metrics
 
 
-def improved(it: Iteration, x, rollout, terminal_cost, generator, work: Work) -> Labels:
-    """Phase 3: the labels of multiagent rollout of mu^k at `x` (`labelled`), its work added to
-    `work` and the iteration's; a warning when trajectories were cut."""
-    labels = Labels(
-        *labelled(it.problem, it.base, x, rollout, terminal_cost, it.cfg, generator, it.bar, work, it.backend)
-    )
+def improved(it: Iteration, step: Step, x: torch.Tensor, generator, work: Work) -> Labels:
+    """Phase 3: the labels at the states `x`: the improvement step's multiagent rollout controls of
+    mu^k (eq. 8), the prefixes each agent's control was chosen after (the controls themselves, but
+    on the reformulated problem, Section IV-E) and the Q-factors; its work added to `work` and the
+    iteration's, with a warning when trajectories were cut."""
+    if it.cfg.policy.reformulated:
+        labels = Labels(*reformulated_controls(step, x, it.cfg.policy.prefix_exploration, generator, work))
+    else:
+        controls, q_table = multiagent_controls(step, x, generator, work)
+        labels = Labels(controls, controls, q_table)
     it.work.add(work)
     warn_unfinished(work, it.k)
     return labels
 
 
-def labelled(problem, base, x, rollout, terminal_cost, cfg, generator, bar, work: Work, backend):
-    """`(controls, previous, q_table)` at the states `x`: the improvement step's multiagent rollout
-    controls of the base policy (eq. 8), the prefixes each agent's control was chosen after (the
-    controls themselves, but on the reformulated problem, Section IV-E) and the Q-factors."""
-    if cfg.policy.reformulated:
-        return reformulated_controls(
-            problem,
-            base,
-            x,
-            rollout,
-            terminal_cost,
-            cfg.policy.prefix_exploration,
-            cfg.trainer.chunk,
-            generator,
-            bar,
-            work,
-            backend,
-        )
-    controls, q_table = multiagent_controls(
-        problem, base, x, rollout, terminal_cost, cfg.trainer.chunk, generator, bar, work, backend
-    )
-    return controls, controls, q_table
-
-
 def distilled(it: Iteration, x: torch.Tensor, labels: Labels, unit: float, fit: torch.Tensor, phase: str) -> float:
     """Phase 4: distil the labels at the states `x[fit]` into `state.policy` (the Q-factors in the
     problem's unit of cost, `unit`); the last epoch's loss, checked finite."""
-    cfg, problem = it.cfg, it.problem
-    features = policy_features(problem, x, cfg.policy.view, cfg.policy.heuristic_input)
+    cfg, problem, state = it.cfg, it.problem, it.state
+    features = policy_features(problem, x, state.policy.view, state.policy.heuristic_input)
     targets = Targets(
         features[fit],
         problem.control_mask(x)[fit],
@@ -270,7 +251,7 @@ def distilled(it: Iteration, x: torch.Tensor, labels: Labels, unit: float, fit: 
         labels.previous[fit],
         (labels.q_table / unit)[fit],
     )
-    loss = distil(it.state.policy, it.state.policy_optimizer, targets, cfg.policy, it.generator(phase), it.bar)
+    loss = distil(state.policy, state.policy_optimizer, targets, cfg.policy, it.generator(phase), it.bar)
     check_finite("the policy loss", loss, it.k, it.run_dir)
     return loss
 

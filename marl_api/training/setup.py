@@ -93,6 +93,9 @@ def prepare(cfg: DictConfig, problem=None):
     validate(cfg)
     problem = (build_problem(cfg.problem) if problem is None else problem).to(run_device(cfg))
     check_rollout_for(problem, cfg.rollout)
+    if cfg.policy.view == "auto":
+        cfg.policy.view = state.chosen_view(problem)
+        log.info("policy.view=auto: %s", cfg.policy.view)
     if cfg.policy.view == "entities":
         entity_layout(problem)  # a ConfigError when the problem describes no entities
     return problem

@@ -16,6 +16,7 @@ from omegaconf import OmegaConf
 from marl_api import devices
 from marl_api.policies.entities import entity_layout
 from marl_api.policies.networks import PolicyNetwork, ValueNetwork
+from marl_api.problems.base import Problem
 from marl_api.training import checkpoint, seeding
 
 
@@ -30,14 +31,23 @@ class TrainerState:
     metrics: list = field(default_factory=list)
 
 
+def chosen_view(problem) -> str:
+    """`policy.view=auto`: `agent` for a problem that writes its own agent view (overrides
+    `agent_features`), else `entities` for one that describes its entities (overrides
+    `entities`), else `agent` (every agent reads `features(x)`, the default `agent_features`)."""
+    describes_entities = type(problem).entities is not Problem.entities
+    writes_agent_view = type(problem).agent_features is not Problem.agent_features
+    return "entities" if describes_entities and not writes_agent_view else "agent"
+
+
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
-    """mu's networks for `problem`, on its device."""
-    width = None
-    if policy_cfg.view == "entities":
+    """mu's networks for `problem`, on its device (`policy.view=auto` as `chosen_view`)."""
+    width, view = None, chosen_view(problem) if policy_cfg.view == "auto" else policy_cfg.view
+    if view == "entities":
         entities, width = entity_layout(problem)
         features = entities * width
     else:
-        features = problem.num_agent_features if policy_cfg.view == "agent" else problem.num_features
+        features = problem.num_agent_features if view == "agent" else problem.num_features
     with torch.device("cpu"):  # built from the CPU's generator, the same weights on every device
         network = PolicyNetwork(
             features,
@@ -46,7 +56,7 @@ def policy_network(problem, policy_cfg) -> PolicyNetwork:
             list(policy_cfg.hidden),
             sharing=policy_cfg.sharing,
             reformulated=policy_cfg.reformulated,
-            view=policy_cfg.view,
+            view=view,
             heuristic_input=policy_cfg.heuristic_input,
             entity_width=width,
         )
