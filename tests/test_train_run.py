@@ -54,10 +54,18 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         assert (
             all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
         )
-        assert set(entry["time"]) == {"sample", "value", "labels", "improve", "distil", "eval", "policies"}
+        assert set(entry["time"]) == {"sample", "value", "labels", "improve", "distil", "rule", "eval", "policies"}
+        rule = train["label_rule"]  # the default's two rules, each network on the label episodes
+        assert [t["significance"] for t in rule["tried"]] == [0.0, 2.0] and rule["chosen"] in (0, 1)
+        assert rule["episodes"] == entry_label_episodes(run_dir)
         diff = entry["eval"]["autonomous"]["paired_diff_vs_base_multiagent"]
         assert diff["ci95"][0] <= diff["mean"] <= diff["ci95"][1]
     assert "held-out mse" in out and "seconds: sample" in out and "autonomous - base_multiagent" in out
+    assert "label rule: the networks alone on" in out
+
+
+def entry_label_episodes(run_dir) -> int:
+    return checkpoint.load(run_dir / "iter_0001.pt")["config"]["trainer"]["label_episodes"]
 
 
 def test_smoke_run_compares_the_policies_alone_on_more_episodes(smoke_run):

@@ -11,6 +11,7 @@ trainer:
   chunk: 4096         # states a rollout call (one progress step)
   improve_samples: [8, 8, 16]  # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
+  alternative_significance: [2.0]  # rules also tried: their labels distilled too, the network that plays best alone on label_episodes fresh episodes kept ([]: none)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   revisit: 0.25        # states sampled again from mu^(k+1), as a fraction of states, labelled by rollout of mu^k and distilled with the rest
   label_episodes: 1000  # the first evaluation episodes on which the improvement step's rollout must beat mu^k (0: no check)

@@ -79,8 +79,13 @@ class TrainerConfig:
     `improve_samples[k]` Monte Carlo samples a Q-factor at iteration k (the last entry for later
     iterations: the Q-factor margins of a better base policy are smaller), its one-agent
     minimisations under the significance rule `improve_significance[k]` (`rollout.significance` is
-    that of the evaluated controllers; 0, the plain argmin, gives the labels that distil best:
-    the network averages their noise out); `terminal_cost`: use J~_k as the terminal cost of
+    that of the evaluated controllers; 0 is the plain argmin; under z > 0 the soft targets read
+    each rival of the kept control's Q-factor plus z standard errors, `marl_api.rollout.base.weighed`);
+    `alternative_significance`: more
+    rules whose labels are distilled too at every iteration, from the same Q-factor samples and
+    warm start, the network that does best alone on `label_episodes` fresh paired episodes
+    going on (an alternative only when clearly better; `marl_api.training.loop.chosen_rule`;
+    empty: the one rule); `terminal_cost`: use J~_k as the terminal cost of
     truncated rollout (else zero); `revisit`: after the distillation, `revisit * states` states
     are sampled again from trajectories of mu^{k+1} itself, labelled by the same rollout of mu^k,
     and the network is distilled again on all of them, so that it also learns the states that
@@ -108,6 +113,7 @@ class TrainerConfig:
     chunk: int = MISSING
     improve_samples: List[int] = MISSING
     improve_significance: List[float] = MISSING
+    alternative_significance: List[float] = MISSING
     terminal_cost: bool = MISSING
     revisit: float = MISSING
     label_episodes: int = MISSING
@@ -231,9 +237,10 @@ def check_training(cfg) -> None:
         raise ConfigError(
             "trainer.improve_significance is empty: give the significance of iteration 0 (and later ones)"
         )
-    for i, z in enumerate(t.improve_significance):
-        if not 0.0 <= z < float("inf"):
-            raise ConfigError(f"trainer.improve_significance[{i}] must be a finite number >= 0, got {z!r}")
+    for key in ("improve_significance", "alternative_significance"):
+        for i, z in enumerate(t[key]):
+            if not 0.0 <= z < float("inf"):
+                raise ConfigError(f"trainer.{key}[{i}] must be a finite number >= 0, got {z!r}")
     if not 0.0 < t.holdout < 0.5:
         raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
     _integer("eval.episodes", cfg.eval.episodes, 2)  # the iteration's table gives intervals

@@ -39,6 +39,17 @@ def significant_argmin(q, preferred: torch.Tensor, significance: float) -> torch
     return torch.where(clear, chosen, preferred)
 
 
+def weighed(q, significance: float) -> torch.Tensor:
+    """`float64[B, C]`: the Q-factors as a minimisation under `significance` weighs them, each
+    candidate's mean plus `significance` standard errors of its paired difference to the control
+    kept by default (`q.diff_stderr`: 0 for that control, so a rival must be lower by that margin
+    to win); the means themselves under the plain argmin (0). The soft distillation targets of
+    such a minimisation's labels (`marl_api.training.distil.soft_targets`)."""
+    if significance == 0.0:
+        return q.mean
+    return q.mean + significance * q.diff_stderr.nan_to_num(0.0)
+
+
 class RolloutController:
     """A controller `controller(x[B], generator) -> u[B, m]` built on `q_factors`.
 

@@ -19,7 +19,7 @@ import torch
 
 from marl_api import validation
 from marl_api.rollout.settings import DEFAULTS
-from marl_api.rollout.base import RolloutController, argmin_prefer
+from marl_api.rollout.base import RolloutController, argmin_prefer, weighed
 
 
 class MultiagentRollout(RolloutController):
@@ -49,34 +49,39 @@ class MultiagentRollout(RolloutController):
     def decide(self, x: torch.Tensor, seed: int) -> torch.Tensor:
         return self.decide_with_q_factors(x, seed)[0]
 
-    def decide_with_q_factors(self, x: torch.Tensor, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def decide_with_q_factors(
+        self, x: torch.Tensor, seed: int, weigh: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """`(u~[B, m], Q[B, m, q])`: the decision and, for each agent, the Q-factors of its last
         minimisation (agent l's controls given the agents before it at their rollout controls and
-        the agents after it at the base policy's; +inf outside U^l(x))."""
+        the agents after it at the base policy's; +inf outside U^l(x)); with `weigh`, as the
+        significance rule weighs them (`weighed`)."""
         u = self.base_policy(x).clone()
         mask = self.problem.control_mask(x)
         table = torch.full(mask.shape, float("inf"), dtype=torch.float64, device=x.device)
         settled = None
+        significance = self.significance if weigh else 0.0
         for _ in range(self.passes):
             round_ = self._optimized_round if self.order == "optimized" else self._round
-            settled = round_(x, u, mask, seed, table, settled)
+            settled = round_(x, u, mask, seed, table, settled, significance)
         return u, table
 
-    def _round(self, x, u, mask, seed, table, settled):
+    def _round(self, x, u, mask, seed, table, settled, significance):
         """One agent at a time in `self.order`. `settled[B, n]`: the per-sample costs of the joint
         control `u` so far (None before a decision's first minimisation), which is the next
-        agent's candidate `u[:, l]`; returns them after the round's last agent."""
+        agent's candidate `u[:, l]`; returns them after the round's last agent. `table` takes each
+        agent's Q-factors weighed under `significance` (`weighed`)."""
         rows = torch.arange(len(x), device=x.device)
         for agent in self.order:
             candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent], device=x.device))
             known = None if settled is None else (u[:, agent], settled)
             q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent], known=known)
+            table[:, agent] = weighed(q, significance)
             u[:, agent] = self.choose(q, u[:, agent])
-            table[:, agent] = q.mean
             settled = q.per_sample[rows, u[:, agent]]
         return settled
 
-    def _optimized_round(self, x, u, mask, seed, table, settled):
+    def _optimized_round(self, x, u, mask, seed, table, settled, significance):
         """Section II-E: each step, every remaining agent's q candidates, and the best goes next.
         The remaining agents' current controls all give the joint control `u`: it is simulated
         once (or carried over, `settled`) and its Q-factor copied to the others."""
@@ -96,10 +101,11 @@ class MultiagentRollout(RolloutController):
             factors = self.q_factors(x, candidates, valid, seed, reference=current, known=known)
             mean = factors.mean
             mean[copies[:, 0], copy_index] = mean[copies[:, 0], current[copies[:, 0]]]
+            row = weighed(factors, significance)  # a copy's stderr is 0: it is the joint control `current`
             pick = argmin_prefer(mean, current)
             agent, control = pick // q, pick % q
             u[rows, agent] = control
-            table[rows, agent] = mean.view(len(x), m, q)[rows, agent]
+            table[rows, agent] = row.view(len(x), m, q)[rows, agent]
             done[rows, agent] = True
             settled = factors.per_sample[rows, pick]  # never a copy: a tie with u keeps `current`
         return settled

@@ -30,7 +30,7 @@ from marl_api.backends import LocalBackend, chunk_bounds
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
-from marl_api.rollout.base import significant_argmin
+from marl_api.rollout.base import significant_argmin, weighed
 from marl_api.rollout.factory import rollout_controller
 from marl_api.rollout.qfactors import Work, q_factors
 
@@ -84,7 +84,8 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
 def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator, work: Work):
     """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of mu^k at `x` (eq. 8), the
     minimisations under the significance rule of `rollout.significance` (`RolloutController`), and
-    each agent's Q-factors (`MultiagentRollout.decide_with_q_factors`)."""
+    each agent's Q-factors as that rule weighs them (`MultiagentRollout.decide_with_q_factors`,
+    `weighed`): the distillation's soft targets then keep the base's control wherever the rule does."""
     rollout, seeds = step.rollout, state_seeds(x, step.chunk, generator)
     settings = {
         "order": rollout.order,
@@ -106,7 +107,9 @@ def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, Work
     x, seeds, _ = chunk
     controller = MultiagentRollout(shared["problem"], shared["base_policy"], **shared["settings"])
     lengths, values = seed_runs(seeds)
-    blocks = [controller.decide_with_q_factors(block, seed) for block, seed in zip(x.split(lengths), values)]
+    blocks = [
+        controller.decide_with_q_factors(block, seed, weigh=True) for block, seed in zip(x.split(lengths), values)
+    ]
     controller.work.decisions += len(x)
     return torch.cat([u for u, _ in blocks]), torch.cat([table for _, table in blocks]), controller.work
 
@@ -188,7 +191,7 @@ def reformulated_block(
             reference=preferred,
         )
         target[:, agent] = significant_argmin(estimate, preferred, settings["significance"])
-        table[:, agent] = estimate.mean
+        table[:, agent] = weighed(estimate, settings["significance"])
         work.tally(estimate, target[:, agent], preferred)
         draws = streams.uniforms(keys, agent, (1 + q,))
         explore = draws[:, 0] < settings["prefix_exploration"]

@@ -7,13 +7,16 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`; at iteration 0 J~'s output is
    calibrated to the targets' mean and spread, `ValueNetwork.calibrate`);
    (`run_iteration` reads these phases in turn: `sampled`, `fitted_value`, `checked_labels`,
-   `improved`, `distilled`, then the second pass of `trainer.revisit` and the evaluations)
+   `improved`, `distilled`, `chosen_rule`, then the second pass of `trainer.revisit` and the
+   evaluations)
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`), once those settings are seen to
    improve on mu^k on the first `trainer.label_episodes` evaluation episodes (else the base policy
    is simulated to the end: `improve.checked_labels`);
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`), with the
-   Q-factors in the problem's unit of cost (`sample.cost_unit`);
+   Q-factors in the problem's unit of cost (`sample.cost_unit`); the same for the labels under
+   each rule of `trainer.alternative_significance`, the network that plays best alone on fresh
+   episodes going on (`chosen_rule`);
 5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone,
    mu^k and mu^{k+1}, on a second, larger fixed set of `trainer.policy_episodes` episodes
    (`compare_policies`); log, checkpoint.
@@ -29,6 +32,7 @@ its checkpoint, so the last good checkpoint stays.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 import time
@@ -40,6 +44,7 @@ import torch
 from omegaconf import OmegaConf
 
 from marl_api.backends import BackendError, make_backend
+from marl_api.evaluation import evaluate
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
@@ -145,8 +150,12 @@ def run_iteration(
     labels = improved(it, step, x, it.generator("improve"), improve_work)
     it.lap("improve")
     unit = cost_unit(problem, it.base, x, it.generator("cost_unit"))
+    start = copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict()))  # mu^k's, warm start
     policy_loss = distilled(it, x, labels, unit, fit, "distil")
     it.lap("distil")
+    step, labels, policy_loss, rule = chosen_rule(it, Distilled(step, labels, policy_loss), x, unit, fit, start)
+    if rule is not None:
+        it.lap("rule")
     if cfg.trainer.revisit > 0:  # the states mu^{k+1} reaches itself, labelled by rollout of mu^k
         generator = it.generator("revisit")  # the second pass's sampling, then its labels
         y, fit_y, held_y = sampled(it, NetworkPolicy(problem, state.policy), revisit_states(cfg), generator)
@@ -170,6 +179,7 @@ def run_iteration(
         "cost_unit": unit,
         "improvement": improvement_summary(improve_work),
         "labels": labels_check,
+        "label_rule": rule,
         "policy_loss": policy_loss,
         "policy_accuracy": agent_accuracy,
         "policy_held_out_accuracy": held_accuracy,
@@ -184,6 +194,69 @@ def run_iteration(
         "policies": policies,
         "time": it.seconds,
     }
+
+
+class Distilled(NamedTuple):
+    """An improvement step, its labels and the last epoch's loss of the network distilled from them."""
+
+    step: Step
+    labels: Labels
+    loss: float
+
+
+def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, fit: torch.Tensor, start: tuple):
+    """Phase 4, the labels' rule: `(step, labels, loss, report)` of the labels whose network does
+    best alone (`report` None when only one rule is tried).
+
+    The labels of a one-agent minimisation under the plain argmin follow Monte Carlo noise where
+    the Q-factors' spread is large against their margins, and a network distilled from noise
+    departs from the base where nothing is gained; under the significance rule it keeps the base
+    wherever the gain is not clear, which loses the small true gains that averaging over many
+    states recovers. Which is better depends on the problem and on mu^k, so each rule of
+    `trainer.alternative_significance` labels the same states again (the same Q-factor seeds: the
+    rules see the same samples), its network is distilled from the same warm start `start` (mu^k's
+    weights and optimizer), and the networks alone play `trainer.label_episodes` fresh paired
+    episodes. An alternative replaces the first rule's network only when it is cheaper there with
+    the 95% interval of the paired difference below 0 and finishes as many episodes."""
+    cfg, state, problem = it.cfg, it.state, it.problem
+    if not cfg.trainer.alternative_significance or cfg.trainer.label_episodes == 0:
+        return (*first, None)
+    networks = [copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict()))]
+    tried = [first]
+    for z in cfg.trainer.alternative_significance:
+        state.policy.load_state_dict(start[0])
+        state.policy_optimizer.load_state_dict(start[1])
+        rival = dataclasses.replace(first.step, rollout=OmegaConf.merge(first.step.rollout, {"significance": z}))
+        labels = improved(it, rival, x, it.generator("improve"), Work())
+        tried.append(Distilled(rival, labels, distilled(it, x, labels, unit, fit, "distil")))
+        networks.append(copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict())))
+    generator = it.generator("rule")
+    states = problem.sample_initial(cfg.trainer.label_episodes, generator)
+    seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
+    controllers = {}
+    for i, weights in enumerate(networks):
+        network = copy.deepcopy(state.policy)
+        network.load_state_dict(weights[0])
+        controllers[f"rule_{i}"] = NetworkPolicy(problem, network)
+    results = evaluate(problem, controllers, states, cfg.eval.max_steps, seed, backend=it.backend, progress=it.bar)
+    report, chosen = {"episodes": len(states), "tried": []}, 0
+    for i, (result, option) in enumerate(zip(results.values(), tried)):
+        diff = result.to_json().get("paired_diff", {"mean": 0.0, "ci95": [0.0, 0.0]})  # none for the first
+        report["tried"].append(
+            {
+                "significance": option.step.rollout.significance,
+                "mean_cost": result.mean,
+                "vs_first": {"mean": diff["mean"], "ci95": diff["ci95"]},
+                "terminated": result.terminated,
+            }
+        )
+        clear = i > 0 and diff["ci95"][1] < 0 and result.terminated >= results["rule_0"].terminated
+        if clear and result.mean < report["tried"][chosen]["mean_cost"]:
+            chosen = i
+    report["chosen"] = chosen
+    state.policy.load_state_dict(networks[chosen][0])
+    state.policy_optimizer.load_state_dict(networks[chosen][1])
+    return (*tried[chosen], report)
 
 
 def revisit_states(cfg) -> int:

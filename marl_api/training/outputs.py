@@ -131,6 +131,9 @@ def log_iteration(writer, entry: dict) -> None:
         used = train["labels"]["tried"][train["labels"]["used"]]
         writer.add_scalar("train/labels/vs_base", used["vs_base"]["mean"], k)
         writer.add_scalar("train/labels/fallback", train["labels"]["used"], k)
+    if train.get("label_rule"):
+        rule = train["label_rule"]
+        writer.add_scalar("train/label_rule/significance", rule["tried"][rule["chosen"]]["significance"], k)
     for agent, value in enumerate(train["policy_accuracy"]):
         writer.add_scalar(f"train/policy_accuracy/agent_{agent}", value, k)
     for agent, value in enumerate(train["policy_held_out_accuracy"]):
@@ -201,6 +204,17 @@ def labels_line(labels: dict) -> str:
     )
 
 
+def rule_line(rule: dict) -> str:
+    """The networks distilled under each significance rule of the labels, alone, against the first's."""
+    tries = []
+    for t in rule["tried"]:
+        d = t["vs_first"]
+        paired = "" if t is rule["tried"][0] else f", {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+        tries.append(f"significance {t['significance']:g}: {t['mean_cost']:.3f}{paired}")
+    chosen = rule["tried"][rule["chosen"]]["significance"]
+    return f"label rule: the networks alone on {rule['episodes']} episodes: " + "; ".join(tries) + f"; kept {chosen:g}"
+
+
 def iteration_table(entry: dict) -> str:
     """One iteration's evaluation as a text table (mean, interval, paired difference to `base`)."""
     head = f"{'controller':<17}{'mean cost':>10}{'95% interval':>19}{'vs base (paired)':>27}{'terminated':>11}"
@@ -229,6 +243,8 @@ def iteration_table(entry: dict) -> str:
     t = entry["train"]
     if t.get("labels"):
         rows.append(labels_line(t["labels"]))
+    if t.get("label_rule"):
+        rows.append(rule_line(t["label_rule"]))
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
     rows.append(
         f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "
