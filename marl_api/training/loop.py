@@ -250,7 +250,8 @@ def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, f
                 "terminated": result.terminated,
             }
         )
-        clear = i > 0 and diff["ci95"][1] < 0 and result.terminated >= results["rule_0"].terminated
+        ci95 = diff["ci95"]  # null with one episode: nothing is clear
+        clear = i > 0 and ci95 is not None and ci95[1] < 0 and result.terminated >= results["rule_0"].terminated
         if clear and result.mean < report["tried"][chosen]["mean_cost"]:
             chosen = i
     report["chosen"] = chosen
