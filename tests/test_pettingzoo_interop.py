@@ -53,6 +53,10 @@ def test_episodes_in_pettingzoo_are_paired_and_pay_pettingzoos_reward():
     assert report["base"].steps[0].item() == x[-1].item()
     table = report.table()
     assert "multiagent" in table and "vs base" in table
+    head, _, *rows = table.splitlines()
+    width = max(12, *(len(name) for name in controllers))  # the name column: every row alike
+    assert all(row[:width].rstrip() == name and row[width] == " " for row, name in zip(rows, controllers))
+    assert len({len(row) for row in rows}) == 1 and len(rows[0]) == len(head)
 
 
 def test_marl_eval_env_pettingzoo_writes_the_report(tmp_path):

@@ -74,14 +74,16 @@ class EnvReport(dict):
     def table(self) -> str:
         vs = f"vs {self.reference}"
         width = max(12, *(len(name) for name in self))
-        head = (
-            f"{'controller':<{width}} {'reward':>8} {'95% interval':>18} {vs:>26} {'caught':>7} {'95% interval':>16} "
-            f"{vs:>24} {'steps':>7} {'95% interval':>18} {vs:>28} {'all caught':>10} {'ms/decision':>11}"
+        columns = (("reward", 8, 2), ("caught", 7, 2), ("steps", 7, 1))  # metric, cell width, digits
+        head = " ".join(
+            [f"{'controller':<{width}}"]
+            + [f"{m:>{c}} {'95% interval':>{2 * c + 2}} {vs:>{3 * c + 4}}" for m, c, _ in columns]
+            + [f"{'all caught':>10} {'ms/decision':>11}"]
         )
         rows = [head, "-" * len(head)]
         for name, r in self.items():
             cells = [f"{name:<{width}}"]
-            for metric, width, digits in (("reward", 8, 2), ("caught", 7, 2), ("steps", 7, 1)):
+            for metric, cell, digits in columns:
                 values = getattr(r, metric)
                 lo, hi = interval95(values)
                 d = r.paired_diff.get(metric)
@@ -91,9 +93,9 @@ class EnvReport(dict):
                     else f"{d.mean:+.{digits}f} [{d.ci95[0]:+.{digits}f}, {d.ci95[1]:+.{digits}f}]"
                 )
                 cells += [
-                    f"{float(values.mean()):>{width}.{digits}f}",
-                    f"{f'[{lo:.{digits}f}, {hi:.{digits}f}]':>{2 * width + 2}}",
-                    f"{diff:>{3 * width + 4}}",
+                    f"{float(values.mean()):>{cell}.{digits}f}",
+                    f"{f'[{lo:.{digits}f}, {hi:.{digits}f}]':>{2 * cell + 2}}",
+                    f"{diff:>{3 * cell + 4}}",
                 ]
             cells += [f"{r.all_caught:>10.2f}", f"{r.ms_per_decision:>11.2f}"]
             rows.append(" ".join(cells))
