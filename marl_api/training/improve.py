@@ -228,15 +228,21 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
     would hide the bias this check is for behind that noise. `report`: what each try cost
     against mu^k, and which was used."""
     problem, rollout = step.problem, step.rollout
-    tries = [(rollout, step.terminal_cost)]
+    tries = [step]
     if (
         rollout.truncation is not None and rollout.truncation < settings.max_steps - 1
     ) or step.terminal_cost is not None:
-        tries.append((exact_settings(problem, rollout, settings.max_steps), None))
+        exact = exact_settings(problem, rollout, settings.max_steps)
+        tries.append(dataclasses.replace(step, rollout=exact, terminal_cost=None))
     report = {"episodes": len(states), "tried": []}
-    for settings_, cost in tries:
+    for tried in tries:
         controller = rollout_controller(
-            "multiagent", problem, step.base_policy, settings_, terminal_cost=cost, significance=significance
+            "multiagent",
+            problem,
+            step.base_policy,
+            tried.rollout,
+            terminal_cost=tried.terminal_cost,
+            significance=significance,
         )
         result = evaluate(
             problem,
@@ -251,8 +257,8 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
         diff = labels.to_json()["paired_diff"]
         report["tried"].append(
             {
-                "truncation": settings_.truncation,
-                "terminal_cost": cost is not None,
+                "truncation": tried.rollout.truncation,
+                "terminal_cost": tried.terminal_cost is not None,
                 "mean_cost": labels.mean,
                 "base_cost": base.mean,
                 "vs_base": {"mean": diff["mean"], "ci95": diff["ci95"]},
@@ -275,5 +281,4 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
             last["truncation"],
             last["vs_base"]["mean"],
         )
-    used, cost = tries[report["used"]]
-    return dataclasses.replace(step, rollout=used, terminal_cost=cost), report
+    return tries[report["used"]], report

@@ -138,10 +138,8 @@ def run_iteration(
     it.lap("sample")
     terminal_cost, value = fitted_value(it, x, fit, held)
     it.lap("value")
-    step, labels_check = (
-        Step(problem, it.base, improvement_settings(cfg, k), terminal_cost, cfg.trainer.chunk, backend, bar),
-        None,
-    )
+    step = Step(problem, it.base, improvement_settings(cfg, k), terminal_cost, cfg.trainer.chunk, backend, bar)
+    labels_check = None
     if cfg.trainer.label_episodes > 0:
         label_states = eval_states[: cfg.trainer.label_episodes]
         step, labels_check = checked_labels(step, cfg.rollout.significance, label_states, cfg.eval)
