@@ -50,7 +50,9 @@ ROWS = {
     "stationary": ("stationary flies, moves cost", "problem=spiders_flies_stationary", [], False),
     "ex3": ("team game, Example 3", "problem=team_game_ex3", SMALL, True),
     "ex5": ("team game, Example 5", "problem=team_game_ex5", SMALL, True),
-    "repair": ("repair, 4 sites", "problem=repair_small", SMALL, True),
+    # exact multiagent PI itself is 3.3% above J* after 3 iterations and 0.2% after 6; the evaluation
+    # of the rollout controllers over 200 stages that never end is the run's cost
+    "repair": ("repair, 4 sites", "problem=repair_small", [*SMALL, "trainer.iterations=6", "eval.episodes=200"], True),
     "scale": (
         "grid at scale (20x20, 10 spiders, 30 flies)",
         "problem=spiders_flies_grid problem.size=[20,20] problem.spiders=10 problem.flies=30",
