@@ -126,6 +126,22 @@ def test_improper_policy_has_infinite_cost():
     ].any()
 
 
+def test_the_moves_cost_makes_waiting_forever_improper():
+    """Under `moves` a stage with a live fly costs 1 plus the spiders that moved: on a grid, where a
+    spider may stay, staying forever has infinite cost (it would cost 0 on the moves alone), and
+    the optimum from a start is the time to the catch plus the moves it takes."""
+    problem = SpidersAndFlies(size=(3, 3), spiders=2, flies=1, fly_motion="stationary", stage_cost="moves")
+    x = problem.make_state(spiders=[[0, 0], [2, 2]], flies=[[0, 2]])
+    model = exact.TabularModel.from_problem(problem, x[None])
+    start = model.index_of(x[None])
+    assert torch.isinf(exact.evaluate_policy(model, ConstantPolicy([0, 0]))[start]).all()
+    # one spider walks the 2 cells (2 stages, 2 moves), the other rests: 2 + 2
+    assert float(exact.value_iteration(model).J[start]) == 4.0
+    w = torch.zeros(1, 1, dtype=torch.int64)
+    one, both = torch.tensor([[3, 0]]), torch.tensor([[3, 2]])  # +col and stay; +col and -row
+    assert [float(problem.step(x[None], u, w)[1]) for u in (one, both)] == [2.0, 3.0]
+
+
 @pytest.mark.parametrize("discount", [1.0, 0.9])
 def test_evaluation_solves_bellmans_equation_for_the_policy(discount):
     problem = random_mdp(seed=5, discount=discount, states=6, agents=2, controls=3, disturbances=3)

@@ -8,8 +8,11 @@ grid 0 stay, 1 +row, 2 -row, 3 +col, 4 -col; on a line 0 left, 1 right (Example 
 A stage: the spiders move; every fly on a spider's cell is caught; the surviving flies move
 (`stationary`; `random`: one of the 5 grid moves or 3 line moves uniformly; `evasive`: to the
 neighbouring cell farthest from the nearest spider, ties at random); a fly that lands on a
-spider's cell is caught. Stage cost `time`: 1 while a fly is alive (the paper); `moves`: the
-number of spiders whose cell changed. The state with every fly caught is terminal.
+spider's cell is caught. Stage cost `time`: 1 while a fly is alive (the paper); `moves`: that 1
+plus the number of spiders whose cell changed (time and the spiders' effort). Every stage with a
+live fly costs at least 1, so a policy that never catches the flies has infinite cost: a
+stochastic shortest path problem (Section II), where a cost of the moves alone would make waiting
+forever cost nothing. The state with every fly caught is terminal.
 
 Moves, distances and the base policy's keys and directions are lookup tables over cells, so a
 stage is a few gathers and comparisons on int16 and int32 tensors. The
@@ -317,7 +320,7 @@ class SpidersAndFlies(Problem):
         if self.stage_cost == "time":
             cost = live.to(torch.float32)
         else:
-            cost = (moved != spiders).sum(-1, dtype=torch.float32)
+            cost = live.to(torch.float32) + (moved != spiders).sum(-1, dtype=torch.float32)
         return torch.cat([moved, after], dim=-1).view(*batch, x.shape[-1]), cost.view(batch)
 
     def __getstate__(self) -> dict:
