@@ -95,6 +95,50 @@ def scene_network(sharing: str) -> PolicyNetwork:
     return PolicyNetwork(7 * (FLAGS + 5), 2, 4, [16, 8], sharing=sharing, view="entities", entity_width=FLAGS + 5)
 
 
+def nearest_others(positions, present, agent: int, nearest: int) -> list[list[int]]:
+    """For each scene, the `nearest` present entities nearest to `agent`, nearest first (by brute force)."""
+    distance = (positions - positions[:, agent : agent + 1]).norm(dim=-1)
+    return [
+        sorted(
+            (e for e in range(positions.shape[1]) if e != agent and present[b, e]), key=lambda e: float(distance[b, e])
+        )[:nearest]
+        for b in range(len(positions))
+    ]
+
+
+def test_nearest_keeps_the_agents_own_row_then_the_nearest_present_entities():
+    positions, features, present, _ = random_scene(5, 0.5)
+    rows = egocentric(Entities(positions, features, present), 2)  # [50, 2, 7, width]
+    cut = egocentric(Entities(positions, features, present), 2, nearest=3)
+    assert cut.shape == (50, 2, 4, FLAGS + 5)
+    for l in range(2):
+        for b, nearest in enumerate(nearest_others(positions, present, l, 3)):
+            expected = torch.cat([rows[b, l, [l, *nearest]], torch.zeros(3 - len(nearest), FLAGS + 5)])
+            assert torch.equal(cut[b, l], expected)
+    assert egocentric(Entities(positions, features, present), 2, nearest=6).shape == rows.shape  # nothing cut
+
+
+@pytest.mark.parametrize("sharing", SHARING)
+def test_a_network_on_the_nearest_entities_ignores_their_order_and_the_far_ones(sharing):
+    positions, features, present, generator = random_scene(6, 0.8)
+    torch.manual_seed(0)
+    width = FLAGS + 5
+    net = PolicyNetwork(3 * width, 2, 4, [16, 8], sharing=sharing, view="entities", entity_width=width, nearest=2)
+    rows = egocentric(Entities(positions, features, present), 2, nearest=2).flatten(-2)
+    order = torch.cat([torch.arange(2), 2 + torch.randperm(5, generator=generator)])
+    seen = torch.zeros(50, 7, dtype=torch.bool)
+    for l in range(2):
+        for b, nearest in enumerate(nearest_others(positions, present, l, 2)):
+            seen[b, [l, *nearest]] = True
+    far = positions + 100 * (~seen).unsqueeze(-1)  # every entity that neither agent reads moves away
+    for other in (
+        Entities(positions[:, order], features[:, order], present[:, order]),
+        Entities(far, features, present),
+    ):
+        for a, b in zip(logits(net, rows), logits(net, egocentric(other, 2, nearest=2).flatten(-2))):
+            torch.testing.assert_close(a, b)
+
+
 @pytest.mark.parametrize("sharing", SHARING)
 def test_translating_the_scene_leaves_the_logits_when_positions_enter_relatively(sharing):
     positions, features, present, _ = random_scene(3, 0.7)
@@ -151,6 +195,7 @@ def entity_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("entities")
     # keep_better=false: mu^1 is the run's policy (a network), whatever it costs
     overrides = ["trainer.iterations=1", "trainer.gif=false", "trainer.keep_better=false", "policy.view=entities"]
+    overrides.append("policy.nearest=2")  # each agent reads 3 of the entities
     train_in_process(root / "run", [*TINY, *overrides])
     saved = checkpoint.load(root / "run" / "iter_0000.pt")
     run = trained(saved)
@@ -163,7 +208,8 @@ def test_a_run_with_the_entities_view_exports_agents_that_decide_as_the_checkpoi
     assert run.policy_net.view == "entities" and run.policy_net.encoder is not None
     deployed = load_export(Path(root / "export"))
     x = run.problem.initial_states(300, torch.Generator().manual_seed(7))
-    features = policy_features(run.problem, x, "entities", run.policy_net.heuristic_input)
+    features = policy_features(run.problem, x, **run.policy_net.inputs)
+    assert features.shape[-1] == 3 * entity_layout(run.problem)[1] + run.problem.num_agents * run.problem.num_controls
     valid = run.problem.control_mask(x)
     assert deployed.metadata["signaling_policy"] == "network"
     assert torch.equal(deployed.signaling_policy(x), run.policy(x))
@@ -174,8 +220,17 @@ def test_a_run_with_the_entities_view_exports_agents_that_decide_as_the_checkpoi
                 agent(features[:, l], valid[:, l]), masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
             )
     metadata = deployed.metadata["features"]
-    assert metadata["view"] == "entities" and metadata["policy"] == features.shape[-1]
-    assert metadata["policy_layout"].startswith("a row an agent: For each of the problem's n entities")
+    assert metadata["view"] == "entities" and metadata["policy"] == features.shape[-1] and metadata["nearest"] == 2
+    assert metadata["policy_layout"].startswith("a row an agent: Agent l's own row, then those of the 2 present")
+
+
+def test_a_run_written_before_nearest_existed_reads_every_entity(entity_run, tmp_path):
+    root, run = entity_run
+    saved = checkpoint.load(root / "run" / "iter_0000.pt")
+    del saved["config"]["policy"]["nearest"]
+    assert trained(saved).policy_net.nearest is None
+    typed = setup.typed_config(saved["config"], setup.compose_training(overrides=["policy.nearest=5"]))
+    assert typed.policy.nearest is None
 
 
 def test_the_entities_view_is_refused_before_any_work_for_a_problem_without_entities(tmp_path):

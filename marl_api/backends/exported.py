@@ -309,7 +309,12 @@ def load_export(export: Path | dict[str, bytes], allow_unchecked: bool | None = 
     programs = {
         spec: load_program(files[file], file, where).module() for spec, file in zip(metadata["programs"], names)
     }
-    inputs = {"view": metadata["features"]["view"], "heuristic_input": metadata["features"]["heuristic_input"]}
+    features = metadata["features"]
+    inputs = {
+        "view": features["view"],
+        "heuristic_input": features["heuristic_input"],
+        "nearest": features.get("nearest"),
+    }
     base = (
         ProgramPolicy(problem, programs["base_policy"], inputs) if "base_policy" in programs else problem.base_policy()
     )

@@ -43,7 +43,7 @@ def distilled(settings, states: torch.Tensor, problem, cfg):
     """`(policy network, value network)`: fresh ones, the policy distilled from the heuristic at
     `states`."""
     fresh = state.fresh(problem, cfg)
-    features = policy_features(problem, states, fresh.policy.view, fresh.policy.heuristic_input)
+    features = policy_features(problem, states, **fresh.policy.inputs)
     labels = problem.base_policy()(states)
     distil(
         fresh.policy,
@@ -76,7 +76,7 @@ def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     policy = NetworkPolicy(problem, policy_net)
     u = heuristic(x)
     w = problem.sample_disturbance((len(x),), generator)
-    features = policy_features(problem, x, policy_net.view, policy_net.heuristic_input)
+    features = policy_features(problem, x, **policy_net.inputs)
 
     def mlps():
         with torch.inference_mode():
@@ -86,7 +86,7 @@ def run(settings, quick: bool, device: torch.device) -> SuiteResult:
     calls = {
         "heuristic mu^0(x)": lambda: heuristic(x),
         "problem.step(x, mu^0(x), w)": lambda: problem.step(x, u, w),
-        "policy_features(x)": lambda: policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
+        "policy_features(x)": lambda: policy_features(problem, x, **policy_net.inputs),
         "the agents' MLPs": mlps,
         "NetworkPolicy(x)": lambda: policy(x),
         "matrix product": lambda: a @ b,

@@ -36,6 +36,8 @@ class PolicyConfig:
     describes its entities, else the state (`marl_api.training.state.chosen_view`; the run's
     config records the choice);
     `heuristic_input`: the input also holds one-hots of the problem's heuristic controls mu^0(x);
+    `nearest`: under the entity view, agent l reads its own row and the `nearest` entities nearest
+    to it (null: every entity);
     `hidden`: layer widths; `loss`: `cross_entropy` against the rollout controls, `q_regression`
     of the centred logits against the centred negated Q-factors, or `soft_q`, cross-entropy
     against the Q-factors' Boltzmann distribution at `temperature` (`marl_api.training.distil`); Adam with `lr` and `weight_decay`, `epochs` passes over the
@@ -46,6 +48,7 @@ class PolicyConfig:
     prefix_exploration: float = MISSING
     view: str = MISSING
     heuristic_input: bool = MISSING
+    nearest: Optional[int] = MISSING
     hidden: List[int] = MISSING
     loss: str = MISSING
     temperature: float = MISSING

@@ -4,10 +4,14 @@ hand-write a sorted egocentric `agent_features`.
 
 - `Entities`: what `Problem.entities(x)` returns, the m agents first (entity l is agent l), then
   the others (targets, packages, evaders, ...), a fixed number n a problem.
-- `entity_inputs(problem, x)`: the policy features of `policy.view=entities`,
-  `float[*batch, m, n * width]`: agent l's row holds, for each entity e, `(present_e,
+- `entity_inputs(problem, x, nearest)`: the policy features of `policy.view=entities`,
+  `float[*batch, m, k * width]`: agent l's row holds, for each entity e it reads, `(present_e,
   position_e - position_l, features_e, [e is l], [e is an agent])`, all zeros where e is absent.
   Flattened, so that agent l's input is still `features[:, l]` (what an exported agent reads).
+  With `nearest=None` agent l reads all n entities in the problem's order (k = n); with
+  `nearest=j` its own row then the j present entities nearest to it, nearest first (absent ones
+  after them, as zeros; k = min(n, j + 1)), so that an agent's network costs the same in a scene
+  of 8 entities or of 40, as an agent that sees only its neighbourhood.
 - `EntityEncoder`: deep sets (Zaheer et al., 2017) over those rows: a per-entity MLP phi, then
   the agent's own embedding, the mean and the maximum of the present entities' embeddings. The
   result does not depend on the order of the entities (the pooling is symmetric; the agents keep
@@ -18,7 +22,8 @@ hand-write a sorted egocentric `agent_features`.
   cost 0.19 stages less than with the hand-written view and 0.38 less than with one-head
   attention (10,000 paired episodes; docs/results.md), and the pooling is linear in n with no
   softmax over masked slots. An entity row costs a per-entity MLP pass: about ten times the
-  hand-written view's network time on that problem.
+  hand-written view's network time on that problem. The agent's own embedding is the row whose
+  `[e is l]` flag is set, wherever the view put it.
 """
 
 from __future__ import annotations
@@ -37,6 +42,11 @@ ROW_LAYOUT = (
     "For each of the problem's n entities e (the m agents first), the row (present_e, position_e - "
     "position_l, features_e, [e is l], [e is an agent]), all zeros where e is absent, n rows one after another."
 )
+NEAREST_LAYOUT = (
+    "Agent l's own row, then those of the {nearest} present entities nearest to agent l (Euclidean distance of "
+    "the positions, the lower entity index first on a tie; absent entities after them), each row (present_e, "
+    "position_e - position_l, features_e, [e is l], [e is an agent]), all zeros where e is absent."
+)
 
 
 class Entities(NamedTuple):
@@ -49,9 +59,11 @@ class Entities(NamedTuple):
     present: torch.Tensor
 
 
-def egocentric(entities: Entities, num_agents: int) -> torch.Tensor:
-    """`float[*batch, m, n, FLAGS + d + f]`: for agent l and entity e, `(present_e, position_e -
-    position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent."""
+def egocentric(entities: Entities, num_agents: int, nearest: int | None = None) -> torch.Tensor:
+    """`float[*batch, m, k, FLAGS + d + f]`: for agent l and entity e, `(present_e, position_e -
+    position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent. All n entities
+    in order (`nearest=None`), or agent l's own row and the `nearest` entities nearest to it
+    (`nearest_rows`)."""
     device = entities[0].device if isinstance(entities[0], torch.Tensor) else None
     positions, features, present = (torch.as_tensor(t, device=device) for t in entities)
     positions, features = positions.to(torch.float32), features.to(torch.float32)
@@ -67,7 +79,19 @@ def egocentric(entities: Entities, num_agents: int) -> torch.Tensor:
     ).expand(*rows, 2)
     alive = present.to(torch.bool).unsqueeze(-2).expand(rows)
     columns = [alive.unsqueeze(-1).to(torch.float32), relative, features.unsqueeze(-3).expand(*rows, -1), flags]
-    return torch.cat(columns, dim=-1).masked_fill(~alive.unsqueeze(-1), 0.0)
+    out = torch.cat(columns, dim=-1).masked_fill(~alive.unsqueeze(-1), 0.0)
+    return out if nearest is None or nearest + 1 >= n else nearest_rows(out, relative, alive, nearest)
+
+
+def nearest_rows(rows: torch.Tensor, relative: torch.Tensor, alive: torch.Tensor, nearest: int) -> torch.Tensor:
+    """`rows[*batch, m, n, width]` cut to `[*batch, m, nearest + 1, width]`: agent l's own row,
+    then the present entities by their Euclidean distance to it (the lower index first on a tie:
+    a stable sort), the absent ones last."""
+    m, n = rows.shape[-3], rows.shape[-2]
+    distance = relative.square().sum(-1).masked_fill(~alive, float("inf"))
+    own = torch.eye(m, n, dtype=torch.bool, device=rows.device)
+    order = distance.masked_fill(own, -1.0).sort(dim=-1, stable=True).indices[..., : nearest + 1]
+    return rows.gather(-2, order.unsqueeze(-1).expand(*order.shape, rows.shape[-1]))
 
 
 def described(problem, x: torch.Tensor) -> Entities:
@@ -81,16 +105,18 @@ def described(problem, x: torch.Tensor) -> Entities:
     return Entities(*entities)
 
 
-def entity_inputs(problem, x: torch.Tensor) -> torch.Tensor:
-    """`float[*batch, m, n * width]`: every agent's egocentric entity rows (`egocentric`), flattened."""
-    return egocentric(described(problem, x), problem.num_agents).flatten(-2)
+def entity_inputs(problem, x: torch.Tensor, nearest: int | None = None) -> torch.Tensor:
+    """`float[*batch, m, k * width]`: every agent's egocentric entity rows (`egocentric`), flattened."""
+    return egocentric(described(problem, x), problem.num_agents, nearest).flatten(-2)
 
 
-def entity_layout(problem) -> tuple[int, int]:
-    """`(n, width)`: the problem's number of entities and the width of an entity's row; a
-    `ConfigError` when it describes none (`policy.view=entities` is refused before any work)."""
+def entity_layout(problem, nearest: int | None = None) -> tuple[int, int]:
+    """`(k, width)`: the number of entity rows an agent reads (the problem's n, or `nearest + 1`
+    when fewer) and the width of a row; a `ConfigError` when the problem describes no entities
+    (`policy.view=entities` is refused before any work)."""
     positions, features, _ = described(problem, problem.sample_initial(1, torch.Generator().manual_seed(0)))
-    return positions.shape[-2], FLAGS + positions.shape[-1] + features.shape[-1]
+    n = positions.shape[-2] if nearest is None else min(positions.shape[-2], nearest + 1)
+    return n, FLAGS + positions.shape[-1] + features.shape[-1]
 
 
 class EntityEncoder(nn.Module):
@@ -115,8 +141,7 @@ class EntityEncoder(nn.Module):
         rows = inputs[..., :size].unflatten(-1, (self.entities, self.width)).transpose(0, 1)  # [m, B, n, width]
         flat = rows.reshape(1 if self.shared else m, -1, self.width)
         embedded = self.phi.stacked(flat).reshape(m, -1, self.entities, self.embedding)
-        agents = torch.arange(m, device=inputs.device)
-        pooled = self.pool(embedded, rows[..., 0] > 0, lambda e: e[agents, :, agents])  # agent l is entity l
+        pooled = self.pool(embedded, rows)
         return torch.cat([pooled.transpose(0, 1), inputs[..., size:]], dim=-1)
 
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
@@ -125,15 +150,20 @@ class EntityEncoder(nn.Module):
         size = self.entities * self.width
         rows = inputs[:, :size].unflatten(-1, (self.entities, self.width))
         embedded = self.phi.one(rows.flatten(0, 1), 0 if self.shared else agent).unflatten(0, (-1, self.entities))
-        pooled = self.pool(embedded, rows[..., 0] > 0, lambda e: e[:, agent])
-        return torch.cat([pooled, inputs[:, size:]], dim=-1)
+        return torch.cat([self.pool(embedded, rows), inputs[:, size:]], dim=-1)
 
     @staticmethod
-    def pool(embedded: torch.Tensor, present: torch.Tensor, own) -> torch.Tensor:
+    def pool(embedded: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """`[own, mean, max]` of the embeddings `embedded[..., n, E]` (phi's fresh output, which the
-        ReLU overwrites), 0 at the absent entities (so that they change neither the sum nor the
-        max of the non-negative embeddings); the mean over the present ones (0 when none is);
-        `own(embedded)` picks the agent's own."""
+        ReLU overwrites) of the entity rows `rows[..., n, width]`, 0 at the absent entities (so
+        that they change neither the sum nor the max of the non-negative embeddings); the mean
+        over the present ones (0 when none is); the own embedding that of the present row flagged
+        `[e is l]` (0 when the agent is absent)."""
+        present = rows[..., 0] > 0
         embedded = embedded.relu_().masked_fill(~present.unsqueeze(-1), 0.0)
         count = present.sum(-1, keepdim=True).clamp(min=1).to(embedded.dtype)
-        return torch.cat([own(embedded), embedded.sum(-2) / count, embedded.amax(-2)], dim=-1)
+        flagged = present & (rows[..., -2] > 0)
+        index = flagged.to(torch.uint8).argmax(-1, keepdim=True).unsqueeze(-1)
+        own = embedded.gather(-2, index.expand(*embedded.shape[:-2], 1, embedded.shape[-1])).squeeze(-2)
+        own = own.masked_fill(~flagged.any(-1, keepdim=True), 0.0)
+        return torch.cat([own, embedded.sum(-2) / count, embedded.amax(-2)], dim=-1)

@@ -107,13 +107,17 @@ class TerminalCost:
         return torch.where(terminal, 0.0, value.reshape(terminal.shape))
 
 
-def policy_features(problem, x: torch.Tensor, view: str = "agent", heuristic_input: bool = False) -> torch.Tensor:
-    """`float[B, m, F]`: each agent's policy input. `view="agent"`: `problem.agent_features(x)`,
-    agent l's own view; `"state"`: `problem.features(x)` for every agent; `"entities"`: agent l's
-    egocentric rows of `problem.entities(x)`, flattened (`marl_api.policies.entities`). With
-    `heuristic_input`, one-hots of every agent's mu^0(x) follow."""
+def policy_features(
+    problem, x: torch.Tensor, view: str = "agent", heuristic_input: bool = False, nearest: int | None = None
+) -> torch.Tensor:
+    """`float[B, m, F]`: each agent's policy input (`PolicyNetwork.inputs` holds a network's
+    keywords). `view="agent"`: `problem.agent_features(x)`, agent l's own view; `"state"`:
+    `problem.features(x)` for every agent; `"entities"`: agent l's egocentric rows of
+    `problem.entities(x)`, all of them or its own and the `nearest` nearest ones, flattened
+    (`marl_api.policies.entities`). With `heuristic_input`, one-hots of every agent's mu^0(x)
+    follow."""
     if view == "entities":
-        features = entity_inputs(problem, x)
+        features = entity_inputs(problem, x, nearest)
     else:
         features = (
             problem.agent_features(x)
@@ -195,8 +199,9 @@ class PolicyNetwork(nn.Module):
     (`policy_features`).
 
     With `view="entities"`, `features` begins with agent l's `n` entity rows of `entity_width`
-    numbers (`num_features = n * entity_width`): the first hidden width is the per-entity MLP's
-    (two layers), the others are the MLP after the pooling (`EntityEncoder`)."""
+    numbers (`num_features = n * entity_width`; all the problem's entities, or its own row and
+    the `nearest` nearest ones): the first hidden width is the per-entity MLP's (two layers), the
+    others are the MLP after the pooling (`EntityEncoder`)."""
 
     def __init__(
         self,
@@ -209,11 +214,13 @@ class PolicyNetwork(nn.Module):
         view: str = "agent",
         heuristic_input: bool = False,
         entity_width: int | None = None,
+        nearest: int | None = None,
     ):
         super().__init__()
         self.sharing = validation.choice("sharing", sharing, {"separate", "shared"})
         self.view = validation.choice("view", view, {"agent", "state", "entities"})
         self.reformulated, self.heuristic_input = bool(reformulated), bool(heuristic_input)
+        self.nearest = None if nearest is None or view != "entities" else validation.positive_int("nearest", nearest)
         self.num_agents, self.num_controls = num_agents, num_controls
         count = 1 if sharing == "shared" else num_agents
         self.encoder = None
@@ -233,6 +240,11 @@ class PolicyNetwork(nn.Module):
         # [agent l, slot j * q + c]: whether agent l's input holds u^j (j < l), reformulated only
         prefix = torch.arange(num_agents).unsqueeze(1) > torch.arange(num_agents - 1).repeat_interleave(num_controls)
         self.register_buffer("prefix", prefix.to(torch.float32), persistent=False)
+
+    @property
+    def inputs(self) -> dict:
+        """The keywords of `policy_features` that make this network's input."""
+        return {"view": self.view, "heuristic_input": self.heuristic_input, "nearest": self.nearest}
 
     def extra_inputs(self, batch: int, agents: torch.Tensor, previous: torch.Tensor | None) -> list[torch.Tensor]:
         """The agents' one-hots (shared) and prefix one-hots (reformulated): `[B, len(agents), *]` each."""
@@ -303,7 +315,7 @@ class NetworkPolicy:
         u = u.clone()
         block = BLOCK if x.device.type == "cpu" else GPU_BLOCK
         with torch.inference_mode():
-            features = policy_features(self.problem, x, self.network.view, self.network.heuristic_input)
+            features = policy_features(self.problem, x, **self.network.inputs)
             mask = self.problem.control_mask(x)
             if self.network.reformulated:
                 for a in range(0, len(x), block):
@@ -326,5 +338,6 @@ class NetworkPolicy:
         net = self.network
         return (
             f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, view={net.view!r}, "
+            f"nearest={net.nearest!r}, "
             f"heuristic_input={net.heuristic_input})"
         )

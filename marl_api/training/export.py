@@ -38,7 +38,7 @@ from torch import nn
 from torch.export import Dim
 
 from marl_api.backends.exported import FORMAT, metadata_digest, sha256
-from marl_api.policies.entities import ROW_LAYOUT, entity_layout
+from marl_api.policies.entities import NEAREST_LAYOUT, ROW_LAYOUT, entity_layout
 from marl_api.policies.networks import NetworkPolicy, masked, policy_features
 from marl_api.problems import SpidersAndFlies
 from marl_api.problems.spiders_flies import GRID_MOVES, LINE_MOVES
@@ -87,7 +87,7 @@ def control_names(problem) -> list[str]:
 
 def programs(problem, policy_net, base, value_net, x: torch.Tensor) -> dict:
     """`{name: (module, example inputs)}` for every program of the folder, on example states `x`."""
-    features = policy_features(problem, x, policy_net.view, policy_net.heuristic_input)
+    features = policy_features(problem, x, **policy_net.inputs)
     valid = problem.control_mask(x)
     previous = (problem.base_policy()(x),) if policy_net.reformulated else ()
     out = {
@@ -117,7 +117,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
             "states": x,
             "value_features": problem.features(x),
             "valid": problem.control_mask(x),
-            "policy_features": policy_features(problem, x, policy_net.view, policy_net.heuristic_input),
+            "policy_features": policy_features(problem, x, **policy_net.inputs),
         },
         out / "example.pt",
     )
@@ -132,8 +132,10 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
     view = {"agent": problem.agent_features, "state": problem.features, "entities": problem.entities}[policy_net.view]
     layout = " ".join((view.__doc__ or "").split())
     if policy_net.view == "entities":
-        entities, width = entity_layout(problem)
-        policy_inputs, layout = entities * width, f"{ROW_LAYOUT} The entities: {layout}"
+        entities, width = entity_layout(problem, policy_net.nearest)
+        cut = entities < entity_layout(problem)[0]  # fewer rows than entities: the nearest ones
+        rows = NEAREST_LAYOUT.format(nearest=policy_net.nearest) if cut else ROW_LAYOUT
+        policy_inputs, layout = entities * width, f"{rows} The entities: {layout}"
     else:
         policy_inputs = problem.num_agent_features if policy_net.view == "agent" else features
     metadata = {
@@ -154,6 +156,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
             "layout": " ".join((problem.features.__doc__ or "").split()),
             "view": policy_net.view,
             "heuristic_input": policy_net.heuristic_input,
+            "nearest": policy_net.nearest,
             "policy": policy_inputs + (problem.num_agents * problem.num_controls if policy_net.heuristic_input else 0),
             "policy_layout": f"a row an agent: {layout}"
             + (" Then for each agent a one-hot of the heuristic's control." if policy_net.heuristic_input else ""),

@@ -162,7 +162,7 @@ def run_iteration(
         labels = Labels(*(torch.cat(pair) for pair in zip(labels, more)))
         policy_loss = distilled(it, x, labels, unit, fit, "redistil")
         it.lap("revisit")
-    features = policy_features(problem, x, state.policy.view, state.policy.heuristic_input)
+    features = policy_features(problem, x, **state.policy.inputs)
     mask = problem.control_mask(x)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
@@ -315,7 +315,7 @@ def distilled(it: Iteration, x: torch.Tensor, labels: Labels, unit: float, fit: 
     """Phase 4: distil the labels at the states `x[fit]` into `state.policy` (the Q-factors in the
     problem's unit of cost, `unit`); the last epoch's loss, checked finite."""
     cfg, problem, state = it.cfg, it.problem, it.state
-    features = policy_features(problem, x, state.policy.view, state.policy.heuristic_input)
+    features = policy_features(problem, x, **state.policy.inputs)
     targets = Targets(
         features[fit],
         problem.control_mask(x)[fit],

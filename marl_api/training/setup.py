@@ -49,6 +49,7 @@ FIXED_ON_RESUME = (
     "policy.reformulated",
     "policy.view",
     "policy.heuristic_input",
+    "policy.nearest",
     "value.hidden",
 )
 GROUPS = ("problem", "policy", "value", "rollout", "trainer", "eval")
@@ -97,7 +98,7 @@ def prepare(cfg: DictConfig, problem=None):
         cfg.policy.view = state.chosen_view(problem)
         log.info("policy.view=auto: %s", cfg.policy.view)
     if cfg.policy.view == "entities":
-        entity_layout(problem)  # a ConfigError when the problem describes no entities
+        entity_layout(problem, cfg.policy.nearest)  # a ConfigError when the problem describes no entities
     return problem
 
 
@@ -112,8 +113,9 @@ def problem_node(record: dict) -> DictConfig:
 
 def typed_config(container: dict, composed: DictConfig) -> DictConfig:
     """A saved config (a plain dict) back on its schemas, so that it is checked as when composed.
-    A key the run's config lacks (one added to marl_api after the run was written) takes its value
-    in `composed`, this command's config, with a warning naming it; a problem key cannot."""
+    A key the run's config lacks (one added to marl_api after the run was written) takes the value
+    that reproduces the run (`state.BEFORE_THEY_EXISTED`), else its value in `composed`, this
+    command's config, with a warning naming it; a problem key cannot."""
     cfg = OmegaConf.structured(train_schema.TrainConfig)
     cfg.problem = problem_node(container["problem"])
     cfg = OmegaConf.merge(cfg, {key: value for key, value in container.items() if key != "problem"})
@@ -125,7 +127,10 @@ def typed_config(container: dict, composed: DictConfig) -> DictConfig:
             "resume: the run's config lacks %s (written by an older marl_api); they take this command's values", missing
         )
         for key in missing:
-            OmegaConf.update(cfg, key, OmegaConf.select(composed, key))
+            value = (
+                state.BEFORE_THEY_EXISTED[key] if key in state.BEFORE_THEY_EXISTED else OmegaConf.select(composed, key)
+            )
+            OmegaConf.update(cfg, key, value)
     return cfg
 
 

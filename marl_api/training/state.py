@@ -31,6 +31,11 @@ class TrainerState:
     metrics: list = field(default_factory=list)
 
 
+# Settings added after runs were written, with the value that reproduces such a run: a run made
+# before `policy.nearest` existed read every entity.
+BEFORE_THEY_EXISTED = {"policy.nearest": None}
+
+
 def chosen_view(problem) -> str:
     """`policy.view=auto`: `agent` for a problem that writes its own agent view (overrides
     `agent_features`), else `entities` for one that describes its entities (overrides
@@ -43,8 +48,9 @@ def chosen_view(problem) -> str:
 def policy_network(problem, policy_cfg) -> PolicyNetwork:
     """mu's networks for `problem`, on its device (`policy.view=auto` as `chosen_view`)."""
     width, view = None, chosen_view(problem) if policy_cfg.view == "auto" else policy_cfg.view
+    nearest = policy_cfg.get("nearest", BEFORE_THEY_EXISTED["policy.nearest"])
     if view == "entities":
-        entities, width = entity_layout(problem)
+        entities, width = entity_layout(problem, nearest)
         features = entities * width
     else:
         features = problem.num_agent_features if view == "agent" else problem.num_features
@@ -59,6 +65,7 @@ def policy_network(problem, policy_cfg) -> PolicyNetwork:
             view=view,
             heuristic_input=policy_cfg.heuristic_input,
             entity_width=width,
+            nearest=nearest,
         )
     return network.to(devices.of(problem))
 
