@@ -63,35 +63,37 @@ def egocentric(entities: Entities, num_agents: int, nearest: int | None = None) 
     """`float[*batch, m, k, FLAGS + d + f]`: for agent l and entity e, `(present_e, position_e -
     position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent. All n entities
     in order (`nearest=None`), or agent l's own row and the `nearest` entities nearest to it
-    (`nearest_rows`)."""
+    (`nearest_order`), only whose rows are made."""
     device = entities[0].device if isinstance(entities[0], torch.Tensor) else None
     positions, features, present = (torch.as_tensor(t, device=device) for t in entities)
     positions, features = positions.to(torch.float32), features.to(torch.float32)
     m, n = num_agents, positions.shape[-2]
     relative = positions.unsqueeze(-3) - positions[..., :m, :].unsqueeze(-2)  # [*batch, m, n, d]
     rows = relative.shape[:-1]
-    flags = torch.stack(
-        [
-            torch.eye(m, n, dtype=torch.float32, device=positions.device),  # e is l
-            (torch.arange(n, device=positions.device) < m).to(torch.float32).expand(m, n),  # e is an agent
-        ],
-        dim=-1,
-    ).expand(*rows, 2)
     alive = present.to(torch.bool).unsqueeze(-2).expand(rows)
-    columns = [alive.unsqueeze(-1).to(torch.float32), relative, features.unsqueeze(-3).expand(*rows, -1), flags]
-    out = torch.cat(columns, dim=-1).masked_fill(~alive.unsqueeze(-1), 0.0)
-    return out if nearest is None or nearest + 1 >= n else nearest_rows(out, relative, alive, nearest)
+    features = features.unsqueeze(-3).expand(*rows, -1)
+    entity = torch.arange(n, device=positions.device).expand(m, n)
+    if nearest is not None and nearest + 1 < n:
+        entity = nearest_order(relative, alive, nearest)  # [*batch, m, k]: which entity each row shows
+        relative, features = (
+            t.gather(-2, entity.unsqueeze(-1).expand(*entity.shape, t.shape[-1])) for t in (relative, features)
+        )
+        alive = alive.gather(-1, entity)
+    agent = torch.arange(m, device=positions.device).unsqueeze(-1)
+    flags = [(entity == agent).to(torch.float32), (entity < m).to(torch.float32)]  # e is l, e is an agent
+    columns = [alive.to(torch.float32), *relative.unbind(-1), *features.unbind(-1), *flags]
+    out = torch.stack(torch.broadcast_tensors(*columns), dim=-1)
+    return out.masked_fill(~alive.unsqueeze(-1), 0.0)
 
 
-def nearest_rows(rows: torch.Tensor, relative: torch.Tensor, alive: torch.Tensor, nearest: int) -> torch.Tensor:
-    """`rows[*batch, m, n, width]` cut to `[*batch, m, nearest + 1, width]`: agent l's own row,
-    then the present entities by their Euclidean distance to it (the lower index first on a tie:
-    a stable sort), the absent ones last."""
-    m, n = rows.shape[-3], rows.shape[-2]
+def nearest_order(relative: torch.Tensor, alive: torch.Tensor, nearest: int) -> torch.Tensor:
+    """`long[*batch, m, nearest + 1]`: agent l's own index, then the present entities by their
+    Euclidean distance to it (the lower index first on a tie: a stable sort), the absent ones
+    last, from `relative[*batch, m, n, d]` and `alive[*batch, m, n]`."""
+    m, n = relative.shape[-3], relative.shape[-2]
     distance = relative.square().sum(-1).masked_fill(~alive, float("inf"))
-    own = torch.eye(m, n, dtype=torch.bool, device=rows.device)
-    order = distance.masked_fill(own, -1.0).sort(dim=-1, stable=True).indices[..., : nearest + 1]
-    return rows.gather(-2, order.unsqueeze(-1).expand(*order.shape, rows.shape[-1]))
+    own = torch.eye(m, n, dtype=torch.bool, device=relative.device)
+    return distance.masked_fill(own, -1.0).sort(dim=-1, stable=True).indices[..., : nearest + 1]
 
 
 def described(problem, x: torch.Tensor) -> Entities:
