@@ -146,6 +146,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/defaults"))
     parser.add_argument("--reuse", action="store_true", help="report on run folders already trained")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # as the trainer (trainer.threads=1): the report's evaluations beside a run stay on one core
     args.out.mkdir(parents=True, exist_ok=True)
     print(
         "| problem | heuristic | multiagent rollout of it in the trainer | network alone (vs heuristic) "
