@@ -52,7 +52,12 @@ ROWS = {
     "ex5": ("team game, Example 5", "problem=team_game_ex5", SMALL, True),
     # exact multiagent PI itself is 3.3% above J* after 3 iterations and 0.2% after 6; the evaluation
     # of the rollout controllers over 200 stages that never end is the run's cost
-    "repair": ("repair, 4 sites", "problem=repair_small", [*SMALL, "trainer.iterations=6", "eval.episodes=200"], True),
+    "repair": (
+        "repair, 4 sites",
+        "problem=repair_small",
+        ["trainer.iterations=6", *SMALL[1:], "eval.episodes=200"],
+        True,
+    ),
     "scale": (
         "grid at scale (20x20, 10 spiders, 30 flies)",
         "problem=spiders_flies_grid problem.size=[20,20] problem.spiders=10 problem.flies=30",
@@ -146,7 +151,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/defaults"))
     parser.add_argument("--reuse", action="store_true", help="report on run folders already trained")
     args = parser.parse_args()
-    torch.set_num_threads(1)  # as the trainer (trainer.threads=1): the report's evaluations beside a run stay on one core
+    torch.set_num_threads(
+        1
+    )  # as the trainer (trainer.threads=1): the report's evaluations beside a run stay on one core
     args.out.mkdir(parents=True, exist_ok=True)
     print(
         "| problem | heuristic | multiagent rollout of it in the trainer | network alone (vs heuristic) "
