@@ -5,8 +5,8 @@ rollout (`base_multiagent`), the distilled mu^{k+1} with
 its paired difference to mu^k (and the same difference of the policies alone on the run's
 `trainer.policy_episodes` episodes, with their number; blank for runs without them), autonomous
 rollout with the learned signaling policy and its paired differences to autonomous rollout with
-the base as signaling policy and to multiagent rollout, each with its 95% interval, and the
-iteration's seconds.
+the base as signaling policy and to multiagent rollout, each with its 95% interval (blank at an
+iteration that did not evaluate the rollouts, `trainer.rollout_every`), and the iteration's seconds.
 
     .venv/bin/python scripts/iteration_table.py checkpoints/default [checkpoints/seed1 ...]
 """
@@ -41,7 +41,13 @@ def main() -> None:
         for line in (run / "metrics.jsonl").read_text().splitlines():
             e = renamed_metrics(json.loads(line))
             ev = e["eval"]
-            auto = ev["autonomous"]
+            auto = ev.get("autonomous")  # none at an iteration without the rollouts (trainer.rollout_every)
+            rollouts = (
+                [interval(ev["base_multiagent"]), interval(auto)]
+                + [difference(auto[f"paired_diff_vs_{r}"]) for r in ("autonomous_base", "base_multiagent")]
+                if auto
+                else ["", "", "", ""]
+            )
             policies = e.get("policies")
             step = (
                 f"{difference(policies['controllers']['policy']['paired_diff'])} ({policies['episodes']})"
@@ -49,10 +55,9 @@ def main() -> None:
                 else ""
             )
             print(
-                f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {interval(ev['base_multiagent'])} "
-                f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {step} | {interval(auto)} "
-                f"| {difference(auto['paired_diff_vs_autonomous_base'])} "
-                f"| {difference(auto['paired_diff_vs_base_multiagent'])} | {sum(e['time'].values()):.0f} |"
+                f"| {run.name} | {e['iteration']} | {interval(ev['base'])} | {rollouts[0]} "
+                f"| {interval(ev['policy'])} | {difference(ev['policy']['paired_diff'])} | {step} | {rollouts[1]} "
+                f"| {rollouts[2]} | {rollouts[3]} | {sum(e['time'].values()):.0f} |"
             )
 
 

@@ -54,6 +54,11 @@ CASES = {
         [*SMALL, "trainer.iterations=0"],
         "trainer.iterations must be an integer >= 1, got 0",
     ),
+    "train: rollouts never evaluated": (
+        "train",
+        [*SMALL, "trainer.rollout_every=0"],
+        "trainer.rollout_every must be an integer >= 1, got 0",
+    ),
     "train: no policy episodes": (
         "train",
         [*SMALL, "trainer.policy_episodes=0"],

@@ -118,3 +118,48 @@ def test_the_rollout_controllers_defaults_are_the_rollout_yamls():
                 assert parameter.default == yaml[name], (
                     f"{cls.__name__}({name}={parameter.default!r}), yaml {yaml[name]!r}"
                 )
+
+
+# What a preset may change: the sizes of an iteration and of its evaluation, the samples and
+# truncations that set an iteration's cost, and how often the rollouts are evaluated; no
+# algorithm setting (loss, network inputs, significance rule, value fit).
+SIZES = {
+    "rollout.samples",
+    "rollout.truncation",
+    "eval.episodes",
+    "eval.max_steps",
+    "value.samples",
+    "value.truncation",
+    *(
+        f"trainer.{key}"
+        for key in (
+            "iterations",
+            "states",
+            "trajectories",
+            "horizon",
+            "chunk",
+            "improve_samples",
+            "label_episodes",
+            "policy_episodes",
+            "rollout_every",
+        )
+    ),
+}
+
+
+def leaves(node, prefix=""):
+    if not isinstance(node, dict):
+        return {prefix[:-1]: node}
+    return {k: v for key, value in node.items() for k, v in leaves(value, f"{prefix}{key}.").items()}
+
+
+@pytest.mark.parametrize("option", options("experiment"))
+def test_an_experiment_preset_changes_only_sizes(option):
+    preset = compose_config("train", [f"+experiment={option}"])
+    plain = compose_config("train", [f"problem={preset.problem.name}"])
+    changed = {
+        key
+        for key, value in leaves(OmegaConf.to_container(preset)).items()
+        if not key.startswith("problem.") and OmegaConf.select(plain, key) != value
+    }
+    assert changed and changed <= SIZES, changed - SIZES

@@ -9,9 +9,9 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from marl_api.evaluation import evaluate
-from marl_api.training import checkpoint
+from marl_api.training import checkpoint, outputs
 from marl_api.training.load import trained
-from train_helpers import TINY, metrics, run_cli
+from train_helpers import TINY, metrics, run_cli, train_in_process
 
 CONTROLLERS = {"base", "base_multiagent", "policy", "autonomous", "autonomous_base"}
 
@@ -130,6 +130,23 @@ def test_smoke_run_tensorboard_tags(smoke_run):
     assert expected <= tags
     assert [e.step for e in events.Scalars("train/value_loss")] == [0, 1]
     assert "config" in events.Tags()["tensors"] or "config/text_summary" in events.Tags()["tensors"]
+
+
+def test_rollout_every_leaves_out_only_the_rollouts_evaluation(tmp_path):
+    """`trainer.rollout_every=2` over 2 iterations: iteration 0 evaluates mu^0 and mu^1 alone, the
+    last all the controllers; everything else is the run of `rollout_every=1`, bit for bit."""
+    common = [*TINY, "trainer.gif=false", "trainer.iterations=2"]
+    every = [outputs.without_timing(e) for e in train_in_process(tmp_path / "every", common)]
+    run = train_in_process(tmp_path / "sparse", [*common, "trainer.rollout_every=2"])
+    sparse = [outputs.without_timing(e) for e in run]
+    assert set(sparse[0]["eval"]) == {"base", "policy"} and set(sparse[1]["eval"]) == set(every[1]["eval"])
+    for name in ("base", "policy"):
+        assert sparse[0]["eval"][name] == every[0]["eval"][name]
+    for key in ("train", "policies", "work"):
+        assert [e[key] for e in sparse] == [e[key] for e in every]
+    assert sparse[1]["eval"] == every[1]["eval"]
+    table = outputs.iteration_table(run[0])
+    assert "rollout controllers: not evaluated at this iteration" in table and "autonomous" not in table
 
 
 def test_cfg_job_prints_the_composed_config(tmp_path):

@@ -17,6 +17,7 @@ trainer:
   label_episodes: 1000  # the first evaluation episodes on which the improvement step's rollout must beat mu^k (0: no check)
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval)
   keep_better: true    # mu^k stays the base when mu^{k+1} costs more there, or finishes fewer without a step clearly below 0 (false: always mu^{k+1}, Fig. 7)
+  rollout_every: 1     # the rollout controllers are evaluated every this many iterations and at the last; mu^k and mu^{k+1} alone at every one
   seed: 0
   keep_last: 3         # checkpoints kept
   threads: 1           # torch threads (0: torch's default); results are bit for bit for one thread count on one CPU model

@@ -101,7 +101,10 @@ class TrainerConfig:
     needs tens of thousands of episodes to resolve; `keep_better`: mu^k stays the base policy of
     the next iteration when mu^{k+1} costs more than it there, or finishes fewer episodes without
     a step whose 95% interval lies below 0 (false:
-    mu^{k+1} always, as in Fig. 7); every phase's randomness comes from `seed` (with the iteration
+    mu^{k+1} always, as in Fig. 7); `rollout_every`: the rollout controllers (multiagent rollout
+    of mu^k, autonomous rollout with either signal) are evaluated at every `rollout_every`-th
+    iteration and at the last, mu^k and mu^{k+1} alone at every one (on a problem of long
+    episodes the rollouts' evaluation is most of an iteration); every phase's randomness comes from `seed` (with the iteration
     and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count and CPU model: float kernels differ between CPUs); `gif`:
@@ -122,6 +125,7 @@ class TrainerConfig:
     label_episodes: int = MISSING
     policy_episodes: int = MISSING
     keep_better: bool = MISSING
+    rollout_every: int = MISSING
     seed: int = MISSING
     keep_last: int = MISSING
     threads: int = MISSING
@@ -221,7 +225,7 @@ def check_training(cfg) -> None:
         raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
     _integer("value.samples", v.samples, 1)
     _integer("value.truncation", v.truncation, 0)
-    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last"):
+    for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last", "rollout_every"):
         _integer(f"trainer.{key}", t[key], 1)
     _integer("trainer.policy_episodes", t.policy_episodes, 2)  # a paired interval needs two episodes
     _integer("trainer.threads", t.threads, 0)

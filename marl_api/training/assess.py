@@ -48,6 +48,11 @@ def iteration_controllers(problem, base_policy, policy, rollout, terminal_cost, 
 POLICIES = ("base", "policy", "heuristic")
 
 
+def alone(controllers: dict) -> dict:
+    """The policies of `controllers` (`POLICIES`), without the rollouts."""
+    return {name: controllers[name] for name in POLICIES if name in controllers}
+
+
 def evaluation_states(problem, settings, episodes: int | None = None) -> torch.Tensor:
     """The fixed evaluation episodes' initial states, drawn with `eval.seed`: `eval.episodes` of
     them, or `episodes`."""
@@ -75,6 +80,8 @@ def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, b
     report = paired(problem, controllers, initial_states, settings, backend, progress)
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
+        if name not in report or reference not in report:  # an iteration without the rollouts
+            continue
         diff = report[name].costs - report[reference].costs
         metrics[name][f"paired_diff_vs_{reference}"] = {"mean": float(diff.mean()), "ci95": list(interval95(diff))}
     return report, metrics
@@ -84,6 +91,5 @@ def compare_policies(problem, controllers: dict, policy_states: torch.Tensor, se
     """The JSON-ready paired evaluation of the policies alone (`POLICIES`) on `policy_states`,
     `{"episodes": n, "controllers": {name: result}}`: `policy`'s `paired_diff` is the iteration's
     step mu^{k+1} - mu^k."""
-    policies = {name: controllers[name] for name in POLICIES if name in controllers}
-    report = paired(problem, policies, policy_states, settings, backend, progress)
+    report = paired(problem, alone(controllers), policy_states, settings, backend, progress)
     return {"episodes": len(policy_states), "controllers": {name: r.to_json() for name, r in report.items()}}

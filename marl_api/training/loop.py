@@ -48,7 +48,7 @@ from marl_api.evaluation import evaluate
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout.qfactors import Work
 from marl_api.training import animation, checkpoint, outputs
-from marl_api.training.assess import assess, compare_policies, evaluation_states, iteration_controllers
+from marl_api.training.assess import alone, assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import Targets, accuracy, distil
 from marl_api.training.load import kept_the_heuristic
 from marl_api.training.improve import Step, checked_labels, multiagent_controls, reformulated_controls
@@ -167,7 +167,8 @@ def run_iteration(
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
     controllers = state_controllers(problem, cfg, state, heuristic)
-    _, evaluation = assess(problem, controllers, eval_states, cfg.eval, backend, bar)
+    evaluated = controllers if evaluates_rollouts(cfg.trainer, k) else alone(controllers)
+    _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar)
     it.lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
     policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
@@ -256,6 +257,12 @@ def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, f
     state.policy.load_state_dict(networks[chosen][0])
     state.policy_optimizer.load_state_dict(networks[chosen][1])
     return (*tried[chosen], report)
+
+
+def evaluates_rollouts(trainer, k: int) -> bool:
+    """Whether iteration k evaluates the rollout controllers: every `trainer.rollout_every`-th
+    iteration and the last."""
+    return (k + 1) % trainer.rollout_every == 0 or k == trainer.iterations - 1
 
 
 def revisit_states(cfg) -> int:

@@ -32,8 +32,8 @@ class TrainerState:
 
 
 # Settings added after runs were written, with the value that reproduces such a run: a run made
-# before `policy.nearest` existed read every entity.
-BEFORE_THEY_EXISTED = {"policy.nearest": None}
+# before `policy.nearest` existed read every entity, and evaluated its rollouts every iteration.
+BEFORE_THEY_EXISTED = {"policy.nearest": None, "trainer.rollout_every": 1}
 
 
 def chosen_view(problem) -> str:
