@@ -140,7 +140,8 @@ class SpidersFlies:
 
     def step(self, x: torch.Tensor, u: torch.Tensor, uniform: torch.Tensor):
         """`(x', g)`: spiders move; flies on them are caught; the others move (`uniform[B, f]`) and
-        are caught if they land on a spider; cost 1 while a fly lives (`time`) or moves made."""
+        are caught if they land on a spider; cost 1 while a fly lives (`time`), plus the spiders that
+        moved (`moves`)."""
         spiders, flies = self.coords(x[:, : self.m]), self.coords(x[:, self.m :])
         alive = flies[..., 0] >= 0
         live = alive.any(-1)
@@ -156,7 +157,9 @@ class SpidersFlies:
             flies = torch.minimum((flies + self.fly_moves[w % len(self.fly_moves)]).clamp(min=0), self.upper)
             alive &= ~on_spider(flies)
         fly_cells = torch.where(alive, self.cells(flies), -1)
-        cost = live.double() if self.stage_cost == "time" else (moved != spiders).any(-1).sum(-1).double()
+        cost = live.double()
+        if self.stage_cost == "moves":
+            cost = cost + (moved != spiders).any(-1).sum(-1).double()
         return torch.cat([self.cells(moved), fly_cells], -1).to(x.dtype), cost
 
 

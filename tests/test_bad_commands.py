@@ -54,6 +54,11 @@ CASES = {
         [*SMALL, "trainer.iterations=0"],
         "trainer.iterations must be an integer >= 1, got 0",
     ),
+    "train: no entity read": (
+        "train",
+        [*SMALL, "policy.nearest=0"],
+        "policy.nearest must be an integer >= 1, got 0",
+    ),
     "train: rollouts never evaluated": (
         "train",
         [*SMALL, "trainer.rollout_every=0"],

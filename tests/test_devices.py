@@ -61,8 +61,9 @@ def networks(problem, view: str, heuristic_input: bool):
 
     torch.manual_seed(0)
     width = None
+    nearest = 1 if view == "entities" else None  # fewer rows than entities: the nearest ones' sort and gather
     if view == "entities":
-        n, width = entity_layout(problem)
+        n, width = entity_layout(problem, nearest)
         features = n * width
     else:
         features = problem.num_agent_features if view == "agent" else problem.num_features
@@ -74,6 +75,7 @@ def networks(problem, view: str, heuristic_input: bool):
         view=view,
         heuristic_input=heuristic_input,
         entity_width=width,
+        nearest=nearest,
     )
     return policy, ValueNetwork(problem.num_features, [16])
 
@@ -90,7 +92,7 @@ def everything(problem, policy_net, value_net) -> list:
     out = [x, u, w, y, g, problem.control_mask(x), problem.is_terminal(y), problem.features(x)]
     out.append(problem.agent_features(x))
     policy = NetworkPolicy(problem, policy_net)
-    out += [policy_features(problem, x, policy_net.view, policy_net.heuristic_input), policy(x)]
+    out += [policy_features(problem, x, **policy_net.inputs), policy(x)]
     terminal = TerminalCost(problem, value_net)
     out.append(terminal(x))
     settings = {"samples": 3, "truncation": 3, "terminal_cost": terminal}

@@ -97,6 +97,24 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     assert len(metadata["metrics"]) == 2 and metadata["features"]["policy"] == features.shape[-1]
 
 
+@pytest.mark.parametrize("fly_motion", ["stationary", "random"])
+def test_the_deploy_scripts_model_steps_as_the_problem_under_the_moves_cost(fly_motion):
+    spec = importlib.util.spec_from_file_location("deploy_autonomous", SCRIPTS / "deploy_autonomous.py")
+    deploy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(deploy)
+    problem = marl_api.problems.SpidersAndFlies(
+        size=(4, 4), spiders=2, flies=3, fly_motion=fly_motion, stage_cost="moves"
+    )
+    model = deploy.SpidersFlies(problem.config())
+    generator = torch.Generator().manual_seed(3)
+    x = problem.initial_states(200, generator)
+    u = torch.randint(problem.num_controls, (len(x), problem.num_agents), generator=generator)
+    uniform = torch.rand(len(x), problem.num_flies, generator=generator)
+    next_x, cost = problem.step(x, u, problem.disturbance_from_uniform(uniform))
+    mine = model.step(x, u, uniform)
+    assert torch.equal(mine[0], next_x) and torch.equal(mine[1], cost.double()) and (cost >= 1).all()
+
+
 def test_deploy_script_runs_autonomous_rollout(exported):
     root, _ = exported
     done = subprocess.run(

@@ -103,8 +103,9 @@ class TrainerConfig:
     a step whose 95% interval lies below 0 (false:
     mu^{k+1} always, as in Fig. 7); `rollout_every`: the rollout controllers (multiagent rollout
     of mu^k, autonomous rollout with either signal) are evaluated at every `rollout_every`-th
-    iteration and at the last, mu^k and mu^{k+1} alone at every one (on a problem of long
-    episodes the rollouts' evaluation is most of an iteration); every phase's randomness comes from `seed` (with the iteration
+    iteration and at the run's last (of `iterations`; a resumed command told to stop earlier
+    stops at one that may not evaluate them), mu^k and mu^{k+1} alone at every one (on a problem
+    of long episodes the rollouts' evaluation is most of an iteration); every phase's randomness comes from `seed` (with the iteration
     and the phase); `keep_last` checkpoints are kept; `threads`: torch
     threads (0: torch's default; 1 by default: steady on a shared machine, and bit-for-bit
     results need the same thread count and CPU model: float kernels differ between CPUs); `gif`:
@@ -223,6 +224,8 @@ def check_training(cfg) -> None:
         )
     if p.reformulated and cfg.rollout.passes != 1:
         raise ConfigError("rollout.passes must be 1 with policy.reformulated=true (one agent after another)")
+    if p.nearest is not None:
+        _integer("policy.nearest", p.nearest, 1)
     _integer("value.samples", v.samples, 1)
     _integer("value.truncation", v.truncation, 0)
     for key in ("iterations", "states", "trajectories", "horizon", "chunk", "keep_last", "rollout_every"):

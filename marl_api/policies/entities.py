@@ -11,10 +11,11 @@ hand-write a sorted egocentric `agent_features`.
   With `nearest=None` agent l reads all n entities in the problem's order (k = n); with
   `nearest=j` its own row then the j present entities nearest to it, nearest first (absent ones
   after them, as zeros; k = min(n, j + 1)), so that an agent's network costs the same in a scene
-  of 8 entities or of 40, as an agent that sees only its neighbourhood.
+  of 8 entities or of 40, as an agent that sees only its neighbourhood. Entities at the same
+  distance at the cut are taken by their index, the one place where their order matters.
 - `EntityEncoder`: deep sets (Zaheer et al., 2017) over those rows: a per-entity MLP phi, then
   the agent's own embedding, the mean and the maximum of the present entities' embeddings. The
-  result does not depend on the order of the entities (the pooling is symmetric; the agents keep
+  result does not depend on the order of the rows (the pooling is symmetric; the agents keep
   their slots, as their indices matter), nor on an absent entity's values, nor, when the
   features hold no absolute positions, on where the whole scene lies (positions enter relative
   to the agent's). Mean and max rather than attention with the agent's embedding as query: on
@@ -33,6 +34,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from marl_api import validation
 from marl_api.validation import ConfigError
 
 # The columns of an entity's row besides its position and features: present, [e is l], [e is an agent].
@@ -64,6 +66,8 @@ def egocentric(entities: Entities, num_agents: int, nearest: int | None = None) 
     position_l, features_e, [e is l], [e is an agent])`; zeros where e is absent. All n entities
     in order (`nearest=None`), or agent l's own row and the `nearest` entities nearest to it
     (`nearest_order`), only whose rows are made."""
+    if nearest is not None:
+        validation.positive_int("nearest", nearest)
     device = entities[0].device if isinstance(entities[0], torch.Tensor) else None
     positions, features, present = (torch.as_tensor(t, device=device) for t in entities)
     positions, features = positions.to(torch.float32), features.to(torch.float32)

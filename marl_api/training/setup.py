@@ -124,7 +124,10 @@ def typed_config(container: dict, composed: DictConfig) -> DictConfig:
         raise ConfigError(f"resume: the run's problem record lacks {[k for k in missing if k.startswith('problem.')]}")
     if missing:
         log.warning(
-            "resume: the run's config lacks %s (written by an older marl_api); they take this command's values", missing
+            "resume: the run's config lacks %s (written by an older marl_api); they take the values that reproduce "
+            "such a run where there are ones (%s), else this command's",
+            missing,
+            {key: value for key, value in state.BEFORE_THEY_EXISTED.items() if key in missing},
         )
         for key in missing:
             value = (
