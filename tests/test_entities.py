@@ -118,6 +118,17 @@ def test_nearest_keeps_the_agents_own_row_then_the_nearest_present_entities():
     assert egocentric(Entities(positions, features, present), 2, nearest=6).shape == rows.shape  # nothing cut
 
 
+def test_an_absent_agent_keeps_its_own_row_first_as_zeros_under_nearest():
+    positions, features, present, generator = random_scene(7, 0.9)
+    present[:, 1] = False  # agent 1 is absent: its own row, still first, reads as zeros
+    cut = egocentric(Entities(positions, features, present), 2, nearest=3)
+    assert (cut[:, 1, 0] == 0).all() and (cut[:, 1, 1:, 0] == 1).any()  # then the present ones
+    garbage = Entities(
+        positions.index_fill(1, torch.tensor([1]), 1e6), features.index_fill(1, torch.tensor([1]), 7.0), present
+    )
+    assert torch.equal(egocentric(garbage, 2, nearest=3)[:, 0], cut[:, 0])  # agent 0's view ignores it
+
+
 @pytest.mark.parametrize("sharing", SHARING)
 def test_a_network_on_the_nearest_entities_ignores_their_order_and_the_far_ones(sharing):
     positions, features, present, generator = random_scene(6, 0.8)
