@@ -224,9 +224,10 @@ def iteration_table(entry: dict) -> str:
         diff = "" if name == "base" else f"{d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
         lo, hi = r["ci95"]
         rows.append(f"{name:<17}{r['mean_cost']:>10.3f}{f'[{lo:.3f}, {hi:.3f}]':>19}{diff:>27}{r['terminated']:>11.3f}")
-    if "autonomous" not in entry["eval"]:
+    rollouts = ("autonomous_base", "base_multiagent") if "autonomous" in entry["eval"] else ()
+    if not rollouts:
         rows.append("rollout controllers: not evaluated at this iteration (trainer.rollout_every)")
-    for reference in ("autonomous_base", "base_multiagent") if "autonomous" in entry["eval"] else ():
+    for reference in rollouts:
         d = entry["eval"]["autonomous"][f"paired_diff_vs_{reference}"]
         cost = entry["eval"][reference]["mean_cost"]
         share = f" ({d['mean'] / cost:+.1%})" if cost != 0 else ""  # a reference of cost 0 (an optimum) has no share
