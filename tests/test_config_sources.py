@@ -121,8 +121,8 @@ def test_the_rollout_controllers_defaults_are_the_rollout_yamls():
 
 
 # What a preset may change: the sizes of an iteration and of its evaluation, the samples and
-# truncations that set an iteration's cost, and how often the rollouts are evaluated; no
-# algorithm setting (loss, network inputs, significance rule, value fit).
+# truncations that set an iteration's cost, how often the rollouts are evaluated and the torch
+# threads; no algorithm setting (loss, network inputs, significance rule, value fit).
 SIZES = {
     "rollout.samples",
     "rollout.truncation",
@@ -142,6 +142,7 @@ SIZES = {
             "label_episodes",
             "policy_episodes",
             "rollout_every",
+            "threads",
         )
     ),
 }

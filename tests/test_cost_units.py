@@ -103,14 +103,14 @@ def test_labels_worse_than_the_base_fall_back_on_rollout_to_the_end():
     states = problem.initial_states(40, torch.Generator().manual_seed(0))
     settings = OmegaConf.create({"max_steps": 100, "seed": 0})
     step = Step(problem, base, rollout, TerminalCost(problem, wild), chunk=4096)
-    used, report = checked_labels(step, 0.0, states, settings)
+    used, report, _ = checked_labels(step, 0.0, states, settings)
     assert (
         report["used"] == 1 and used.terminal_cost is None and used.rollout.truncation == 99
     )  # to the end, or the episodes' limit
     first, last = report["tried"]
     assert first["terminal_cost"] and first["vs_base"]["mean"] > 0
     assert not last["terminal_cost"] and last["vs_base"]["mean"] <= 0
-    kept, kept_report = checked_labels(used, 0.0, states, settings)
+    kept, kept_report, _ = checked_labels(used, 0.0, states, settings)
     assert kept_report["used"] == 0 and len(kept_report["tried"]) == 1 and kept == used
 
 

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from marl_api.evaluation import evaluate
-from marl_api.training import checkpoint, outputs
+from omegaconf import OmegaConf
+
+from marl_api.evaluation import EvaluationReport, evaluate
+from marl_api.training import checkpoint, loop, outputs
 from marl_api.training.load import trained
-from train_helpers import TINY, metrics, run_cli, train_in_process
+from train_helpers import TINY, compose_train, metrics, run_cli, train_in_process
 
 CONTROLLERS = {"base", "base_multiagent", "policy", "autonomous", "autonomous_base"}
 
@@ -147,6 +150,26 @@ def test_rollout_every_leaves_out_only_the_rollouts_evaluation(tmp_path):
     assert sparse[1]["eval"] == every[1]["eval"]
     table = outputs.iteration_table(run[0])
     assert "rollout controllers: not evaluated at this iteration" in table and "autonomous" not in table
+
+
+def test_the_evaluation_reads_the_label_checks_rollout_instead_of_playing_it_again(tmp_path, monkeypatch):
+    """The tiny run's improvement step samples as the evaluation does, so the label check plays the
+    evaluation's multiagent rollout of mu^k on all its episodes: the evaluation reads that result,
+    and every metric is the one of a run that plays it again, bit for bit. With other samples, or
+    on fewer episodes, nothing is read."""
+    common = [*TINY, "trainer.gif=false", "trainer.iterations=2"]
+    real, read = loop.replayed, []
+    monkeypatch.setattr(loop, "replayed", lambda *args: read.append(real(*args)) or read[-1])
+    reused = [outputs.without_timing(e) for e in train_in_process(tmp_path / "read", common)]
+    assert [set(known) for known in read] == [{"base_multiagent"}] * 2
+    monkeypatch.setattr(loop, "replayed", lambda *args: {})
+    assert reused == [outputs.without_timing(e) for e in train_in_process(tmp_path / "again", common)]
+    cfg = compose_train(common)
+    played = EvaluationReport({"labels": None}, cfg.eval.episodes, cfg.eval.seed, cfg.eval.max_steps, "base")
+    assert real(cfg, SimpleNamespace(rollout=loop.improvement_settings(cfg, 0)), played, cfg.eval.episodes)
+    other = SimpleNamespace(rollout=OmegaConf.merge(cfg.rollout, {"samples": cfg.rollout.samples + 1}))
+    assert real(cfg, other, played, cfg.eval.episodes) == {}
+    assert real(cfg, SimpleNamespace(rollout=cfg.rollout), played, cfg.eval.episodes + 1) == {}
 
 
 def test_cfg_job_prints_the_composed_config(tmp_path):

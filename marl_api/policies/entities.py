@@ -87,17 +87,22 @@ def egocentric(entities: Entities, num_agents: int, nearest: int | None = None) 
     flags = [(entity == agent).to(torch.float32), (entity < m).to(torch.float32)]  # e is l, e is an agent
     columns = [alive.to(torch.float32), *relative.unbind(-1), *features.unbind(-1), *flags]
     out = torch.stack(torch.broadcast_tensors(*columns), dim=-1)
-    return out.masked_fill(~alive.unsqueeze(-1), 0.0)
+    return out.masked_fill_(~alive.unsqueeze(-1), 0.0)
 
 
 def nearest_order(relative: torch.Tensor, alive: torch.Tensor, nearest: int) -> torch.Tensor:
     """`long[*batch, m, nearest + 1]`: agent l's own index, then the present entities by their
     Euclidean distance to it (the lower index first on a tie: a stable sort), the absent ones
-    last, from `relative[*batch, m, n, d]` and `alive[*batch, m, n]`."""
+    last, from `relative[*batch, m, n, d]` and `alive[*batch, m, n]`. The order is that of the
+    keys `n bits(distance) + e`, where the bits of a non-negative float32 read as an integer
+    rise with it: distinct keys, so that the `nearest + 1` smallest, which `topk` finds at about
+    half the cost of sorting all n, are the stable sort's first."""
     m, n = relative.shape[-3], relative.shape[-2]
-    distance = relative.square().sum(-1).masked_fill(~alive, float("inf"))
-    own = torch.eye(m, n, dtype=torch.bool, device=relative.device)
-    return distance.masked_fill(own, -1.0).sort(dim=-1, stable=True).indices[..., : nearest + 1]
+    distance = relative.square().sum(-1).masked_fill_(~alive, float("inf"))
+    entity = torch.arange(n, device=relative.device)
+    keys = distance.view(torch.int32).to(torch.int64).mul_(n).add_(entity)
+    keys.masked_fill_(torch.eye(m, n, dtype=torch.bool, device=relative.device), -1)
+    return keys.topk(nearest + 1, dim=-1, largest=False, sorted=True).indices
 
 
 def described(problem, x: torch.Tensor) -> Entities:
@@ -166,7 +171,7 @@ class EntityEncoder(nn.Module):
         over the present ones (0 when none is); the own embedding that of the present row flagged
         `[e is l]` (0 when the agent is absent)."""
         present = rows[..., 0] > 0
-        embedded = embedded.relu_().masked_fill(~present.unsqueeze(-1), 0.0)
+        embedded = embedded.masked_fill_(~present.unsqueeze(-1), 0.0).relu_()
         count = present.sum(-1, keepdim=True).clamp(min=1).to(embedded.dtype)
         flagged = present & (rows[..., -2] > 0)
         index = flagged.to(torch.uint8).argmax(-1, keepdim=True).unsqueeze(-1)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 
 from marl_api.catalogue import Catalogue
-from marl_api.evaluation import evaluate, interval95
+from marl_api.evaluation import EvaluationReport, PairedDifference, evaluate, interval95
 
 # The controllers evaluated at every iteration, in table order (then `heuristic` from iteration 1 on).
 ITERATION = ("base", "base_multiagent", "policy", "autonomous", "autonomous_base")
@@ -75,9 +75,29 @@ def paired(problem, controllers: dict, initial_states: torch.Tensor, settings, b
     )
 
 
-def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None):
-    """`(report, metrics)`: the paired evaluation report and its JSON-ready summary."""
-    report = paired(problem, controllers, initial_states, settings, backend, progress)
+def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None, known=None):
+    """`(report, metrics)`: the paired evaluation report and its JSON-ready summary. `known`:
+    results of some of the controllers on these episodes, with this seed and stage limit, played
+    already (the label check's rollout of mu^k, `loop.replayed`): they are read, not played again."""
+    known = known or {}
+    played = paired(
+        problem,
+        {name: c for name, c in controllers.items() if name not in known},
+        initial_states,
+        settings,
+        backend,
+        progress,
+    )
+    report = EvaluationReport(
+        {name: known.get(name) or played[name] for name in controllers},
+        played.episodes,
+        played.seed,
+        played.max_steps,
+        played.reference,
+    )
+    for name in known:
+        diff = report[name].costs - report[played.reference].costs
+        report[name].paired_diff = PairedDifference(played.reference, float(diff.mean()), interval95(diff))
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
         if name not in report or reference not in report:  # an iteration without the rollouts

@@ -212,9 +212,9 @@ def exact_settings(problem, rollout, max_steps: int):
     return OmegaConf.merge(rollout, {"truncation": horizon})
 
 
-def checked_labels(step: Step, significance: float, states: torch.Tensor, settings) -> tuple[Step, dict]:
-    """`(step, report)`: the improvement step, checked to improve on the base policy before any
-    label is computed with it (its rollout settings and terminal cost replaced when not).
+def checked_labels(step: Step, significance: float, states: torch.Tensor, settings) -> tuple[Step, dict, dict]:
+    """`(step, report, played)`: the improvement step, checked to improve on the base policy before
+    any label is computed with it (its rollout settings and terminal cost replaced when not).
 
     Truncated rollout with the terminal cost J~_k is an approximation of the rollout whose cost
     improvement is proven (Proposition 1), and the minimisation seeks out the states where J~_k
@@ -226,7 +226,9 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
     under the evaluation's `significance` rule: the step's own (often the plain argmin) departs on
     noise too, which its distillation averages out but an on-line controller pays for, so it
     would hide the bias this check is for behind that noise. `report`: what each try cost
-    against mu^k, and which was used."""
+    against mu^k, and which was used; `played`: the first try's evaluation report, `base` (mu^k)
+    and `labels` (its rollout), which the iteration's evaluation reads where it would play the
+    same controllers again (`loop.replayed`)."""
     problem, rollout = step.problem, step.rollout
     tries = [step]
     if (
@@ -234,7 +236,7 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
     ) or step.terminal_cost is not None:
         exact = exact_settings(problem, rollout, settings.max_steps)
         tries.append(dataclasses.replace(step, rollout=exact, terminal_cost=None))
-    report = {"episodes": len(states), "tried": []}
+    report, played = {"episodes": len(states), "tried": []}, None
     for tried in tries:
         controller = rollout_controller(
             "multiagent",
@@ -253,6 +255,7 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
             backend=step.backend,
             progress=step.progress,
         )
+        played = played or result
         base, labels = result["base"], result["labels"]
         diff = labels.to_json()["paired_diff"]
         report["tried"].append(
@@ -281,4 +284,4 @@ def checked_labels(step: Step, significance: float, states: torch.Tensor, settin
             last["truncation"],
             last["vs_base"]["mean"],
         )
-    return tries[report["used"]], report
+    return tries[report["used"]], report, played

@@ -47,6 +47,7 @@ from marl_api.backends import BackendError, make_backend
 from marl_api.evaluation import evaluate
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout.qfactors import Work
+from marl_api.rollout.settings import present
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import alone, assess, compare_policies, evaluation_states, iteration_controllers
 from marl_api.training.distil import Targets, accuracy, distil
@@ -139,10 +140,12 @@ def run_iteration(
     terminal_cost, value = fitted_value(it, x, fit, held)
     it.lap("value")
     step = Step(problem, it.base, improvement_settings(cfg, k), terminal_cost, cfg.trainer.chunk, backend, bar)
-    labels_check = None
+    labels_check, known = None, {}
     if cfg.trainer.label_episodes > 0:
         label_states = eval_states[: cfg.trainer.label_episodes]
-        step, labels_check = checked_labels(step, cfg.rollout.significance, label_states, cfg.eval)
+        checked, labels_check, played = checked_labels(step, cfg.rollout.significance, label_states, cfg.eval)
+        known = replayed(cfg, step, played, len(eval_states))
+        step = checked
     it.lap("labels")
     improve_work = Work()
     labels = improved(it, step, x, it.generator("improve"), improve_work)
@@ -167,8 +170,8 @@ def run_iteration(
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
     controllers = state_controllers(problem, cfg, state, heuristic)
-    evaluated = controllers if evaluates_rollouts(cfg.trainer, k) else alone(controllers)
-    _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar)
+    evaluated, known = (controllers, known) if evaluates_rollouts(cfg.trainer, k) else (alone(controllers), {})
+    _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
     it.lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
     policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
@@ -263,6 +266,18 @@ def evaluates_rollouts(trainer, k: int) -> bool:
     """Whether iteration k evaluates the rollout controllers: every `trainer.rollout_every`-th
     iteration and the last."""
     return (k + 1) % trainer.rollout_every == 0 or k == trainer.iterations - 1
+
+
+def replayed(cfg, step: Step, played, episodes: int) -> dict:
+    """The label check's results that the evaluation would play again, `{"base_multiagent":
+    result}` or `{}`: the check's first try is the multiagent rollout of mu^k with J~_k under the
+    evaluation's significance rule (`checked_labels`), which is the evaluation's `base_multiagent`
+    when the improvement step's settings are the evaluation's (`rollout`, but for the step's
+    significance) and the check played all `episodes` evaluation episodes."""
+    same = present(OmegaConf.merge(step.rollout, {"significance": cfg.rollout.significance})) == present(cfg.rollout)
+    if not same or played.episodes != episodes:
+        return {}
+    return {"base_multiagent": played["labels"]}
 
 
 def revisit_states(cfg) -> int:
