@@ -145,19 +145,15 @@ class EntityEncoder(nn.Module):
         self.outputs = 3 * self.embedding
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
-        """`inputs[B, m, n * width + rest] -> [B, m, 3 E + rest]`, every agent at once. The rows are
-        embedded agents first, `[m, B, n, E]` in memory order, so that the ReLU, the mask and the
-        pooling read contiguous rows."""
-        m, size = inputs.shape[1], self.entities * self.width
-        rows = inputs[..., :size].unflatten(-1, (self.entities, self.width)).transpose(0, 1)  # [m, B, n, width]
-        flat = rows.reshape(1 if self.shared else m, -1, self.width)
-        embedded = self.phi.stacked(flat).reshape(m, -1, self.entities, self.embedding)
-        pooled = self.pool(embedded, rows)
-        return torch.cat([pooled.transpose(0, 1), inputs[..., size:]], dim=-1)
+        """`inputs[B, m, n * width + rest] -> [B, m, 3 E + rest]`: every agent's `one`, agent after
+        agent, so that no agent's `[B, n, E]` embeddings wait for the others' (their copy into one
+        tensor cost a fifth of the network's time); agents first in memory, as the MLPs after
+        it read them."""
+        return torch.stack([self.one(inputs[:, agent], agent) for agent in range(inputs.shape[1])]).transpose(0, 1)
 
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
-        """`inputs[B, n * width + rest] -> [B, 3 E + rest]`: agent l's alone (equal to `forward`'s
-        row up to rounding), what its exported program computes."""
+        """`inputs[B, n * width + rest] -> [B, 3 E + rest]`: agent l's, what its exported program
+        computes."""
         size = self.entities * self.width
         rows = inputs[:, :size].unflatten(-1, (self.entities, self.width))
         embedded = self.phi.one(rows.flatten(0, 1), 0 if self.shared else agent).unflatten(0, (-1, self.entities))

@@ -172,13 +172,6 @@ class AgentMLPs(nn.Module):
         weight, bias = self.weights[-1], self.biases[-1]
         return torch.baddbmm(bias.transpose(1, 2), weight.transpose(1, 2), h.transpose(1, 2)).permute(2, 0, 1)
 
-    def stacked(self, inputs: torch.Tensor) -> torch.Tensor:
-        """`inputs[count, B, F] -> [count, B, out]`, agent l's rows `inputs[l]` through agent l's MLP,
-        every layer `h W`: for a wide output (an entity embedding, `EntityEncoder`) read agents first.
-        Each agent's rows run as a matrix product of their own: on the entity rows (tall and
-        narrow) 30% faster on the CPU than one batched product, with the same numbers."""
-        return torch.stack([self.one(rows, agent) for agent, rows in enumerate(inputs)])
-
     def one(self, inputs: torch.Tensor, agent: int) -> torch.Tensor:
         """`[B, out]`: agent l's MLP alone on `inputs[B, F]` (equal to `forward`'s row up to rounding).
         Its output layer stays `h W`: one transposed product `W^T h^T` rounds differently with the

@@ -17,9 +17,10 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
    Q-factors in the problem's unit of cost (`sample.cost_unit`); the same for the labels under
    each rule of `trainer.alternative_significance`, the network that plays best alone on fresh
    episodes going on (`chosen_rule`);
-5. paired evaluation on the fixed evaluation episodes (`assess`), and of the policies alone,
-   mu^k and mu^{k+1}, on a second, larger fixed set of `trainer.policy_episodes` episodes
-   (`compare_policies`); log, checkpoint.
+5. paired evaluation on the fixed evaluation episodes (`assess`; the multiagent rollout of mu^k
+   read from the label check where it played the same controller on them, `replayed`), and of
+   the policies alone, mu^k and mu^{k+1}, on a second, larger fixed set of
+   `trainer.policy_episodes` episodes (`compare_policies`); log, checkpoint.
 
 Each phase draws from the generator of (seed, k, phase), so an iteration recomputed from the
 checkpoint it started from is the same, bit for bit, as the first time. Phases 2, 3 and 5 run on
