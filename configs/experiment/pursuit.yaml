@@ -4,9 +4,10 @@
 #   marl-train +experiment=pursuit
 # Only sizes, samples, truncations, how often the rollouts are evaluated and the torch threads
 # differ from the defaults: episodes are long (up to 500 stages, 8 agents), so the run samples
-# fewer states, evaluates on 30 episodes played to the end, the rollout controllers at the last
-# iteration only (on a network base each takes minutes), and compares the policies alone on 300
-# at every one; the entity network's products are large enough to use both cores.
+# fewer states, evaluates on 16 episodes played to the end (the label check plays its rollout
+# on them too), the rollout controllers at the last iteration only (on a network base each takes
+# minutes), and compares the policies alone on 300 at every one; the entity network's products
+# are large enough to use both cores.
 # The networks read the library's entity view (policy.view=auto: pursuit describes its pursuers
 # and evaders and writes no agent view).
 defaults:
@@ -16,7 +17,7 @@ rollout:
   samples: 4
   truncation: 10
 eval:
-  episodes: 30
+  episodes: 16
   max_steps: 500
 value:
   samples: 2
