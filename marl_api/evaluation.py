@@ -189,7 +189,12 @@ def evaluate(
         episodes += len(batch)
     if episodes == 0:
         raise ValueError("initial_states is empty: give at least one state")
-    results = {name: combine(blocks[name]) for name in controllers}
+    return paired_report({name: combine(blocks[name]) for name in controllers}, episodes, seed, max_steps, reference)
+
+
+def paired_report(results: dict, episodes: int, seed: int, max_steps: int, reference: str) -> EvaluationReport:
+    """The report of `results` (each controller's on the same episodes), every result's paired
+    difference to `reference`'s set."""
     base_costs = results[reference].costs
     for r in results.values():
         diff = r.costs - base_costs

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 
 from marl_api.catalogue import Catalogue
-from marl_api.evaluation import EvaluationReport, PairedDifference, evaluate, interval95
+from marl_api.evaluation import evaluate, interval95, paired_report
 
 # The controllers evaluated at every iteration, in table order (then `heuristic` from iteration 1 on).
 ITERATION = ("base", "base_multiagent", "policy", "autonomous", "autonomous_base")
@@ -78,7 +78,8 @@ def paired(problem, controllers: dict, initial_states: torch.Tensor, settings, b
 def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, backend=None, progress=None, known=None):
     """`(report, metrics)`: the paired evaluation report and its JSON-ready summary. `known`:
     results of some of the controllers on these episodes, with this seed and stage limit, played
-    already (the label check's rollout of mu^k, `loop.replayed`): they are read, not played again."""
+    already (the label check's rollout of mu^k, `loop.replayed`): they are read, not played again
+    (those of controllers not given are left out)."""
     known = known or {}
     played = paired(
         problem,
@@ -88,16 +89,8 @@ def assess(problem, controllers: dict, initial_states: torch.Tensor, settings, b
         backend,
         progress,
     )
-    report = EvaluationReport(
-        {name: known.get(name) or played[name] for name in controllers},
-        played.episodes,
-        played.seed,
-        played.max_steps,
-        played.reference,
-    )
-    for name in known:
-        diff = report[name].costs - report[played.reference].costs
-        report[name].paired_diff = PairedDifference(played.reference, float(diff.mean()), interval95(diff))
+    results = {name: known.get(name) or played[name] for name in controllers}
+    report = paired_report(results, played.episodes, played.seed, played.max_steps, played.reference)
     metrics = {name: result.to_json() for name, result in report.items()}
     for name, reference in COMPARISONS:
         if name not in report or reference not in report:  # an iteration without the rollouts

@@ -171,7 +171,7 @@ def run_iteration(
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
     controllers = state_controllers(problem, cfg, state, heuristic)
-    evaluated, known = (controllers, known) if evaluates_rollouts(cfg.trainer, k) else (alone(controllers), {})
+    evaluated = controllers if evaluates_rollouts(cfg.trainer, k) else alone(controllers)
     _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
     it.lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
