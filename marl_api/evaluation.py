@@ -45,6 +45,8 @@ class ControllerResult:
     agent_steps_per_decision: float
     ms_per_decision: float  # controller time / decisions (amortised over the batch)
     paired_diff: PairedDifference | None = None
+    finished: torch.Tensor | None = None  # bool[N]: which episodes reached a terminal state
+    finished_diff: PairedDifference | None = None  # the paired difference of `finished` to the reference's
 
     @property
     def mean(self) -> float:
@@ -67,6 +69,9 @@ class ControllerResult:
         if self.paired_diff is not None:
             d = self.paired_diff
             out["paired_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": _finite(d.ci95)}
+        if self.finished_diff is not None:
+            d = self.finished_diff
+            out["finished_diff"] = {"vs": d.vs, "mean": d.mean, "ci95": _finite(d.ci95)}
         return out
 
 
@@ -194,11 +199,15 @@ def evaluate(
 
 def paired_report(results: dict, episodes: int, seed: int, max_steps: int, reference: str) -> EvaluationReport:
     """The report of `results` (each controller's on the same episodes), every result's paired
-    difference to `reference`'s set."""
-    base_costs = results[reference].costs
+    differences to `reference`'s set: of the costs, and of the episodes finished where both know
+    theirs (1 an episode that one finished and the other did not, -1 the other way round)."""
+    base = results[reference]
     for r in results.values():
-        diff = r.costs - base_costs
+        diff = r.costs - base.costs
         r.paired_diff = PairedDifference(reference, float(diff.mean()), interval95(diff))
+        if r.finished is not None and base.finished is not None:
+            more = r.finished.double() - base.finished.double()
+            r.finished_diff = PairedDifference(reference, float(more.mean()), interval95(more))
     return EvaluationReport(results, episodes, seed, max_steps, reference)
 
 
@@ -317,9 +326,11 @@ class Clocked:
 def combine(blocks: list[dict]) -> ControllerResult:
     """One controller's result from its `episode_block`s, in episode order."""
     per = max(sum(b["decisions"] for b in blocks), 1)
+    finished = torch.cat([b["terminated"] for b in blocks])
     return ControllerResult(
         costs=torch.cat([b["costs"] for b in blocks]),
-        terminated=float(torch.cat([b["terminated"] for b in blocks]).double().mean()),
+        terminated=float(finished.double().mean()),
+        finished=finished,
         q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
         agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
         ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per,

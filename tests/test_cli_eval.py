@@ -12,6 +12,7 @@ import types
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
@@ -226,6 +227,20 @@ def test_optimal_terminates_under_a_cost_free_stay():
     report = evaluate(problem, controllers, states, max_steps=30)
     assert report["optimal"].terminated == 1.0
     assert report["optimal"].mean <= report["base"].mean
+
+
+def test_the_report_pairs_the_episodes_finished():
+    """Beside the paired costs, each controller's paired difference in episodes finished: spiders
+    that always stay catch no fly and finish no episode."""
+    problem = build_problem(compose_eval("problem=spiders_flies_stationary", "problem.size=[3,3]").problem)
+    states = problem.initial_states(40, torch.Generator().manual_seed(0))
+    stay = ConstantPolicy([0] * problem.num_agents, len(problem.state_shape))
+    report = evaluate(problem, {"base": problem.base_policy(), "stay": stay}, states, max_steps=30)
+    finished, stays = report["base"].finished, report["stay"].finished
+    assert finished.all() and not stays.any()
+    assert report["stay"].finished_diff.mean == -1.0 and report["base"].finished_diff.mean == 0.0
+    row = report.to_json()["controllers"]["stay"]["finished_diff"]
+    assert row["vs"] == "base" and row["mean"] == -1.0
 
 
 def test_missing_trainer_is_refused_clearly(monkeypatch):

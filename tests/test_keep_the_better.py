@@ -58,21 +58,30 @@ def test_a_step_that_is_not_better_restores_the_base_networks_weights():
             parameter.add_(1.0)
     changed = copy.deepcopy(s.policy.state_dict())
 
-    def policies(upper, finished=1.0):
+    def policies(upper, finished=1.0, fewer=None):
         step = {"mean": upper - 0.1, "ci95": [upper - 0.2, upper]}
-        return {
-            "episodes": 100,
-            "controllers": {"base": {"terminated": 1.0}, "policy": {"paired_diff": step, "terminated": finished}},
-        }
+        policy = {"paired_diff": step, "terminated": finished}
+        if fewer is not None:  # the 95% interval of the paired difference in episodes finished
+            policy["finished_diff"] = {"vs": "base", "mean": sum(fewer) / 2, "ci95": fewer}
+        return {"episodes": 100, "controllers": {"base": {"terminated": 1.0}, "policy": policy}}
 
-    assert loop.keep_the_better(s, policies(0.1), 1) == "policy"  # the mean step is exactly 0: taken
+    def kept(upper, finished=1.0, fewer=None, discount=1.0):
+        return loop.keep_the_better(s, policies(upper, finished, fewer), 1, discount)
+
+    assert kept(0.1) == "policy"  # the mean step is exactly 0: taken
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
-    assert loop.keep_the_better(s, policies(0.05, finished=0.99), 1) == "base"  # cheaper on average, some never finish
+    assert kept(0.05, finished=0.99) == "base"  # cheaper on average, some never finish
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
     s.policy.load_state_dict(changed)
-    assert loop.keep_the_better(s, policies(-0.01, finished=0.99), 1) == "policy"  # clearly cheaper even so
+    assert kept(-0.01, finished=0.99) == "policy"  # clearly cheaper even so
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), changed.values()))
-    assert loop.keep_the_better(s, policies(0.11), 1) == "base"
+    assert kept(-0.01, finished=0.99, fewer=[-0.02, 0.001]) == "policy"  # fewer finished, within the noise
+    # clearly cheaper, but clearly fewer finished: on a shortest path problem that is refused
+    assert kept(-0.01, finished=0.99, fewer=[-0.02, -0.001]) == "base"
+    assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
+    s.policy.load_state_dict(changed)
+    assert kept(-0.01, finished=0.99, fewer=[-0.02, -0.001], discount=0.9) == "policy"  # discounted: the cost decides
+    assert kept(0.11) == "base"
     assert all(torch.equal(a, b) for a, b in zip(s.policy.state_dict().values(), s.base.state_dict().values()))
 
 

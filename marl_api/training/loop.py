@@ -175,7 +175,7 @@ def run_iteration(
     _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
     it.lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
-    policies["kept"] = keep_the_better(state, policies, k) if cfg.trainer.keep_better else "policy"
+    policies["kept"] = keep_the_better(state, policies, k, problem.discount) if cfg.trainer.keep_better else "policy"
     it.lap("policies")
     train = {
         **value,
@@ -361,30 +361,37 @@ def warn_unfinished(work: Work, k: int) -> None:
         )
 
 
-def keep_the_better(state: TrainerState, policies: dict, k: int) -> str:
+def keep_the_better(state: TrainerState, policies: dict, k: int, discount: float) -> str:
     """Which policy goes on as the base of iteration k + 1 (`trainer.keep_better`): `"policy"`,
     mu^{k+1}, unless it costs more than mu^k on the policy episodes (the mean of the paired step
     is above 0; a step of exactly 0, such as policy iteration's moves between policies of equal
-    cost on a deterministic problem, is taken) or finishes fewer of them without a step whose 95%
-    interval lies below 0 (episodes stop at `eval.max_steps` and cost what they cost until then, so
-    a policy that never terminates from some states can look cheap when those are few and the
-    cap is short; one that finishes fewer is taken only when it is clearly cheaper even so, and
-    the next iteration samples the states it loops in), else `"base"`: mu^k stays, and when it is a network `state.policy` takes its weights back, so that
-    the checkpoint's policy is never worse than its base (while mu^k is the heuristic, the next
-    iteration's base stays the heuristic: `kept_the_heuristic`)."""
+    cost on a deterministic problem, is taken) or finishes fewer of them, else `"base"`. Episodes
+    stop at `eval.max_steps` and cost what they cost until then, so a policy that never terminates
+    from some states can look cheap when the cap is short. Without discount (a stochastic shortest
+    path problem, `discount` 1) an episode that never ends costs without bound, so mu^{k+1} is
+    refused when it finishes clearly fewer episodes (the 95% interval of the paired difference in
+    episodes finished below 0), whatever its capped cost; with a discount, or when the shortfall
+    is within the noise, one that finishes fewer is taken only when it is clearly cheaper (its
+    step's 95% interval below 0), and the next iteration samples the states it loops in. When
+    mu^k stays and is a network, `state.policy` takes its weights back, so that the checkpoint's
+    policy is never worse than its base (while mu^k is the heuristic, the next iteration's base
+    stays the heuristic: `kept_the_heuristic`)."""
     base, policy = policies["controllers"]["base"], policies["controllers"]["policy"]
     step = policy["paired_diff"]
-    if step["mean"] <= 0 and (policy["terminated"] >= base["terminated"] or step["ci95"][1] < 0):
+    fewer = (policy.get("finished_diff") or {}).get("ci95") or [0.0, 0.0]
+    improper = discount == 1 and fewer[1] < 0
+    if not improper and step["mean"] <= 0 and (policy["terminated"] >= base["terminated"] or step["ci95"][1] < 0):
         return "policy"
     log.warning(
         "iteration %d: mu^(k+1) costs more than mu^k or finishes fewer of the %d policy episodes (step %+.3f "
-        "[%+.3f, %+.3f], finished %.4f against %.4f); mu^k stays the base policy",
+        "[%+.3f, %+.3f], finished %.4f against %.4f%s); mu^k stays the base policy",
         k,
         policies["episodes"],
         step["mean"],
         *step["ci95"],
         policy["terminated"],
         base["terminated"],
+        ", clearly fewer, and an episode that never ends costs without bound" if improper else "",
     )
     if state.base is not None:
         state.policy.load_state_dict(state.base.state_dict())
