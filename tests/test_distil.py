@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from marl_api.policies.networks import PolicyNetwork
-from marl_api.training.distil import Targets, accuracy, centred, distil, soft_targets
+from marl_api.training.distil import Targets, accuracy, centred, departures, distil, soft_targets
 
 STATES, Q = 4000, 5
 
@@ -80,3 +80,20 @@ def test_soft_targets_give_an_exact_tie_to_the_rollout_control():
     q[0, 0, 0] = 1.5
     untied = soft_targets(q, mask, 0.5, torch.tensor([[2]]))
     assert torch.equal(untied, torch.softmax((-q / 0.5).masked_fill(~mask, float("-inf")), -1))
+
+
+def test_departures_count_where_the_signal_and_the_rollout_leave_the_base():
+    """Four states, one agent, the base's control 0 everywhere: the rollout departs at states 1
+    and 2, the network at 1, 2 and 3, and only its departure at 1 is the rollout's control."""
+    picks = torch.tensor([0, 1, 1, 2])
+    logits = torch.nn.functional.one_hot(picks, 3).float().unsqueeze(1)  # [4, 1, 3]
+
+    def network(features, previous):
+        return logits
+
+    mask = torch.ones(4, 1, 3, dtype=torch.bool)
+    rollout, base = torch.tensor([[0], [1], [2], [0]]), torch.zeros(4, 1, dtype=torch.long)
+    got = departures(network, torch.zeros(4, 1, 1), mask, rollout, rollout, base)
+    assert got == {"labels": 0.5, "policy": 0.75, "right": pytest.approx(1 / 3), "found": 0.5}
+    agreeing = departures(network, torch.zeros(4, 1, 1), mask, base, base, base)
+    assert agreeing["labels"] == 0.0 and agreeing["found"] is None and agreeing["right"] == 0.0

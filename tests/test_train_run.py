@@ -57,6 +57,8 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         assert (
             all(0 <= a <= 1 for a in train["policy_held_out_accuracy"]) and len(train["policy_held_out_accuracy"]) == 2
         )
+        assert set(train["held_out_departures"]) == {"labels", "policy", "right", "found"}
+        assert all(v is None or 0 <= v <= 1 for v in train["held_out_departures"].values())
         assert set(entry["time"]) == {"sample", "value", "labels", "improve", "distil", "rule", "eval", "policies"}
         rule = train["label_rule"]  # the default's two rules, each network on the label episodes
         assert [t["significance"] for t in rule["tried"]] == [0.0, 2.0] and rule["chosen"] in (0, 1)

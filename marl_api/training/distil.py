@@ -97,10 +97,41 @@ def distil(network, optimizer, targets: Targets, settings, generator: torch.Gene
     return float(loss_sum) / len(features)
 
 
+def chosen(network, features: torch.Tensor, mask: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
+    """`long[B, m]`: each agent's masked argmax of `network`."""
+    with torch.no_grad():
+        return masked(network(features, previous), mask).argmax(-1)
+
+
 def accuracy(
     network, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor, previous: torch.Tensor
 ) -> list[float]:
     """Per agent, the fraction of states at which the masked argmax is the rollout control."""
-    with torch.no_grad():
-        chosen = masked(network(features, previous), mask).argmax(-1)
-    return (chosen == targets).double().mean(0).tolist()
+    return (chosen(network, features, mask, previous) == targets).double().mean(0).tolist()
+
+
+def departures(
+    network, features: torch.Tensor, mask: torch.Tensor, targets: torch.Tensor, previous: torch.Tensor, base_controls
+) -> dict:
+    """How mu^{k+1} (`network`) predicts where the rollout controls `targets[B, m]` depart from
+    mu^k's `base_controls[B, m]`, over all agent decisions: `labels`, the fraction whose rollout
+    control is not mu^k's; `policy`, the fraction where mu^{k+1}'s is not; `right`, of mu^{k+1}'s
+    departures the fraction that are the rollout control; `found`, of the rollout's departures the
+    fraction mu^{k+1} makes (each null where there are none). As a signaling policy (eq. 24)
+    mu^{k+1} stands for the earlier agents' rollout controls; mu^k, as its own signal, is right
+    wherever they do not depart, so mu^{k+1} predicts them better only when most of its departures
+    are right."""
+    picked = chosen(network, features, mask, previous)
+    rollout, policy = targets != base_controls, picked != base_controls
+    hits = (rollout & (picked == targets)).sum().item()
+
+    def share(part: int, whole: int) -> float | None:
+        return part / whole if whole else None
+
+    made, needed = int(policy.sum()), int(rollout.sum())
+    return {
+        "labels": rollout.double().mean().item(),
+        "policy": policy.double().mean().item(),
+        "right": share(hits, made),
+        "found": share(hits, needed),
+    }

@@ -51,7 +51,7 @@ from marl_api.rollout.qfactors import Work
 from marl_api.rollout.settings import present
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import alone, assess, compare_policies, evaluation_states, iteration_controllers
-from marl_api.training.distil import Targets, accuracy, distil
+from marl_api.training.distil import Targets, accuracy, departures, distil
 from marl_api.training.load import kept_the_heuristic
 from marl_api.training.improve import Step, checked_labels, multiagent_controls, reformulated_controls
 from marl_api.training.sample import cost_unit, sample_states
@@ -170,6 +170,9 @@ def run_iteration(
     mask = problem.control_mask(x)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
     held_accuracy = accuracy(state.policy, features[held], mask[held], labels.controls[held], labels.previous[held])
+    held_departures = departures(
+        state.policy, features[held], mask[held], labels.controls[held], labels.previous[held], it.base(x[held])
+    )
     controllers = state_controllers(problem, cfg, state, heuristic)
     evaluated = controllers if evaluates_rollouts(cfg.trainer, k) else alone(controllers)
     _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
@@ -186,6 +189,7 @@ def run_iteration(
         "policy_loss": policy_loss,
         "policy_accuracy": agent_accuracy,
         "policy_held_out_accuracy": held_accuracy,
+        "held_out_departures": held_departures,
     }
     return {
         "iteration": k,

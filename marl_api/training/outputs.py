@@ -7,7 +7,8 @@ the held-out states against their Monte Carlo targets; `improvement`: the one-ag
 the improvement step and the fractions of them that departed from mu^k's control (`departures`) and
 did so by more than twice the standard error of the paired Q-factor difference (`significant`);
 `policy_loss`; `policy_accuracy` and `policy_held_out_accuracy`, per agent, the fraction of training
-and of held-out states where mu^{k+1} picks the rollout control), `work` (`q_factors`, `agent_steps`
+and of held-out states where mu^{k+1} picks the rollout control; `held_out_departures`, how mu^{k+1}
+predicts the held-out rollout controls where they are not mu^k's, `marl_api.training.distil.departures`), `work` (`q_factors`, `agent_steps`
 of the iteration's training phases), `eval` (per controller the evaluation's JSON, see `assess`),
 `policies` (`episodes`, and per policy alone, `controllers`, the same JSON on the
 `trainer.policy_episodes` episodes: `policy`'s `paired_diff` is the step mu^{k+1} - mu^k; `kept`:
@@ -190,6 +191,19 @@ def plot_learning_curve(metrics: list[dict], path: Path) -> None:
     plt.close(figure)
 
 
+def departures_line(d: dict) -> str:
+    """The held-out departures from mu^k (`marl_api.training.distil.departures`), in words."""
+
+    def share(value) -> str:
+        return "none" if value is None else f"{value:.1%}"
+
+    return (
+        f"held-out departures from mu^k: the rollout's {d['labels']:.1%} of decisions, mu^(k+1)'s "
+        f"{d['policy']:.1%}, of which the rollout's control {share(d['right'])} (the rollout's found: "
+        f"{share(d['found'])})"
+    )
+
+
 def labels_line(labels: dict) -> str:
     """What the improvement step's rollout cost against mu^k before it labelled any state."""
     tries = []
@@ -255,5 +269,7 @@ def iteration_table(entry: dict) -> str:
         f"of agent decisions depart from the base, {t['improvement']['significant']:.1%} significantly; "
         f"distilled policy held-out accuracy per agent: {held}"
     )
+    if t.get("held_out_departures"):
+        rows.append(departures_line(t["held_out_departures"]))
     rows.append("seconds: " + ", ".join(f"{phase} {s:.1f}" for phase, s in entry["time"].items()))
     return "\n".join(rows)
