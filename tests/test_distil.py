@@ -10,6 +10,7 @@ import torch
 
 from marl_api.policies.networks import PolicyNetwork
 from marl_api.training.distil import Targets, accuracy, centred, departures, distil, soft_targets
+from marl_api.training.outputs import departures_line
 
 STATES, Q = 4000, 5
 
@@ -97,3 +98,6 @@ def test_departures_count_where_the_signal_and_the_rollout_leave_the_base():
     assert got == {"labels": 0.5, "policy": 0.75, "right": pytest.approx(1 / 3), "found": 0.5}
     agreeing = departures(network, torch.zeros(4, 1, 1), mask, base, base, base)
     assert agreeing["labels"] == 0.0 and agreeing["found"] is None and agreeing["right"] == 0.0
+    line = departures_line(got)
+    assert "departs in 50.0% of decisions, mu^(k+1) in 75.0%" in line and "33.3% are the rollout's" in line
+    assert "n/a" in departures_line(agreeing)

@@ -195,12 +195,12 @@ def departures_line(d: dict) -> str:
     """The held-out departures from mu^k (`marl_api.training.distil.departures`), in words."""
 
     def share(value) -> str:
-        return "none" if value is None else f"{value:.1%}"
+        return "n/a" if value is None else f"{value:.1%}"
 
     return (
-        f"held-out departures from mu^k: the rollout's {d['labels']:.1%} of decisions, mu^(k+1)'s "
-        f"{d['policy']:.1%}, of which the rollout's control {share(d['right'])} (the rollout's found: "
-        f"{share(d['found'])})"
+        f"held-out departures from mu^k: the rollout departs in {d['labels']:.1%} of decisions, mu^(k+1) in "
+        f"{d['policy']:.1%}; of mu^(k+1)'s departures {share(d['right'])} are the rollout's control, of the "
+        f"rollout's {share(d['found'])} are mu^(k+1)'s"
     )
 
 
