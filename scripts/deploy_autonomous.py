@@ -6,8 +6,10 @@ What a deployed robot does (the paper's Section V, eq. 24). Robot l knows the sh
 computes, without waiting for the others:
 
 1. the signaling controls mu^^1(x), ..., mu^^{l-1}(x) of the robots before it, from their exported
-   signaling networks (`signaling_agent_<j>.pt2`), and the base controls mu^{l+1}(x), ..., mu^m(x)
-   of the robots after it (`base_policy.pt2`, or the heuristic when the base is mu^0);
+   signaling networks (`signaling_agent_<j>.pt2`), and the controls the robots after it keep
+   without clear evidence against them: their base controls mu^{l+1}(x), ..., mu^m(x)
+   (`base_policy.pt2`, or the heuristic when the base is mu^0), or with `fallback: signal` their
+   signaling controls;
 2. for each of its own valid controls u^l, a Monte Carlo Q-factor: apply
    (mu^^1(x), .., u^l, .., mu^m(x)), then T stages of the base policy, then the terminal cost J~
    (`value.pt2`), averaged over samples; all candidates of a state see the same disturbances
@@ -336,17 +338,18 @@ def autonomous_decisions(
     valid = valid_controls(metadata, x)
     base = base_controls(metadata, programs, model, x)
     signal = signaling_controls(metadata, programs, policy_features(metadata, model, x), valid)
+    # The run's rule: an agent keeps its fallback control (its signaling control, or the base's)
+    # unless another beats it by more than `significance` standard errors of their paired difference;
+    # the robots after l are assumed to keep theirs.
+    kept = signal if metadata["rollout"]["fallback"] == "signal" else base
     before = torch.arange(m)[:, None] > torch.arange(m)  # [agent l, component j]: j < l
-    context = torch.where(before, signal[:, None], base[:, None])  # [B, l, m]
+    context = torch.where(before, signal[:, None], kept[:, None])  # [B, l, m]
     candidates = context.repeat_interleave(q, dim=1)  # [B, l * q, m]: agent l's q controls in turn
     rows = torch.arange(m * q)
     candidates[:, rows, rows // q] = rows % q
     costs = q_factors(metadata, programs, model, x, candidates, samples, truncation, generator)
     costs = costs.reshape(samples, len(x), m, q)
     mean = costs.mean(0).masked_fill(~valid, float("inf"))
-    # The run's rule: an agent keeps its fallback control (its signaling control, or the base's)
-    # unless another beats it by more than `significance` standard errors of their paired difference.
-    kept = signal if metadata["rollout"]["fallback"] == "signal" else base
     kept_mean = mean.gather(-1, kept[..., None]).squeeze(-1)
     best = torch.where(kept_mean == mean.amin(-1), kept, mean.argmin(-1))
     gain = kept_mean - mean.gather(-1, best[..., None]).squeeze(-1)

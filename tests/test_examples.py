@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from marl_api import exact
+from marl_api.policies import ConstantPolicy
 from marl_api.problems import SpidersAndFlies, TeamGame
 from marl_api.rollout import AutonomousRollout, MultiagentRollout, StandardRollout
 
@@ -98,6 +99,24 @@ def test_example3_autonomous_rollout_with_base_signaling_deteriorates():
     assert exact.evaluate_policy(model, autonomous)[0] == 2
     assert exact.evaluate_policy(model, base)[0] == 1
     assert exact.evaluate_policy(model, multiagent)[0] == 0
+
+
+def test_example3_the_agents_after_l_are_assumed_at_their_fallback_controls():
+    """A signaling policy that is optimal, (0, 1), but not the rollout's (1, 0). Under the paper's
+    tie rule (`fallback="base"`) agent 1 assumes agent 2 at its base control 0 and moves to 1,
+    while agent 2 assumes agent 1 at its signal 0 and moves to 1 too: both 1, cost 2. With
+    `fallback="signal"` an agent keeps its signaling control unless another is clearly better,
+    and the agents after it are assumed to keep theirs: agent 1 sees agent 2 at 1 and stays at 0,
+    the signal's optimal joint control, cost 0."""
+    game = TeamGame([[1.0, 0.0], [0.0, 2.0]], base=[0, 0])
+    model = exact.TabularModel.from_problem(game, game.initial_states(1))
+    base, x = game.base_policy(), game.initial_states(1)
+    signal = ConstantPolicy([0, 1])
+    tie_rule = AutonomousRollout(game, base, signaling_policy=signal, samples=1, fallback="base")
+    keeps_signal = AutonomousRollout(game, base, signaling_policy=signal, samples=1, fallback="signal")
+    assert tie_rule(x).tolist() == [[1, 1]] and exact.evaluate_policy(model, tie_rule)[0] == 2
+    assert keeps_signal(x).tolist() == [[0, 1]] and exact.evaluate_policy(model, keeps_signal)[0] == 0
+    assert [int(keeps_signal.agent_decide(x, agent, 0)[0]) for agent in range(2)] == [0, 1]
 
 
 # -- Example 4 ----------------------------------------------------------------------------------
