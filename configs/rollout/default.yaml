@@ -10,4 +10,4 @@ max_candidates: 4096 # the most joint controls standard rollout accepts (q^m)
 order: null          # multiagent agent order: null (0..m-1), a permutation, or optimized
 passes: 1            # rounds of multiagent rollout (Section IV-B)
 significance: 0.0    # keep the base control unless another beats it by this many standard errors
-fallback: base       # autonomous rollout keeps on a tie its base control (base) or its signaling control (signal)
+fallback: base       # autonomous rollout keeps on a tie its base control (base) or its signaling control (signal), and assumes the agents after it keep theirs
