@@ -40,13 +40,17 @@ class PairedDifference:
 @dataclass
 class ControllerResult:
     costs: torch.Tensor  # float64[N]: the (discounted) cost of each episode
-    terminated: float  # fraction of episodes that reached a terminal state
+    finished: torch.Tensor  # bool[N]: which episodes reached a terminal state
     q_factors_per_decision: float
     agent_steps_per_decision: float
     ms_per_decision: float  # controller time / decisions (amortised over the batch)
     paired_diff: PairedDifference | None = None
-    finished: torch.Tensor | None = None  # bool[N]: which episodes reached a terminal state
     finished_diff: PairedDifference | None = None  # the paired difference of `finished` to the reference's
+
+    @property
+    def terminated(self) -> float:
+        """The fraction of episodes that reached a terminal state."""
+        return float(self.finished.double().mean())
 
     @property
     def mean(self) -> float:
@@ -199,15 +203,14 @@ def evaluate(
 
 def paired_report(results: dict, episodes: int, seed: int, max_steps: int, reference: str) -> EvaluationReport:
     """The report of `results` (each controller's on the same episodes), every result's paired
-    differences to `reference`'s set: of the costs, and of the episodes finished where both know
-    theirs (1 an episode that one finished and the other did not, -1 the other way round)."""
+    differences to `reference`'s set: of the costs, and of the episodes finished (1 an episode
+    that this one finished and the reference did not, -1 the other way round)."""
     base = results[reference]
     for r in results.values():
         diff = r.costs - base.costs
         r.paired_diff = PairedDifference(reference, float(diff.mean()), interval95(diff))
-        if r.finished is not None and base.finished is not None:
-            more = r.finished.double() - base.finished.double()
-            r.finished_diff = PairedDifference(reference, float(more.mean()), interval95(more))
+        more = r.finished.double() - base.finished.double()
+        r.finished_diff = PairedDifference(reference, float(more.mean()), interval95(more))
     return EvaluationReport(results, episodes, seed, max_steps, reference)
 
 
@@ -326,11 +329,9 @@ class Clocked:
 def combine(blocks: list[dict]) -> ControllerResult:
     """One controller's result from its `episode_block`s, in episode order."""
     per = max(sum(b["decisions"] for b in blocks), 1)
-    finished = torch.cat([b["terminated"] for b in blocks])
     return ControllerResult(
         costs=torch.cat([b["costs"] for b in blocks]),
-        terminated=float(finished.double().mean()),
-        finished=finished,
+        finished=torch.cat([b["terminated"] for b in blocks]),
         q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
         agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
         ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per,

@@ -60,9 +60,8 @@ def test_a_step_that_is_not_better_restores_the_base_networks_weights():
 
     def policies(upper, finished=1.0, fewer=None):
         step = {"mean": upper - 0.1, "ci95": [upper - 0.2, upper]}
-        policy = {"paired_diff": step, "terminated": finished}
-        if fewer is not None:  # the 95% interval of the paired difference in episodes finished
-            policy["finished_diff"] = {"vs": "base", "mean": sum(fewer) / 2, "ci95": fewer}
+        fewer = fewer or [0.0, 0.0]  # the 95% interval of the paired difference in episodes finished
+        policy = {"paired_diff": step, "terminated": finished, "finished_diff": {"mean": sum(fewer) / 2, "ci95": fewer}}
         return {"episodes": 100, "controllers": {"base": {"terminated": 1.0}, "policy": policy}}
 
     def kept(upper, finished=1.0, fewer=None, discount=1.0):

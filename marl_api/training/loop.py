@@ -382,8 +382,8 @@ def keep_the_better(state: TrainerState, policies: dict, k: int, discount: float
     stays the heuristic: `kept_the_heuristic`)."""
     base, policy = policies["controllers"]["base"], policies["controllers"]["policy"]
     step = policy["paired_diff"]
-    fewer = (policy.get("finished_diff") or {}).get("ci95") or [0.0, 0.0]
-    improper = discount == 1 and fewer[1] < 0
+    fewer = policy["finished_diff"]["ci95"]  # null with one episode
+    improper = discount == 1 and fewer is not None and fewer[1] < 0
     if not improper and step["mean"] <= 0 and (policy["terminated"] >= base["terminated"] or step["ci95"][1] < 0):
         return "policy"
     log.warning(
