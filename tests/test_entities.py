@@ -227,9 +227,9 @@ def test_a_run_with_the_entities_view_exports_agents_that_decide_as_the_checkpoi
     for l in range(run.problem.num_agents):
         agent = torch.export.load(root / "export" / f"signaling_agent_{l}.pt2").module()
         with torch.no_grad():
-            assert torch.equal(
-                agent(features[:, l], valid[:, l]), masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
-            )
+            logits = masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
+            # as the network defers to the heuristic where it is unsure (the run's threshold)
+            assert torch.equal(agent(features[:, l], valid[:, l]), run.policy_net.deferred(logits, features[:, l], l))
     metadata = deployed.metadata["features"]
     assert metadata["view"] == "entities" and metadata["policy"] == features.shape[-1] and metadata["nearest"] == 2
     assert metadata["policy_layout"].startswith("a row an agent: Agent l's own row, then those of the 2 present")

@@ -13,7 +13,9 @@ from marl_api.training import checkpoint, loop, outputs, state
 from marl_api.training.load import trained
 from train_helpers import TINY, compose_train, train_in_process
 
-RUN = [*TINY, "trainer.iterations=2", "trainer.gif=false"]
+# no deferral: a network that defers to the heuristic wherever it is unsure would play the
+# heuristic here, and the rule under test is the keep rule's (deferral: tests/test_deferral.py)
+RUN = [*TINY, "trainer.iterations=2", "trainer.gif=false", "trainer.defer_below=[]"]
 
 
 def sabotaged_distil(*args, **kwargs):
@@ -89,7 +91,7 @@ def test_an_export_of_a_run_that_kept_the_heuristic_signals_with_it(tmp_path, mo
     from marl_api.backends.exported import load_export
 
     monkeypatch.setattr(loop, "distil", sabotaged_distil)
-    train_in_process(tmp_path / "run", [*TINY, "trainer.iterations=1", "trainer.gif=false"])
+    train_in_process(tmp_path / "run", [*TINY, "trainer.iterations=1", "trainer.gif=false", "trainer.defer_below=[]"])
     marl_api.export(tmp_path / "run", tmp_path / "export")
     exported = load_export(tmp_path / "export")
     assert exported.metadata["signaling_policy"] == "heuristic"

@@ -82,7 +82,8 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     out = torch.load(tmp_path / "out.pt", weights_only=True)
     with torch.no_grad():
         for l in range(problem.num_agents):
-            expected = masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
+            logits = masked(run.policy_net.agent_logits(features[:, l], l), valid[:, l])
+            expected = run.policy_net.deferred(logits, features[:, l], l)  # deferring as the run chose
             assert torch.equal(out[f"signaling_agent_{l}"], expected)
         assert torch.equal(out["policy"], run.policy(x))
         assert torch.equal(out["base_policy"], run.base(x))
@@ -270,7 +271,8 @@ def test_shared_reformulated_networks_export_with_their_prefix_input(tmp_path):
     previous = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1], [0, 0]])
     agent = torch.export.load(tmp_path / "export" / "signaling_agent_1.pt2").module()
     with torch.no_grad():
-        expected = masked(run.policy_net.agent_logits(features[:, 1], 1, previous), valid[:, 1])
+        logits = masked(run.policy_net.agent_logits(features[:, 1], 1, previous), valid[:, 1])
+        expected = run.policy_net.deferred(logits, features[:, 1], 1)
     assert torch.equal(agent(features[:, 1], valid[:, 1], previous), expected)
     policy = torch.export.load(tmp_path / "export" / "policy.pt2").module()
     assert torch.equal(policy(features, valid), run.policy(x))

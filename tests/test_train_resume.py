@@ -91,7 +91,7 @@ def test_corrupt_checkpoint_is_named_and_resume_of_the_folder_falls_back(uninter
 def flip_weight_bytes(path, saved: dict) -> None:
     """Flip 64 bytes inside the stored data of the policy's first weight, as a bad disk or a
     careless edit would: the file still loads with torch."""
-    weight = next(iter(saved["networks"]["policy"].values()))
+    weight = next(value for name, value in saved["networks"]["policy"].items() if "weights" in name)
     data = bytearray(path.read_bytes())
     at = data.find(weight.numpy().tobytes()[:256])
     assert at > 0

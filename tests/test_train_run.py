@@ -59,14 +59,27 @@ def test_smoke_run_records_why_an_iteration_improved(smoke_run):
         )
         assert set(train["held_out_departures"]) == {"labels", "policy", "right", "found"}
         assert all(v is None or 0 <= v <= 1 for v in train["held_out_departures"].values())
-        assert set(entry["time"]) == {"sample", "value", "labels", "improve", "distil", "rule", "eval", "policies"}
+        assert set(entry["time"]) == {
+            "sample",
+            "value",
+            "labels",
+            "improve",
+            "distil",
+            "rule",
+            "defer",
+            "eval",
+            "policies",
+        }
         rule = train["label_rule"]  # the default's two rules, each network on the label episodes
         assert [t["significance"] for t in rule["tried"]] == [0.0, 2.0] and rule["chosen"] in (0, 1)
         assert rule["episodes"] == entry_label_episodes(run_dir)
+        deferral = train["deferral"]  # mu^(k+1) alone never deferring and deferring below each threshold
+        assert [t["confidence"] for t in deferral["tried"]] == [0.0, 0.5, 0.7, 0.9]
+        assert deferral["chosen"] in (0.0, 0.5, 0.7, 0.9) and deferral["episodes"] == entry["policies"]["episodes"]
         diff = entry["eval"]["autonomous"]["paired_diff_vs_base_multiagent"]
         assert diff["ci95"][0] <= diff["mean"] <= diff["ci95"][1]
     assert "held-out mse" in out and "seconds: sample" in out and "autonomous - base_multiagent" in out
-    assert "label rule: the networks alone on" in out
+    assert "label rule: the networks alone on" in out and "deferral to the heuristic, mu^(k+1) alone on" in out
 
 
 def entry_label_episodes(run_dir) -> int:

@@ -14,6 +14,7 @@ trainer:
   alternative_significance: [2.0]  # rules also tried: their labels distilled too, the network that plays best alone on label_episodes fresh episodes kept ([]: none)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   revisit: 0.25        # states sampled again from mu^(k+1), as a fraction of states, labelled by rollout of mu^k and distilled with the rest
+  defer_below: [0.5, 0.7, 0.9]  # mu^(k+1) plays the heuristic's control where its network's most probable control is below this; tried on policy_episodes fresh episodes against never deferring, one kept only when clearly better ([]: never)
   label_episodes: 1000  # the first evaluation episodes on which the improvement step's rollout must beat mu^k (0: no check)
   policy_episodes: 100000  # paired episodes comparing mu^k and mu^{k+1} alone (seeded like eval)
   keep_better: true    # mu^k stays the base when mu^{k+1} costs more there, or finishes fewer without a step clearly below 0 (false: always mu^{k+1}, Fig. 7)

@@ -92,7 +92,12 @@ class TrainerConfig:
     truncated rollout (else zero); `revisit`: after the distillation, `revisit * states` states
     are sampled again from trajectories of mu^{k+1} itself, labelled by the same rollout of mu^k,
     and the network is distilled again on all of them, so that it also learns the states that
-    its own mistakes lead to (0: none); `label_episodes`: the first evaluation episodes on which the
+    its own mistakes lead to (0: none); `defer_below`: thresholds c below which mu^{k+1} defers to
+    the heuristic, each agent playing mu^0's control where its network's most probable control has
+    a probability below c (networks with `policy.heuristic_input` only); mu^{k+1} never deferring
+    and deferring below each c play `policy_episodes` fresh paired episodes alone, and a threshold
+    is kept only when clearly better (`marl_api.training.deferral`; empty: never defer);
+    `label_episodes`: the first evaluation episodes on which the
     improvement step's rollout, as configured, is played against mu^k before it computes any
     label: when it is not better there, the labels come from rollout with the base simulated to
     the end (`marl_api.training.improve.checked_labels`; 0: no check); `policy_episodes`: the paired episodes (drawn with `eval.seed`,
@@ -123,6 +128,7 @@ class TrainerConfig:
     alternative_significance: List[float] = MISSING
     terminal_cost: bool = MISSING
     revisit: float = MISSING
+    defer_below: List[float] = MISSING
     label_episodes: int = MISSING
     policy_episodes: int = MISSING
     keep_better: bool = MISSING
@@ -251,6 +257,11 @@ def check_training(cfg) -> None:
         for i, z in enumerate(t[key]):
             if not 0.0 <= z < float("inf"):
                 raise ConfigError(f"trainer.{key}[{i}] must be a finite number >= 0, got {z!r}")
+    for i, c in enumerate(t.defer_below):
+        if not 0.0 < c <= 1.0:
+            raise ConfigError(f"trainer.defer_below[{i}] must lie in (0, 1]: a probability, got {c!r}")
+    if len(set(t.defer_below)) < len(t.defer_below):
+        raise ConfigError(f"trainer.defer_below must not repeat a threshold, got {list(t.defer_below)!r}")
     if not 0.0 < t.holdout < 0.5:
         raise ConfigError(f"trainer.holdout must lie in (0, 0.5): the fraction of states held out, got {t.holdout!r}")
     _integer("eval.episodes", cfg.eval.episodes, 2)  # the iteration's table gives intervals

@@ -14,7 +14,9 @@
   l also sees one-hots of the controls u^1..u^{l-1} already chosen at this stage.
   `heuristic_input=True` appends one-hots of the problem's heuristic controls mu^0(x), so that
   the network learns where the rollout departs from the heuristic; mu^0 is fixed, so mu^{k+1}
-  still depends on x alone.
+  still depends on x alone. Such a network may also defer to the heuristic (`confidence`): where
+  an agent's most probable control has a probability below it, that agent plays mu^0's control
+  (`defer`), so that mu^{k+1} departs from the heuristic only where its network is sure.
 - `NetworkPolicy`: the policy `x -> long[*batch, m]` of a `PolicyNetwork`, the argmax of the
   logits with the invalid controls (`problem.control_mask`) removed. It serves as a base policy
   and as the signaling policy of autonomous rollout (Section V).
@@ -230,6 +232,36 @@ class PolicyNetwork(nn.Module):
         # [agent l, slot j * q + c]: whether agent l's input holds u^j (j < l), reformulated only
         prefix = torch.arange(num_agents).unsqueeze(1) > torch.arange(num_agents - 1).repeat_interleave(num_controls)
         self.register_buffer("prefix", prefix.to(torch.float32), persistent=False)
+        self.register_buffer("confidence", torch.zeros(()))  # 0: never defer to the heuristic
+
+    def defer_below(self, confidence: float) -> None:
+        """Defer to the heuristic where an agent's most probable control has a probability below
+        `confidence` (0: never); the heuristic's controls are read from the input's one-hots."""
+        if confidence and not self.heuristic_input:
+            raise ValueError(
+                f"a network without heuristic_input cannot defer to the heuristic, got confidence={confidence!r}"
+            )
+        if not 0.0 <= confidence <= 1.0:
+            raise ValueError(f"confidence must lie in [0, 1], got {confidence!r}")
+        self.confidence.fill_(confidence)
+
+    def hints(self, features: torch.Tensor) -> torch.Tensor:
+        """`long[*batch, m]`: the heuristic's controls mu^0(x), from the one-hots that end any agent's
+        input row `features[*batch, F]` (`heuristic_input`)."""
+        m, q = self.num_agents, self.num_controls
+        return features[..., features.shape[-1] - m * q :].reshape(*features.shape[:-1], m, q).argmax(-1)
+
+    def deferred(self, logits: torch.Tensor, features: torch.Tensor, agents=slice(None), dim: int = -1) -> torch.Tensor:
+        """Masked `logits` of `agents` (an index or a slice of them; controls along `dim`) with the
+        heuristic's control made the argmax where this network defers to it (`defer`); `features`
+        is any agent's input rows `[B, F]`."""
+        if not self.heuristic_input:  # such a network never defers
+            return logits
+        return defer(logits, self.hints(features)[:, agents], self.confidence, dim)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        state_dict.setdefault(prefix + "confidence", torch.zeros(()))  # a network from before deferral
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @property
     def inputs(self) -> dict:
@@ -267,6 +299,18 @@ class PolicyNetwork(nn.Module):
         extra = self.extra_inputs(features.shape[0], torch.tensor([agent], device=features.device), previous)
         inputs = torch.cat([features, *(part[:, 0] for part in extra)], dim=-1)
         return self.nets.one(inputs, 0 if self.sharing == "shared" else agent)
+
+
+def defer(logits: torch.Tensor, hint: torch.Tensor, confidence: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Masked `logits` (controls along `dim`) whose argmax is `hint` (the heuristic's control, of
+    the logits' shape without `dim`) wherever the most probable control's softmax probability is
+    below `confidence`, and the logits' own argmax elsewhere."""
+    unsure = torch.softmax(logits, dim).amax(dim, keepdim=True) < confidence
+    controls = torch.arange(logits.shape[dim], device=logits.device).view(
+        -1, *[1] * (logits.dim() - 1 - dim % logits.dim())
+    )
+    at_hint = controls == hint.unsqueeze(dim)
+    return torch.where(unsure, torch.where(at_hint, 0.0, float("-inf")), logits)
 
 
 def first_argmax(values: torch.Tensor) -> torch.Tensor:
@@ -316,18 +360,22 @@ class NetworkPolicy:
                 logits[:, a : a + block] = self.network(features[a : a + block])[:, start:].permute(2, 0, 1)
             if not bool(mask.all()):
                 logits.masked_fill_(~mask[:, start:].permute(2, 0, 1), float("-inf"))
+            if float(self.network.confidence) > 0:
+                logits = self.network.deferred(logits, features[:, 0], slice(start, None), dim=0)
             u[:, start:] = first_argmax(logits)
         return u
 
     def _complete_in_turn(self, features: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, start: int) -> None:
         for agent in range(start, self.problem.num_agents):
-            logits = self.network.agent_logits(features[:, agent], agent, u)
-            u[:, agent] = masked(logits, mask[:, agent]).argmax(-1)
+            logits = masked(self.network.agent_logits(features[:, agent], agent, u), mask[:, agent])
+            if float(self.network.confidence) > 0:
+                logits = self.network.deferred(logits, features[:, agent], agent)
+            u[:, agent] = logits.argmax(-1)
 
     def __repr__(self) -> str:
         net = self.network
         return (
             f"NetworkPolicy(sharing={net.sharing!r}, reformulated={net.reformulated}, view={net.view!r}, "
             f"nearest={net.nearest!r}, "
-            f"heuristic_input={net.heuristic_input})"
+            f"heuristic_input={net.heuristic_input}, confidence={float(net.confidence)!r})"
         )

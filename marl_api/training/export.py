@@ -5,7 +5,8 @@ The folder holds, each with a dynamic batch size:
 - `signaling_agent_<l>.pt2`: agent l's signaling network mu^{k+1, l}: its own policy input
   `float[B, F]` (agent l's row of the policy features), its valid controls `bool[B, q]` (and, on
   the reformulated input, the stage's controls so far `long[B, m]`) to masked logits
-  `float[B, q]` (-inf outside U^l(x));
+  `float[B, q]` (-inf outside U^l(x); where the network defers to the heuristic,
+  `PolicyNetwork.defer_below`, the heuristic's control is the only finite logit);
 - `policy.pt2`: the distilled policy mu^{k+1}: `(features float[B, m, F], valid bool[B, m, q])
   -> long[B, m]`;
 - `base_policy.pt2`: the base policy mu^k of autonomous rollout, the same signature, when it is a
@@ -53,11 +54,13 @@ class SignalingAgent(nn.Module):
         self.network, self.agent = network, agent
 
     def forward(self, features: torch.Tensor, valid: torch.Tensor, previous: torch.Tensor | None = None):
-        return masked(self.network.agent_logits(features, self.agent, previous), valid)
+        logits = masked(self.network.agent_logits(features, self.agent, previous), valid)
+        return self.network.deferred(logits, features, self.agent)
 
 
 class PolicyProgram(nn.Module):
-    """The policy of a network: masked argmax, the agents in turn on the reformulated input."""
+    """The policy of a network: masked argmax (the heuristic's control where the network defers to
+    it), the agents in turn on the reformulated input."""
 
     def __init__(self, network):
         super().__init__()
@@ -65,11 +68,12 @@ class PolicyProgram(nn.Module):
 
     def forward(self, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         if not self.network.reformulated:
-            return masked(self.network(features), valid).argmax(-1)
+            return self.network.deferred(masked(self.network(features), valid), features[:, 0]).argmax(-1)
         u = torch.zeros(features.shape[0], self.network.num_agents, dtype=torch.long)
         for agent in range(self.network.num_agents):
             logits = masked(self.network.agent_logits(features[:, agent], agent, u), valid[:, agent])
-            u = torch.cat([u[:, :agent], logits.argmax(-1, keepdim=True), u[:, agent + 1 :]], dim=1)
+            choice = self.network.deferred(logits, features[:, agent], agent).argmax(-1, keepdim=True)
+            u = torch.cat([u[:, :agent], choice, u[:, agent + 1 :]], dim=1)
         return u
 
 

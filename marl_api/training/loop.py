@@ -7,8 +7,8 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 2. Monte Carlo costs-to-go of mu^k there, fit J~_k (`value`; at iteration 0 J~'s output is
    calibrated to the targets' mean and spread, `ValueNetwork.calibrate`);
    (`run_iteration` reads these phases in turn: `sampled`, `fitted_value`, `checked_labels`,
-   `improved`, `distilled`, `chosen_rule`, then the second pass of `trainer.revisit` and the
-   evaluations)
+   `improved`, `distilled`, `chosen_rule`, then the second pass of `trainer.revisit`, the
+   deferral to the heuristic and the evaluations)
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`), once those settings are seen to
    improve on mu^k on the first `trainer.label_episodes` evaluation episodes (else the base policy
@@ -16,7 +16,9 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`), with the
    Q-factors in the problem's unit of cost (`sample.cost_unit`); the same for the labels under
    each rule of `trainer.alternative_significance`, the network that plays best alone on fresh
-   episodes going on (`chosen_rule`);
+   episodes going on (`chosen_rule`); after a second pass on the states mu^{k+1} reaches
+   (`trainer.revisit`), the threshold below which mu^{k+1} defers to the heuristic
+   (`marl_api.training.deferral`);
 5. paired evaluation on the fixed evaluation episodes (`assess`; the multiagent rollout of mu^k
    read from the label check where it played the same controller on them, `replayed`), and of
    the policies alone, mu^k and mu^{k+1}, on a second, larger fixed set of
@@ -51,6 +53,7 @@ from marl_api.rollout.qfactors import Work
 from marl_api.rollout.settings import present
 from marl_api.training import animation, checkpoint, outputs
 from marl_api.training.assess import alone, assess, compare_policies, evaluation_states, iteration_controllers
+from marl_api.training.deferral import chosen_deferral
 from marl_api.training.distil import Targets, accuracy, departures, distil
 from marl_api.training.load import kept_the_heuristic
 from marl_api.training.improve import Step, checked_labels, multiagent_controls, reformulated_controls
@@ -152,6 +155,7 @@ def run_iteration(
     labels = improved(it, step, x, it.generator("improve"), improve_work)
     it.lap("improve")
     unit = cost_unit(problem, it.base, x, it.generator("cost_unit"))
+    state.policy.defer_below(0.0)  # mu^k's threshold is not mu^{k+1}'s: it is chosen again (`deferral`)
     start = copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict()))  # mu^k's, warm start
     policy_loss = distilled(it, x, labels, unit, fit, "distil")
     it.lap("distil")
@@ -166,6 +170,19 @@ def run_iteration(
         labels = Labels(*(torch.cat(pair) for pair in zip(labels, more)))
         policy_loss = distilled(it, x, labels, unit, fit, "redistil")
         it.lap("revisit")
+    deferral = None
+    if cfg.trainer.defer_below and state.policy.heuristic_input:
+        deferral = chosen_deferral(
+            problem,
+            state.policy,
+            cfg.trainer.defer_below,
+            cfg.trainer.policy_episodes,
+            cfg.eval,
+            it.generator("defer"),
+            backend,
+            bar,
+        )
+        it.lap("defer")
     features = policy_features(problem, x, **state.policy.inputs)
     mask = problem.control_mask(x)
     agent_accuracy = accuracy(state.policy, features[fit], mask[fit], labels.controls[fit], labels.previous[fit])
@@ -186,6 +203,7 @@ def run_iteration(
         "improvement": improvement_summary(improve_work),
         "labels": labels_check,
         "label_rule": rule,
+        "deferral": deferral,
         "policy_loss": policy_loss,
         "policy_accuracy": agent_accuracy,
         "policy_held_out_accuracy": held_accuracy,

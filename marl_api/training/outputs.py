@@ -135,6 +135,8 @@ def log_iteration(writer, entry: dict) -> None:
     if train.get("label_rule"):
         rule = train["label_rule"]
         writer.add_scalar("train/label_rule/significance", rule["tried"][rule["chosen"]]["significance"], k)
+    if train.get("deferral"):
+        writer.add_scalar("train/defer_below", train["deferral"]["chosen"], k)
     for agent, value in enumerate(train["policy_accuracy"]):
         writer.add_scalar(f"train/policy_accuracy/agent_{agent}", value, k)
     for agent, value in enumerate(train["policy_held_out_accuracy"]):
@@ -229,6 +231,20 @@ def rule_line(rule: dict) -> str:
     return f"label rule: the networks alone on {rule['episodes']} episodes: " + "; ".join(tries) + f"; kept {chosen:g}"
 
 
+def deferral_line(deferral: dict) -> str:
+    """mu^{k+1} alone, never deferring to the heuristic and deferring below each threshold."""
+    tries = []
+    for t in deferral["tried"]:
+        d = t["vs_none"]
+        paired = "" if t is deferral["tried"][0] else f", {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+        tries.append(f"below {t['confidence']:g}: {t['mean_cost']:.3f}{paired} (finished {t['terminated']:.4f})")
+    return (
+        f"deferral to the heuristic, mu^(k+1) alone on {deferral['episodes']} episodes: "
+        + "; ".join(tries)
+        + f"; kept {deferral['chosen']:g}"
+    )
+
+
 def iteration_table(entry: dict) -> str:
     """One iteration's evaluation as a text table (mean, interval, paired difference to `base`)."""
     head = f"{'controller':<17}{'mean cost':>10}{'95% interval':>19}{'vs base (paired)':>27}{'terminated':>11}"
@@ -262,6 +278,8 @@ def iteration_table(entry: dict) -> str:
         rows.append(labels_line(t["labels"]))
     if t.get("label_rule"):
         rows.append(rule_line(t["label_rule"]))
+    if t.get("deferral"):
+        rows.append(deferral_line(t["deferral"]))
     held = ", ".join(f"{a:.3f}" for a in t["policy_held_out_accuracy"])
     rows.append(
         f"value J~: held-out mse {t['value_held_out']['mse']:.3f}, explained variance "

@@ -11,7 +11,7 @@ import torch
 
 from marl_api import streams
 
-PHASES = ("init", "sample", "value", "improve", "distil", "cost_unit", "revisit", "redistil", "rule")
+PHASES = ("init", "sample", "value", "improve", "distil", "cost_unit", "revisit", "redistil", "rule", "defer")
 
 
 def phase_seed(seed: int, iteration: int, phase: str) -> int:
