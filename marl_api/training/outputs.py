@@ -220,28 +220,32 @@ def labels_line(labels: dict) -> str:
     )
 
 
+def tries_text(tried: list, name, against: str) -> str:
+    """Each try's `name(t)` and mean cost, the later ones with their paired difference `t[against]`
+    to the first's, joined by semicolons."""
+    parts = []
+    for i, t in enumerate(tried):
+        d = t[against]
+        paired = "" if i == 0 else f", {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+        parts.append(f"{name(t)}: {t['mean_cost']:.3f}{paired}")
+    return "; ".join(parts)
+
+
 def rule_line(rule: dict) -> str:
     """The networks distilled under each significance rule of the labels, alone, against the first's."""
-    tries = []
-    for t in rule["tried"]:
-        d = t["vs_first"]
-        paired = "" if t is rule["tried"][0] else f", {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
-        tries.append(f"significance {t['significance']:g}: {t['mean_cost']:.3f}{paired}")
+    tries = tries_text(rule["tried"], lambda t: f"significance {t['significance']:g}", "vs_first")
     chosen = rule["tried"][rule["chosen"]]["significance"]
-    return f"label rule: the networks alone on {rule['episodes']} episodes: " + "; ".join(tries) + f"; kept {chosen:g}"
+    return f"label rule: the networks alone on {rule['episodes']} episodes: {tries}; kept {chosen:g}"
 
 
 def deferral_line(deferral: dict) -> str:
     """mu^{k+1} alone, never deferring to the heuristic and deferring below each threshold."""
-    tries = []
-    for t in deferral["tried"]:
-        d = t["vs_none"]
-        paired = "" if t is deferral["tried"][0] else f", {d['mean']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
-        tries.append(f"below {t['confidence']:g}: {t['mean_cost']:.3f}{paired} (finished {t['terminated']:.4f})")
+    tries = tries_text(
+        deferral["tried"], lambda t: f"below {t['confidence']:g} (finished {t['terminated']:.4f})", "vs_none"
+    )
     return (
-        f"deferral to the heuristic, mu^(k+1) alone on {deferral['episodes']} episodes: "
-        + "; ".join(tries)
-        + f"; kept {deferral['chosen']:g}"
+        f"deferral to the heuristic, mu^(k+1) alone on {deferral['episodes']} episodes: {tries}; "
+        f"kept {deferral['chosen']:g}"
     )
 
 
