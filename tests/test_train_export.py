@@ -96,6 +96,7 @@ def test_exported_programs_match_the_networks_in_a_fresh_process(exported, tmp_p
     assert metadata["iteration"] == 1 and metadata["problem"]["size"] == [4, 4]
     assert metadata["controls"]["encoding"] == ["stay", "+row", "-row", "+col", "-col"]
     assert len(metadata["metrics"]) == 2 and metadata["features"]["policy"] == features.shape[-1]
+    assert metadata["defer_below"] == pytest.approx(metadata["metrics"][-1]["train"]["deferral"]["chosen"])
 
 
 @pytest.mark.parametrize("fly_motion", ["stationary", "random"])

@@ -170,6 +170,7 @@ def export_run(problem, policy_net, base, value_net, saved: dict, out: Path, onn
         "signaling_policy": "heuristic"
         if kept_the_heuristic(saved["networks"]["base"], saved["metrics"])
         else "network",
+        "defer_below": round(float(policy_net.confidence), 6),  # float32 in the programs
         "rollout": {key: cfg["rollout"][key] for key in ("samples", "truncation", "significance", "fallback")},
         "terminal_cost": cfg["trainer"]["terminal_cost"],
         "programs": signatures,
