@@ -46,6 +46,7 @@ class ControllerResult:
     ms_per_decision: float  # controller time / decisions (amortised over the batch)
     paired_diff: PairedDifference | None = None
     finished_diff: PairedDifference | None = None  # the paired difference of `finished` to the reference's
+    first_episode: torch.Tensor | None = None  # [T + 1, *state_shape]: episode 0's states, from the first to the last
 
     @property
     def terminated(self) -> float:
@@ -274,17 +275,22 @@ def episode_block(
     """Episodes `episodes[n]` (their indices in the evaluation) from `initial_states[n]`, in one
     batch: their costs, which terminated, and the controller's work, decisions and seconds. A
     control outside U^l(x), a `step` result of the wrong shape or dtype and a non-finite cost are
-    errors naming the controller `name` or `step`."""
+    errors naming the controller `name` or `step`. The block that holds the evaluation's episode 0
+    keeps its states (`first_episode`: what the trainer's GIF draws)."""
     work = getattr(controller, "work", None)  # a rollout controller's tally of what it simulated
     work_before = (0, 0) if work is None else (work.q_factors, work.agent_steps)
     costs = torch.zeros(len(initial_states), dtype=torch.float64, device=initial_states.device)
     clocked = Clocked(controller)
+
+    first = [initial_states[0]] if len(episodes) and int(episodes[0]) == 0 else None  # the evaluation's episode 0
 
     def stage(t, index, x, u, after, g):
         if not bool(torch.isfinite(g).all()):
             state = x[~torch.isfinite(g)][0].tolist()
             raise ValueError(f"step returned the cost {g[~torch.isfinite(g)][0].item()} at the state {state}")
         costs.index_add_(0, index, g.to(torch.float64) * problem.discount**t)
+        if first is not None and int(index[0]) == 0:  # `index` rises: episode 0 runs when it comes first
+            first.append(after[0])
 
     generator = torch.Generator().manual_seed(seed)
     disturbance = episode_disturbances(problem, seed, episodes)
@@ -296,6 +302,7 @@ def episode_block(
         "agent_steps": 0 if work is None else work.agent_steps - work_before[1],
         "decisions": clocked.decisions,
         "seconds": clocked.seconds,
+        "first_episode": None if first is None else torch.stack(first).cpu(),
     }
 
 
@@ -335,4 +342,5 @@ def combine(blocks: list[dict]) -> ControllerResult:
         q_factors_per_decision=sum(b["q_factors"] for b in blocks) / per,
         agent_steps_per_decision=sum(b["agent_steps"] for b in blocks) / per,
         ms_per_decision=1000.0 * sum(b["seconds"] for b in blocks) / per,
+        first_episode=next((b["first_episode"] for b in blocks if b["first_episode"] is not None), None),
     )

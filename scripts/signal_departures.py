@@ -47,7 +47,7 @@ def main() -> None:
     x = x[torch.randperm(len(x), generator=generator)[: args.states]]
     rollout = OmegaConf.merge(cfg.rollout, {"samples": args.samples, "significance": args.significance})
     step = Step(run.problem, run.base, rollout, run.terminal_cost, t.chunk)
-    controls, _ = multiagent_controls(step, x, generator, Work())
+    [(controls, _)] = multiagent_controls(step, x, generator, [Work()])
     features = policy_features(run.problem, x, **run.policy_net.inputs)
     mask = run.problem.control_mask(x)
     base = run.base(x)

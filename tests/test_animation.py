@@ -6,11 +6,13 @@ import pytest
 import torch
 from PIL import Image
 
+from marl_api.evaluation import evaluate
 from marl_api.problems import Problem, Repair, TeamGame
 from marl_api.problems.registry import build_problem
 from marl_api.problems.scene import Scene
+from marl_api.rollout import MultiagentRollout
 from marl_api.training import animation
-from train_helpers import CONFIGS, compose_train
+from train_helpers import CONFIGS, TINY, compose_train, train_in_process
 
 PROBLEM_CONFIGS = sorted(path.stem for path in (Path(CONFIGS) / "problem").glob("*.yaml"))
 
@@ -67,3 +69,24 @@ def test_a_long_episode_is_drawn_in_at_most_max_frames(tmp_path):
     animation.save_gif(problem, {"base": states}, tmp_path / "episode.gif")
     with Image.open(tmp_path / "episode.gif") as gif:
         assert 2 <= gif.n_frames <= animation.MAX_FRAMES + 2
+
+
+def test_the_evaluation_keeps_episode_0_as_the_gif_plays_it():
+    """`ControllerResult.first_episode`: the states of episode 0 as the batched evaluation played it,
+    the same as playing it alone (`animation.episode`), for a policy and a rollout controller."""
+    problem = drawn("spiders_flies_small")
+    x = problem.initial_states(12, torch.Generator().manual_seed(0))
+    base = problem.base_policy()
+    controllers = {"base": base, "base_multiagent": MultiagentRollout(problem, base, samples=2, truncation=3)}
+    report = evaluate(problem, controllers, x, max_steps=40, seed=3)
+    for name, controller in controllers.items():
+        alone = animation.episode(problem, controller, x[0], seed=3, max_steps=40)
+        assert torch.equal(report[name].first_episode, alone) and len(alone) > 2
+
+
+def test_a_run_draws_the_episodes_its_last_evaluation_played(tmp_path, monkeypatch):
+    """The GIF of a run whose last iteration kept its controllers plays no episode again."""
+    replays = []
+    monkeypatch.setattr(animation, "episode", lambda *args, **kwargs: replays.append(args))
+    train_in_process(tmp_path / "run", [*TINY, "trainer.iterations=1", "trainer.keep_better=false"])
+    assert replays == [] and (tmp_path / "run" / "episode.gif").stat().st_size > 0

@@ -85,28 +85,29 @@ def setting():
     return cfg, problem, x, base, terminal_cost
 
 
-def improve(setting, backend):
+def improve(setting, backend, rivals=()):
+    """The improvement step's labels under its rule and each of `rivals`, and each rule's work."""
     cfg, problem, x, base, terminal_cost = setting
-    work = Work()
+    works = [Work() for _ in range(1 + len(rivals))]
     step = Step(problem, base, cfg.rollout, terminal_cost, 128, backend)
-    u, q_table = multiagent_controls(step, x, torch.Generator().manual_seed(1), work)
-    return u, q_table, work
+    return multiagent_controls(step, x, torch.Generator().manual_seed(1), works, rivals), works
 
 
 @pytest.mark.parametrize("num_workers, chunk_size", LAYOUTS)
 def test_improvement_step_equals_local(setting, num_workers, chunk_size):
-    u_local, q_local, work_local = improve(setting, LocalBackend())
+    rules_local, works_local = improve(setting, LocalBackend(), rivals=(2.0,))
     with closing(RayBackend(num_workers=num_workers, chunk_size=chunk_size)) as backend:
-        u_ray, q_ray, work_ray = improve(setting, backend)
-    assert torch.equal(u_local, u_ray) and torch.equal(q_local, q_ray)
-    assert work_local == work_ray
+        rules_ray, works_ray = improve(setting, backend, rivals=(2.0,))
+    for (u_local, q_local), (u_ray, q_ray) in zip(rules_local, rules_ray):
+        assert torch.equal(u_local, u_ray) and torch.equal(q_local, q_ray)
+    assert works_local == works_ray
 
 
 def reformulate(setting, base, backend):
     cfg, problem, x, _, terminal_cost = setting
     work = Work()
     step = Step(problem, base, cfg.rollout, terminal_cost, 128, backend)
-    targets, prefixes, _ = reformulated_controls(step, x, 0.3, torch.Generator().manual_seed(6), work)
+    [(targets, prefixes, _)] = reformulated_controls(step, x, 0.3, torch.Generator().manual_seed(6), [work])
     return targets, prefixes, work
 
 
@@ -155,21 +156,21 @@ def test_the_problem_and_the_weights_of_mu_k_travel_once(setting):
         assert sum(worker[keys[0]] for worker in fetches) >= 1
         puts = sum(backend.puts.values())
         multiagent_controls(
-            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), Work()
+            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), [Work()]
         )
         assert sum(backend.puts.values()) == puts
         with torch.no_grad():
             terminal_cost.network.body[0].bias.add_(0.5)
-        u_ray, _ = multiagent_controls(
-            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), Work()
+        [(u_ray, _)] = multiagent_controls(
+            Step(problem, base, cfg.rollout, terminal_cost, 128, backend), x, torch.Generator().manual_seed(1), [Work()]
         )
         assert backend.puts[SharedPickles().key(terminal_cost.network)] == 1
         assert sum(backend.puts.values()) > puts
-    u_local, _ = multiagent_controls(
+    [(u_local, _)] = multiagent_controls(
         Step(problem, base, cfg.rollout, terminal_cost, 128, LocalBackend()),
         x,
         torch.Generator().manual_seed(1),
-        Work(),
+        [Work()],
     )
     assert torch.equal(u_ray, u_local)
 
@@ -217,7 +218,7 @@ def test_evaluation_equals_local(setting):
 
 
 def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_path, monkeypatch):
-    u_local, _, _ = improve(setting, LocalBackend())
+    [(u_local, _)], _ = improve(setting, LocalBackend())
     marker, victim = str(tmp_path / "killed"), setting[2][64]
 
     def killing_rollout_chunk(shared, chunk):
@@ -230,7 +231,7 @@ def test_a_killed_worker_is_replaced_and_the_result_is_unchanged(setting, tmp_pa
 
     monkeypatch.setattr(improve_module, "rollout_chunk", killing_rollout_chunk)
     with closing(RayBackend(num_workers=2, chunk_size=64)) as backend:
-        u_ray, _, _ = improve(setting, backend)
+        [(u_ray, _)], _ = improve(setting, backend)
     assert os.path.exists(marker), "no worker was killed"
     assert torch.equal(u_local, u_ray)
 

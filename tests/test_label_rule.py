@@ -7,10 +7,13 @@ soft targets weigh each rival of the kept control by z standard errors (`rollout
 from __future__ import annotations
 
 import torch
+from omegaconf import OmegaConf
 
 from marl_api.problems import SpidersAndFlies
 from marl_api.rollout import MultiagentRollout
-from marl_api.training import checkpoint, loop, outputs
+from marl_api.rollout.qfactors import Simulated, Work, q_factors
+from marl_api.training import checkpoint, improve, loop, outputs
+from marl_api.training.improve import Step
 from train_helpers import TINY, train_in_process
 
 RUN = [*TINY, "trainer.iterations=2", "trainer.gif=false"]
@@ -91,3 +94,58 @@ def test_labels_under_a_significance_rule_weigh_their_q_factors_by_its_margin():
         kept = base(x)[:, 0]  # agent 0's candidates are paired with the base's control
         rows = torch.arange(len(x))
         assert torch.equal(table[rows, 0, kept], means[rows, 0, kept])
+
+
+def test_rules_labelled_together_share_trajectories_and_label_as_each_alone():
+    """The improvement step labels under its rule and each alternative in one pass (`improved`):
+    wherever the rules have chosen alike so far they read the same trajectories (`Simulated`), so
+    each rule's controls, Q-factor tables and minimisations are those it computes alone, bit for
+    bit, and the alternatives simulate fewer Q-factors than alone; for the fixed order, two passes,
+    the optimised order and the reformulated problem."""
+    problem = SpidersAndFlies(size=(5, 5), spiders=3, flies=2)
+    x = problem.initial_states(96, torch.Generator().manual_seed(0))
+    base = problem.base_policy()
+    settings = {"samples": 4, "truncation": 3, "max_batch": 1 << 16, "significance": 0.0}
+    for extra in ({"order": None, "passes": 1}, {"order": None, "passes": 2}, {"order": "optimized", "passes": 1}):
+        rollout = OmegaConf.create({**settings, **extra})
+        step = Step(problem, base, rollout, None, 32)
+        works = [Work(), Work()]
+        together = improve.multiagent_controls(step, x, torch.Generator().manual_seed(1), works, rivals=(2.0,))
+        for z, pair, work in zip((0.0, 2.0), together, works):
+            alone_work = Work()
+            alone_step = Step(problem, base, OmegaConf.merge(rollout, {"significance": z}), None, 32)
+            [alone] = improve.multiagent_controls(alone_step, x, torch.Generator().manual_seed(1), [alone_work])
+            assert all(torch.equal(a, b) for a, b in zip(pair, alone)), extra
+            tallies = ("minimisations", "departures", "significant", "decisions")
+            assert all(getattr(work, key) == getattr(alone_work, key) for key in tallies)
+            assert work.q_factors == alone_work.q_factors if z == 0.0 else work.q_factors < alone_work.q_factors
+    step = Step(problem, base, OmegaConf.create({**settings, "order": None, "passes": 1}), None, 32)
+    works = [Work(), Work()]
+    together = improve.reformulated_controls(step, x, 0.3, torch.Generator().manual_seed(2), works, rivals=(2.0,))
+    alone_step = Step(
+        problem, base, OmegaConf.create({**settings, "order": None, "passes": 1, "significance": 2.0}), None, 32
+    )
+    alone_work = Work()
+    [alone] = improve.reformulated_controls(alone_step, x, 0.3, torch.Generator().manual_seed(2), [alone_work])
+    assert all(torch.equal(a, b) for a, b in zip(together[1], alone))
+    assert works[1].q_factors < alone_work.q_factors
+
+
+def test_a_memo_of_trajectories_gives_the_q_factors_of_simulating_them():
+    """`q_factors(memo=...)`: candidates met again at the same states and seed are read, not
+    simulated (nor counted), and the Q-factors are those of simulating them."""
+    problem = SpidersAndFlies(size=(5, 5), spiders=2, flies=2)
+    x = problem.initial_states(40, torch.Generator().manual_seed(3))
+    base, q = problem.base_policy(), problem.num_controls
+    generator = torch.Generator().manual_seed(4)
+    joint = torch.stack([torch.randperm(q * q, generator=generator)[:6] for _ in x])  # 6 distinct a state
+    candidates = torch.stack([joint // q, joint % q], -1)
+    reference = torch.zeros(len(x), dtype=torch.long)
+    settings = {"samples": 3, "truncation": 4, "seed": 9, "reference": reference}
+    plain = q_factors(problem, x, candidates, base, **settings)
+    memo, first, second = Simulated(), Work(), Work()
+    q_factors(problem, x, candidates[:, :3], base, **settings, memo=memo, work=first)
+    read = q_factors(problem, x, candidates.flip(1), base, **settings, memo=memo, work=second)
+    assert all(torch.equal(a, b.flip(1)) for a, b in zip(plain[:2], read[:2]))
+    assert torch.equal(plain.per_sample, read.per_sample.flip(1))
+    assert first.q_factors == second.q_factors == 3 * len(x)  # the second call simulates only the new half

@@ -131,6 +131,7 @@ class RolloutController:
         seed: int,
         reference: torch.Tensor | None = None,
         known: tuple[torch.Tensor, torch.Tensor] | None = None,
+        memo=None,
     ):
         """`QFactors` of `candidates[B, C, m]` with this controller's settings (`q_factors`)."""
         return q_factors(
@@ -148,6 +149,7 @@ class RolloutController:
             work=self.work,
             reference=reference,
             known=known,
+            memo=memo,
         )
 
     def minimise(

@@ -20,6 +20,7 @@ import torch
 from marl_api import validation
 from marl_api.rollout.settings import DEFAULTS
 from marl_api.rollout.base import RolloutController, argmin_prefer, weighed
+from marl_api.rollout.qfactors import Simulated
 
 
 class MultiagentRollout(RolloutController):
@@ -50,12 +51,14 @@ class MultiagentRollout(RolloutController):
         return self.decide_with_q_factors(x, seed)[0]
 
     def decide_with_q_factors(
-        self, x: torch.Tensor, seed: int, weigh: bool = False
+        self, x: torch.Tensor, seed: int, weigh: bool = False, memo: Simulated | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """`(u~[B, m], Q[B, m, q])`: the decision and, for each agent, the Q-factors of its last
         minimisation (agent l's controls given the agents before it at their rollout controls and
         the agents after it at the base policy's; +inf outside U^l(x)); with `weigh`, as the
-        significance rule weighs them (`weighed`)."""
+        significance rule weighs them (`weighed`). `memo`: the trajectories simulated at `x` with
+        `seed` by a controller of the same base policy and Q-factor settings (`Simulated`), read
+        where this decision meets their joint controls again."""
         u = self.base_policy(x).clone()
         mask = self.problem.control_mask(x)
         table = torch.full(mask.shape, float("inf"), dtype=torch.float64, device=x.device)
@@ -63,10 +66,10 @@ class MultiagentRollout(RolloutController):
         significance = self.significance if weigh else 0.0
         for _ in range(self.passes):
             round_ = self._optimized_round if self.order == "optimized" else self._round
-            settled = round_(x, u, mask, seed, table, settled, significance)
+            settled = round_(x, u, mask, seed, table, settled, significance, memo)
         return u, table
 
-    def _round(self, x, u, mask, seed, table, settled, significance):
+    def _round(self, x, u, mask, seed, table, settled, significance, memo):
         """One agent at a time in `self.order`. `settled[B, n]`: the per-sample costs of the joint
         control `u` so far (None before a decision's first minimisation), which is the next
         agent's candidate `u[:, l]`; returns them after the round's last agent. `table` takes each
@@ -75,13 +78,13 @@ class MultiagentRollout(RolloutController):
         for agent in self.order:
             candidates = self.one_agent_candidates(u.unsqueeze(1), torch.tensor([agent], device=x.device))
             known = None if settled is None else (u[:, agent], settled)
-            q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent], known=known)
+            q = self.q_factors(x, candidates, mask[:, agent], seed, reference=u[:, agent], known=known, memo=memo)
             table[:, agent] = weighed(q, significance)
             u[:, agent] = self.choose(q, u[:, agent])
             settled = q.per_sample[rows, u[:, agent]]
         return settled
 
-    def _optimized_round(self, x, u, mask, seed, table, settled, significance):
+    def _optimized_round(self, x, u, mask, seed, table, settled, significance, memo):
         """Section II-E: each step, every remaining agent's q candidates, and the best goes next.
         The remaining agents' current controls all give the joint control `u`: it is simulated
         once (or carried over, `settled`) and its Q-factor copied to the others."""
@@ -98,7 +101,7 @@ class MultiagentRollout(RolloutController):
             copy_index = copies[:, 1] * q + u[copies[:, 0], copies[:, 1]]
             valid[copies[:, 0], copy_index] = False
             known = None if settled is None else (current, settled)
-            factors = self.q_factors(x, candidates, valid, seed, reference=current, known=known)
+            factors = self.q_factors(x, candidates, valid, seed, reference=current, known=known, memo=memo)
             mean = factors.mean
             mean[copies[:, 0], copy_index] = mean[copies[:, 0], current[copies[:, 0]]]
             row = weighed(factors, significance)  # a copy's stderr is 0: it is the joint control `current`

@@ -55,6 +55,51 @@ class Work:
         self.significant += int((departed & (gap > 2 * q.diff_stderr[rows, chosen])).sum())
 
 
+class Simulated:
+    """The per-sample costs of the (state, joint control) pairs that `q_factors` simulated at one
+    batch of states `x` under one seed, base policy and set of settings: a pair met again there
+    would repeat its trajectories exactly, so `q_factors(memo=...)` reads its costs from here
+    instead. Rollouts that differ only in how they choose among the Q-factors (the significance
+    rules of the improvement step, `marl_api.training.improve`) then simulate once wherever their
+    joint controls coincide. A pair is looked up by a hash of its state's row and joint control
+    among the sorted hashes, and found only where the stored pair is the same, so a collision
+    costs a simulation, never a wrong Q-factor."""
+
+    def __init__(self):
+        self.pairs = None  # long[K, 1 + m]: the state's row in `x`, then the joint control
+        self.costs = None  # float64[K, n]
+        self.hashes = self.order = None  # long[K] sorted, and the stored pairs in that order
+
+    @staticmethod
+    def _pairs(pairs: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        return torch.cat([pairs[:, :1], candidates[pairs[:, 0], pairs[:, 1]]], 1)
+
+    @staticmethod
+    def _hash(keys: torch.Tensor) -> torch.Tensor:
+        h = keys[:, 0].clone()
+        for column in keys.unbind(1)[1:]:
+            h = h * 1_000_003 + column  # wraps around in int64: collisions are checked for
+        return h
+
+    def split(self, pairs: torch.Tensor, candidates: torch.Tensor, n: int) -> tuple:
+        """`(new[P', 2], found[F, 2], costs[F, n])`: the pairs `pairs[P, 2]` of (state, candidate
+        of `candidates[B, C, m]`) not simulated yet, and those that were with their costs."""
+        if self.pairs is None or len(pairs) == 0:
+            return pairs, pairs[:0], torch.zeros(0, n, dtype=torch.float64, device=pairs.device)
+        keys = self._pairs(pairs, candidates)
+        at = torch.searchsorted(self.hashes, self._hash(keys)).clamp(max=len(self.hashes) - 1)
+        match = self.order[at]
+        found = (self.pairs[match] == keys).all(1)
+        return pairs[~found], pairs[found], self.costs[match[found]]
+
+    def add(self, pairs: torch.Tensor, candidates: torch.Tensor, costs: torch.Tensor) -> None:
+        """Remember the per-sample costs `costs[P, n]` of the pairs `pairs[P, 2]`."""
+        keys = self._pairs(pairs, candidates)
+        self.pairs = keys if self.pairs is None else torch.cat([self.pairs, keys])
+        self.costs = costs if self.costs is None else torch.cat([self.costs, costs])
+        self.hashes, self.order = torch.sort(self._hash(self.pairs))
+
+
 class QFactors(NamedTuple):
     mean: torch.Tensor  # float64[B, C]; +inf where a candidate is not valid
     stderr: torch.Tensor  # float64[B, C]; 0 with one sample
@@ -77,6 +122,7 @@ def q_factors(
     work: Work | None = None,
     reference: torch.Tensor | None = None,
     known: tuple[torch.Tensor, torch.Tensor] | None = None,
+    memo: Simulated | None = None,
 ) -> QFactors:
     """Q-factors of `base_policy` at states `x[B]` for joint controls `candidates[B, C, m]`.
 
@@ -94,16 +140,23 @@ def q_factors(
     at the same state with the same `seed` (its trajectories would repeat exactly), with the
     per-sample costs `costs[b]` (an earlier `per_sample` row): it is not simulated again and not
     counted in `work`. Multiagent rollout passes the joint control that the last agent settled
-    on, which is one of the next agent's candidates (`MultiagentRollout`).
+    on, which is one of the next agent's candidates (`MultiagentRollout`). `memo`: the pairs
+    simulated before at the same states `x` with the same seed, base policy and settings
+    (`Simulated`); they are read from it, not simulated or counted, and the new ones are added.
     """
     n, truncation, max_batch, max_steps = _checked(
         problem, x, candidates, valid, samples, truncation, max_batch, max_steps
     )
     B, C, m = candidates.shape
     valid = valid if valid is not None else torch.ones(B, C, dtype=torch.bool, device=x.device)
+    reused = []
     if known is not None:
-        valid, known_pairs, known_costs = _without_known(valid, known, n)
+        valid, *known_pairs = _without_known(valid, known, n)
+        reused.append(known_pairs)
     pairs = valid.nonzero()
+    if memo is not None:
+        pairs, *found = memo.split(pairs, candidates, n)
+        reused.append(found)
     devices.memory_check(
         x.device, "a batch of Q-factor trajectories", min(len(pairs) * n, max_batch) * trajectory_bytes(x), "max_batch"
     )
@@ -114,8 +167,10 @@ def q_factors(
         work.q_factors += len(pairs)
         work.agent_steps += steps * m
         work.unfinished += unfinished
-    if known is not None:
-        pairs, per_pair = torch.cat([pairs, known_pairs]), torch.cat([per_pair, known_costs])
+    if memo is not None:
+        memo.add(pairs, candidates, per_pair)
+    for old_pairs, old_costs in reused:
+        pairs, per_pair = torch.cat([pairs, old_pairs]), torch.cat([per_pair, old_costs])
     return _aggregate(pairs, per_pair, B, C, reference)
 
 

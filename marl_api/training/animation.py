@@ -1,9 +1,9 @@
 """An animated GIF of one evaluation episode of the final controllers, for a problem that draws
 its states (`Problem.scene`: the shipped grids and lines, a user's problem that defines it).
 
-The episode is evaluation episode 0: its initial state and disturbance stream are those of
-`marl_api.evaluation.run_episodes` with the run's evaluation seed, and a rollout controller gets
-the same generator, so the frames replay what the evaluation scored.
+The episode is evaluation episode 0: the evaluation keeps its states (`first_episode`), and
+`episode` plays it again from its initial state and disturbance stream, a rollout controller with
+the same generator, so the frames show what the evaluation scored.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from marl_api.training.checkpoint import write_atomic  # noqa: E402
 MAX_FRAMES = 120
 
 
-def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> list[torch.Tensor]:
-    """The states of evaluation episode 0 from `x0`, until it terminates or `max_steps` pass."""
+def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) -> torch.Tensor:
+    """`[T + 1, *state_shape]`: the states of evaluation episode 0 from `x0`, until it terminates
+    or `max_steps` pass (what the evaluation keeps of it, `ControllerResult.first_episode`)."""
     states = [x0]
     play(
         problem,
@@ -37,13 +38,14 @@ def episode(problem, controller, x0: torch.Tensor, seed: int, max_steps: int) ->
         torch.Generator().manual_seed(seed),
         stage=lambda t, index, x, u, after, g: states.append(after[0]),
     )
-    return states
+    return torch.stack(states)
 
 
-def save_gif(problem, episodes: dict[str, list[torch.Tensor]], path: Path, fps: int = 3) -> None:
-    """One panel a controller, each frame the state's `problem.scene(x)`: agents as coloured
-    discs, targets as black crosses, obstacles grey; at most `MAX_FRAMES` frames (then every
-    k-th stage). Written to a temporary file, then renamed."""
+def save_gif(problem, episodes: dict[str, torch.Tensor], path: Path, fps: int = 3) -> None:
+    """One panel a controller, its episode's states `[T + 1, *state_shape]`, each frame the
+    state's `problem.scene(x)`: agents as coloured discs, targets as black crosses, obstacles
+    grey; at most `MAX_FRAMES` frames (then every k-th stage). Written to a temporary file, then
+    renamed."""
     scenes = {name: [problem.scene(x) for x in states] for name, states in episodes.items()}
     rows, cols = next(iter(scenes.values()))[0].shape
     figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.4 * max(rows / cols, 0.3)), squeeze=False)

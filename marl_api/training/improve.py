@@ -32,7 +32,7 @@ from marl_api.policies.networks import NetworkPolicy
 from marl_api.rollout import MultiagentRollout
 from marl_api.rollout.base import significant_argmin, weighed
 from marl_api.rollout.factory import rollout_controller
-from marl_api.rollout.qfactors import Work, q_factors
+from marl_api.rollout.qfactors import Simulated, Work, q_factors
 
 log = logging.getLogger(__name__)
 
@@ -63,16 +63,18 @@ def state_seeds(x: torch.Tensor, chunk: int, generator: torch.Generator) -> torc
     )
 
 
-def map_states(task, step: Step, shared: dict, x: torch.Tensor, seeds: torch.Tensor, work: Work) -> list:
+def map_states(task, step: Step, shared: dict, x: torch.Tensor, seeds: torch.Tensor, works: list[Work]) -> list:
     """`task(shared, (x[a:b], seeds[a:b], arange(a, b)))` over chunks of `backend.chunk_size` (default
-    `step.chunk`) states; each result is a tuple whose last element, a `Work`, is added to `work`."""
+    `step.chunk`) states; each result is a pair `(per-rule results, per-rule works)`, the r-th work
+    added to `works[r]`."""
     backend = step.backend or LocalBackend()
     bounds = chunk_bounds(len(x), backend.chunk_size or step.chunk)
     chunks = [(x[a:b], seeds[a:b], torch.arange(a, b)) for a, b in bounds]
     results = backend.map(task, shared, chunks, step.progress, desc="improve")
-    for *_, chunk_work in results:
-        work.add(chunk_work)
-    return results
+    for _, chunk_works in results:
+        for work, chunk_work in zip(works, chunk_works):
+            work.add(chunk_work)
+    return [result for result, _ in results]
 
 
 def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
@@ -81,11 +83,29 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
     return counts.tolist(), values.tolist()
 
 
-def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator, work: Work):
-    """`(u~[B, m], Q[B, m, q])`: the multiagent rollout controls of mu^k at `x` (eq. 8), the
-    minimisations under the significance rule of `rollout.significance` (`RolloutController`), and
-    each agent's Q-factors as that rule weighs them (`MultiagentRollout.decide_with_q_factors`,
-    `weighed`): the distillation's soft targets then keep the base's control wherever the rule does."""
+def rules(step: Step, rivals) -> list[float]:
+    """The significance rules to label under: the step's own, then each of `rivals`."""
+    return [step.rollout.significance, *rivals]
+
+
+def joined(results: list, rule_count: int) -> list[tuple]:
+    """The chunks' per-rule tuples of tensors `results[chunk][rule]`, concatenated over the chunks:
+    one tuple a rule."""
+    return [
+        tuple(torch.cat([chunk[r][i] for chunk in results]) for i in range(len(results[0][r])))
+        for r in range(rule_count)
+    ]
+
+
+def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator, works: list[Work], rivals=()):
+    """`[(u~[B, m], Q[B, m, q])]`, one pair a significance rule (the step's, then each of `rivals`):
+    the multiagent rollout controls of mu^k at `x` (eq. 8), the minimisations under that rule
+    (`RolloutController`), and each agent's Q-factors as that rule weighs them
+    (`MultiagentRollout.decide_with_q_factors`, `weighed`): the distillation's soft targets then
+    keep the base's control wherever the rule does. The rules see the same samples (one seed a
+    block of states) and share the trajectories of the joint controls they have in common
+    (`Simulated`): wherever the rules have chosen alike so far, the next agent's Q-factors are
+    simulated once. `works[r]`: the r-th rule's work (what it simulated, its minimisations)."""
     rollout, seeds = step.rollout, state_seeds(x, step.chunk, generator)
     settings = {
         "order": rollout.order,
@@ -94,24 +114,32 @@ def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator,
         "truncation": rollout.truncation,
         "terminal_cost": step.terminal_cost,
         "max_batch": rollout.max_batch,
-        "significance": rollout.significance,
     }
-    shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings}
-    results = map_states(rollout_chunk, step, shared, x, seeds, work)
-    return torch.cat([u for u, _, _ in results]), torch.cat([table for _, table, _ in results])
+    shared = {
+        "problem": step.problem,
+        "base_policy": step.base_policy,
+        "settings": settings,
+        "rules": rules(step, rivals),
+    }
+    return joined(map_states(rollout_chunk, step, shared, x, seeds, works), len(shared["rules"]))
 
 
-def rollout_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, Work]:
-    """A backend task: `(u~[b, m], Q[b, m, q], work)` for the states `x[b]`, each run of equal
-    seeds in one call."""
+def rollout_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
+    """A backend task: `([(u~[b, m], Q[b, m, q]) a rule], [work a rule])` for the states `x[b]`,
+    each run of equal seeds in one call a rule, the rules of a run sharing one `Simulated`."""
     x, seeds, _ = chunk
-    controller = MultiagentRollout(shared["problem"], shared["base_policy"], **shared["settings"])
+    problem, base_policy, settings = shared["problem"], shared["base_policy"], shared["settings"]
+    controllers = [MultiagentRollout(problem, base_policy, **settings, significance=z) for z in shared["rules"]]
     lengths, values = seed_runs(seeds)
-    blocks = [
-        controller.decide_with_q_factors(block, seed, weigh=True) for block, seed in zip(x.split(lengths), values)
-    ]
-    controller.work.decisions += len(x)
-    return torch.cat([u for u, _ in blocks]), torch.cat([table for _, table in blocks]), controller.work
+    blocks = []
+    for block, seed in zip(x.split(lengths), values):
+        memo = Simulated()
+        blocks.append(
+            [controller.decide_with_q_factors(block, seed, weigh=True, memo=memo) for controller in controllers]
+        )
+    for controller in controllers:
+        controller.work.decisions += len(x)
+    return joined(blocks, len(controllers)), [controller.work for controller in controllers]
 
 
 def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
@@ -124,10 +152,11 @@ def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tens
 
 
 def reformulated_controls(
-    step: Step, x: torch.Tensor, prefix_exploration: float, generator: torch.Generator, work: Work
+    step: Step, x: torch.Tensor, prefix_exploration: float, generator: torch.Generator, works: list[Work], rivals=()
 ):
-    """`(targets[B, m], prefixes[B, m], Q[B, m, q])`: agent l's rollout control after the prefix
-    `prefixes[:, :l]` (Section IV-E), and the Q-factors it minimised."""
+    """`[(targets[B, m], prefixes[B, m], Q[B, m, q])]`, one triple a significance rule (the step's,
+    then each of `rivals`, sharing trajectories as in `multiagent_controls`): agent l's rollout
+    control after the prefix `prefixes[:, :l]` (Section IV-E), and the Q-factors it minimised."""
     rollout, seeds = step.rollout, state_seeds(x, step.chunk, generator)
     exploration_seed = int(torch.randint(1 << 31, (1,), generator=generator, device="cpu"))
     settings = {
@@ -137,31 +166,51 @@ def reformulated_controls(
         "max_batch": rollout.max_batch,
         "prefix_exploration": prefix_exploration,
         "exploration_seed": exploration_seed,
-        "significance": rollout.significance,
     }
-    shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings}
-    results = map_states(reformulated_chunk, step, shared, x, seeds, work)
-    return tuple(torch.cat([result[i] for result in results]) for i in range(3))
+    shared = {
+        "problem": step.problem,
+        "base_policy": step.base_policy,
+        "settings": settings,
+        "rules": rules(step, rivals),
+    }
+    return joined(map_states(reformulated_chunk, step, shared, x, seeds, works), len(shared["rules"]))
 
 
-def reformulated_chunk(shared: dict, chunk) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, Work]:
-    """A backend task: `(targets[b, m], prefixes[b, m], Q[b, m, q], work)` at the states `x[b]`,
-    the states `index[b]` of the phase, each run of equal seeds in one block."""
+def reformulated_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
+    """A backend task: `([(targets[b, m], prefixes[b, m], Q[b, m, q]) a rule], [work a rule])` at
+    the states `x[b]`, the states `index[b]` of the phase, each run of equal seeds in one block,
+    the rules of a block sharing one `Simulated`."""
     x, seeds, index = chunk
-    settings, work = shared["settings"], Work()
+    settings, works = shared["settings"], [Work() for _ in shared["rules"]]
     keys = streams.combine(streams.mix(torch.tensor(settings["exploration_seed"], device=x.device)), index.to(x.device))
     lengths, values = seed_runs(seeds)
-    blocks = [
-        reformulated_block(shared["problem"], shared["base_policy"], block, block_keys, seed, settings, work)
-        for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values)
-    ]
-    return (*(torch.cat([block[i] for block in blocks]) for i in range(3)), work)
+    blocks = []
+    for block, block_keys, seed in zip(x.split(lengths), keys.split(lengths), values):
+        memo = Simulated()
+        blocks.append(
+            [
+                reformulated_block(
+                    shared["problem"], shared["base_policy"], block, block_keys, seed, settings, z, work, memo
+                )
+                for z, work in zip(shared["rules"], works)
+            ]
+        )
+    return joined(blocks, len(works)), works
 
 
 def reformulated_block(
-    problem, base_policy, x: torch.Tensor, keys: torch.Tensor, seed: int, settings: dict, work: Work
+    problem,
+    base_policy,
+    x: torch.Tensor,
+    keys: torch.Tensor,
+    seed: int,
+    settings: dict,
+    significance: float,
+    work: Work,
+    memo: Simulated,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """`(targets[b, m], prefixes[b, m], Q[b, m, q])` at the states `x[b]` of one Q-factor seed. Agent l's
+    """`(targets[b, m], prefixes[b, m], Q[b, m, q])` at the states `x[b]` of one Q-factor seed, the
+    minimisations under `significance`, the trajectories read from and added to `memo`. Agent l's
     exploration at state i reads `1 + q` uniforms at stage l of the stream `keys[i]`: the first
     decides whether to explore; the random valid control is the valid one of least uniform."""
     q, m = problem.num_controls, problem.num_agents
@@ -189,9 +238,10 @@ def reformulated_block(
             max_batch=settings["max_batch"],
             work=work,
             reference=preferred,
+            memo=memo,
         )
-        target[:, agent] = significant_argmin(estimate, preferred, settings["significance"])
-        table[:, agent] = weighed(estimate, settings["significance"])
+        target[:, agent] = significant_argmin(estimate, preferred, significance)
+        table[:, agent] = weighed(estimate, significance)
         work.tally(estimate, target[:, agent], preferred)
         draws = streams.uniforms(keys, agent, (1 + q,))
         explore = draws[:, 0] < settings["prefix_exploration"]

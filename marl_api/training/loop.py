@@ -12,10 +12,11 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
 3. multiagent rollout controls of mu^k there, truncation T, terminal cost J~_k, with
    `trainer.improve_samples[k]` samples a Q-factor (`improve`), once those settings are seen to
    improve on mu^k on the first `trainer.label_episodes` evaluation episodes (else the base policy
-   is simulated to the end: `improve.checked_labels`);
+   is simulated to the end: `improve.checked_labels`), under the step's significance rule and each
+   of `trainer.alternative_significance` from the same trajectories;
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`), with the
    Q-factors in the problem's unit of cost (`sample.cost_unit`); the same for the labels under
-   each rule of `trainer.alternative_significance`, the network that plays best alone on fresh
+   each alternative rule, the network that plays best alone on fresh
    episodes going on (`chosen_rule`); after a second pass on the states mu^{k+1} reaches
    (`trainer.revisit`), the threshold below which mu^{k+1} defers to the heuristic
    (`marl_api.training.deferral`);
@@ -152,20 +153,20 @@ def run_iteration(
         step = checked
     it.lap("labels")
     improve_work = Work()
-    labels = improved(it, step, x, it.generator("improve"), improve_work)
+    labels, *rivals = improved(it, step, x, it.generator("improve"), improve_work, alternative_rules(cfg))
     it.lap("improve")
     unit = cost_unit(problem, it.base, x, it.generator("cost_unit"))
     state.policy.defer_below(0.0)  # mu^k's threshold is not mu^{k+1}'s: it is chosen again (`deferral`)
     start = copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict()))  # mu^k's, warm start
     policy_loss = distilled(it, x, labels, unit, fit, "distil")
     it.lap("distil")
-    step, labels, policy_loss, rule = chosen_rule(it, Distilled(step, labels, policy_loss), x, unit, fit, start)
+    step, labels, policy_loss, rule = chosen_rule(it, Distilled(step, labels, policy_loss), rivals, x, unit, fit, start)
     if rule is not None:
         it.lap("rule")
     if cfg.trainer.revisit > 0:  # the states mu^{k+1} reaches itself, labelled by rollout of mu^k
         generator = it.generator("revisit")  # the second pass's sampling, then its labels
         y, fit_y, held_y = sampled(it, NetworkPolicy(problem, state.policy), revisit_states(cfg), generator)
-        more = improved(it, step, y, generator, Work())
+        [more] = improved(it, step, y, generator, Work())
         x, fit, held = torch.cat([x, y]), torch.cat([fit, fit_y]), torch.cat([held, held_y])
         labels = Labels(*(torch.cat(pair) for pair in zip(labels, more)))
         policy_loss = distilled(it, x, labels, unit, fit, "redistil")
@@ -192,10 +193,12 @@ def run_iteration(
     )
     controllers = state_controllers(problem, cfg, state, heuristic)
     evaluated = controllers if evaluates_rollouts(cfg.trainer, k) else alone(controllers)
-    _, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
+    report, evaluation = assess(problem, evaluated, eval_states, cfg.eval, backend, bar, known)
     it.lap("eval")
     policies = compare_policies(problem, controllers, policy_states, cfg.eval, backend, bar)
     policies["kept"] = keep_the_better(state, policies, k, problem.discount) if cfg.trainer.keep_better else "policy"
+    kept = policies["kept"] == "policy"  # else the controllers after this iteration are not those evaluated
+    state.episodes = {name: report[name].first_episode for name in report} if kept else {}
     it.lap("policies")
     train = {
         **value,
@@ -229,7 +232,15 @@ class Distilled(NamedTuple):
     loss: float
 
 
-def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, fit: torch.Tensor, start: tuple):
+def alternative_rules(cfg) -> list[float]:
+    """The significance rules whose labels `chosen_rule` distils beside the step's own
+    (`trainer.alternative_significance`; none without `trainer.label_episodes` to compare on)."""
+    return list(cfg.trainer.alternative_significance) if cfg.trainer.label_episodes > 0 else []
+
+
+def chosen_rule(
+    it: Iteration, first: Distilled, rivals: list[Labels], x: torch.Tensor, unit: float, fit: torch.Tensor, start: tuple
+):
     """Phase 4, the labels' rule: `(step, labels, loss, report)` of the labels whose network does
     best alone (`report` None when only one rule is tried).
 
@@ -237,22 +248,21 @@ def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, f
     the Q-factors' spread is large against their margins, and a network distilled from noise
     departs from the base where nothing is gained; under the significance rule it keeps the base
     wherever the gain is not clear, which loses the small true gains that averaging over many
-    states recovers. Which is better depends on the problem and on mu^k, so each rule of
-    `trainer.alternative_significance` labels the same states again (the same Q-factor seeds: the
-    rules see the same samples), its network is distilled from the same warm start `start` (mu^k's
-    weights and optimizer), and the networks alone play `trainer.label_episodes` fresh paired
+    states recovers. Which is better depends on the problem and on mu^k, so the improvement step
+    labelled the same states under each rule of `alternative_rules` too (`rivals`, from the same
+    samples: `improved`), each rival's network is distilled from the same warm start `start`
+    (mu^k's weights and optimizer), and the networks alone play `trainer.label_episodes` fresh paired
     episodes. An alternative replaces the first rule's network only when it is cheaper there with
     the 95% interval of the paired difference below 0 and finishes as many episodes."""
     cfg, state, problem = it.cfg, it.state, it.problem
-    if not cfg.trainer.alternative_significance or cfg.trainer.label_episodes == 0:
+    if not rivals:
         return (*first, None)
     networks = [copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict()))]
     tried = [first]
-    for z in cfg.trainer.alternative_significance:
+    for z, labels in zip(alternative_rules(cfg), rivals):
         state.policy.load_state_dict(start[0])
         state.policy_optimizer.load_state_dict(start[1])
         rival = dataclasses.replace(first.step, rollout=OmegaConf.merge(first.step.rollout, {"significance": z}))
-        labels = improved(it, rival, x, it.generator("improve"), Work())
         tried.append(Distilled(rival, labels, distilled(it, x, labels, unit, fit, "distil")))
         networks.append(copy.deepcopy((state.policy.state_dict(), state.policy_optimizer.state_dict())))
     generator = it.generator("rule")
@@ -283,6 +293,9 @@ def chosen_rule(it: Iteration, first: Distilled, x: torch.Tensor, unit: float, f
     state.policy.load_state_dict(networks[chosen][0])
     state.policy_optimizer.load_state_dict(networks[chosen][1])
     return (*tried[chosen], report)
+
+
+GIF = ("base", "base_multiagent", "policy", "autonomous")  # the controllers the episode GIF shows
 
 
 def evaluates_rollouts(trainer, k: int) -> bool:
@@ -341,18 +354,26 @@ def fitted_value(it: Iteration, x: torch.Tensor, fit: torch.Tensor, held: torch.
     return (TerminalCost(it.problem, state.value) if cfg.trainer.terminal_cost else None), metrics
 
 
-def improved(it: Iteration, step: Step, x: torch.Tensor, generator, work: Work) -> Labels:
-    """Phase 3: the labels at the states `x`: the improvement step's multiagent rollout controls of
-    mu^k (eq. 8), the prefixes each agent's control was chosen after (the controls themselves, but
-    on the reformulated problem, Section IV-E) and the Q-factors; its work added to `work` and the
+def improved(it: Iteration, step: Step, x: torch.Tensor, generator, work: Work, rivals=()) -> list[Labels]:
+    """Phase 3: the labels at the states `x`, one `Labels` a significance rule (the step's, then
+    each of `rivals`, sharing their trajectories where they choose alike: `multiagent_controls`):
+    the improvement step's multiagent rollout controls of mu^k (eq. 8), the prefixes each agent's
+    control was chosen after (the controls themselves, but on the reformulated problem, Section
+    IV-E) and the Q-factors; the step's own rule's work added to `work`, every rule's to the
     iteration's, with a warning when trajectories were cut."""
+    works = [work, *(Work() for _ in rivals)]
     if it.cfg.policy.reformulated:
-        labels = Labels(*reformulated_controls(step, x, it.cfg.policy.prefix_exploration, generator, work))
+        prefix_exploration = it.cfg.policy.prefix_exploration
+        labels = [
+            Labels(*triple) for triple in reformulated_controls(step, x, prefix_exploration, generator, works, rivals)
+        ]
     else:
-        controls, q_table = multiagent_controls(step, x, generator, work)
-        labels = Labels(controls, controls, q_table)
-    it.work.add(work)
-    warn_unfinished(work, it.k)
+        labels = [Labels(u, u, table) for u, table in multiagent_controls(step, x, generator, works, rivals)]
+    total = Work()
+    for rule_work in works:
+        total.add(rule_work)
+    it.work.add(total)
+    warn_unfinished(total, it.k)
     return labels
 
 
@@ -525,13 +546,22 @@ def train(cfg, problem, run_dir: Path, state: TrainerState, say=print, stop: int
     if state.iteration >= 0 and cfg.trainer.gif and problem.scene(eval_states[0]) is None:
         say(f"no episode.gif: {type(problem).__name__} has no scene() to draw (trainer.gif=false says nothing)")
     elif state.iteration >= 0 and cfg.trainer.gif:
-        heuristic = problem.base_policy()  # the run's policy when its last iteration kept it
-        controllers = state_controllers(
-            problem, cfg, state, heuristic, heuristic if kept_the_heuristic(state.base, state.metrics) else None
-        )
-        episodes = {
-            name: animation.episode(problem, controllers[name], eval_states[0], cfg.eval.seed, cfg.eval.max_steps)
-            for name in ("base", "base_multiagent", "policy", "autonomous")
-        }
-        animation.save_gif(problem, episodes, run_dir / "episode.gif")
+        animation.save_gif(problem, gif_episodes(problem, cfg, state, eval_states[0]), run_dir / "episode.gif")
     return state.metrics
+
+
+def gif_episodes(problem, cfg, state: TrainerState, x0: torch.Tensor) -> dict:
+    """Evaluation episode 0 of the final controllers (`GIF`), each as its states: as the last
+    iteration's evaluation played it where this process ran that iteration and kept its
+    controllers (`state.episodes`), else played again from `x0` with the evaluation's seed, which
+    gives the same episode."""
+    heuristic = problem.base_policy()  # the run's policy when its last iteration kept it
+    controllers = state_controllers(
+        problem, cfg, state, heuristic, heuristic if kept_the_heuristic(state.base, state.metrics) else None
+    )
+    return {
+        name: state.episodes[name]
+        if state.episodes.get(name) is not None
+        else animation.episode(problem, controllers[name], x0, cfg.eval.seed, cfg.eval.max_steps)
+        for name in GIF
+    }

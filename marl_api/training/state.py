@@ -29,6 +29,9 @@ class TrainerState:
     base: PolicyNetwork | None = None
     iteration: int = -1  # the last completed iteration
     metrics: list = field(default_factory=list)
+    # the states of evaluation episode 0 per controller, as the last iteration of this process
+    # played them with its controllers kept (the GIF draws them); not in a checkpoint
+    episodes: dict = field(default_factory=dict)
 
 
 # Settings added after runs were written, with the value that reproduces such a run: a run made
