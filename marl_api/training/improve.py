@@ -83,9 +83,12 @@ def seed_runs(seeds: torch.Tensor) -> tuple[list[int], list[int]]:
     return counts.tolist(), values.tolist()
 
 
-def rules(step: Step, rivals) -> list[float]:
-    """The significance rules to label under: the step's own, then each of `rivals`."""
-    return [step.rollout.significance, *rivals]
+def labelled(task, step: Step, x: torch.Tensor, seeds: torch.Tensor, settings: dict, works: list[Work], rivals):
+    """`task`'s per-rule results at the states `x` (`map_states`), concatenated over the chunks
+    (`joined`): the rules are the step's own significance, then each of `rivals`."""
+    rules = [step.rollout.significance, *rivals]
+    shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings, "rules": rules}
+    return joined(map_states(task, step, shared, x, seeds, works), len(rules))
 
 
 def joined(results: list, rule_count: int) -> list[tuple]:
@@ -115,13 +118,7 @@ def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator,
         "terminal_cost": step.terminal_cost,
         "max_batch": rollout.max_batch,
     }
-    shared = {
-        "problem": step.problem,
-        "base_policy": step.base_policy,
-        "settings": settings,
-        "rules": rules(step, rivals),
-    }
-    return joined(map_states(rollout_chunk, step, shared, x, seeds, works), len(shared["rules"]))
+    return labelled(rollout_chunk, step, x, seeds, settings, works, rivals)
 
 
 def rollout_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
@@ -167,13 +164,7 @@ def reformulated_controls(
         "prefix_exploration": prefix_exploration,
         "exploration_seed": exploration_seed,
     }
-    shared = {
-        "problem": step.problem,
-        "base_policy": step.base_policy,
-        "settings": settings,
-        "rules": rules(step, rivals),
-    }
-    return joined(map_states(reformulated_chunk, step, shared, x, seeds, works), len(shared["rules"]))
+    return labelled(reformulated_chunk, step, x, seeds, settings, works, rivals)
 
 
 def reformulated_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
