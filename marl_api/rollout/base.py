@@ -9,7 +9,7 @@ from typing import Callable
 import torch
 
 from marl_api import validation
-from marl_api.rollout.qfactors import Work, q_factors
+from marl_api.rollout.qfactors import Simulated, Work, q_factors
 from marl_api.rollout.settings import DEFAULTS
 
 log = logging.getLogger(__name__)
@@ -131,7 +131,7 @@ class RolloutController:
         seed: int,
         reference: torch.Tensor | None = None,
         known: tuple[torch.Tensor, torch.Tensor] | None = None,
-        memo=None,
+        memo: Simulated | None = None,
     ):
         """`QFactors` of `candidates[B, C, m]` with this controller's settings (`q_factors`)."""
         return q_factors(

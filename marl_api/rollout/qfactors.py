@@ -68,7 +68,8 @@ class Simulated:
     def __init__(self):
         self.pairs = None  # long[K, 1 + m]: the state's row in `x`, then the joint control
         self.costs = None  # float64[K, n]
-        self.hashes = self.order = None  # long[K] sorted, and the stored pairs in that order
+        self.hashed = None  # long[K]: the pairs' hashes
+        self.hashes = self.order = None  # the hashes sorted, and the stored pairs in that order
 
     @staticmethod
     def _pairs(pairs: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
@@ -95,9 +96,13 @@ class Simulated:
     def add(self, pairs: torch.Tensor, candidates: torch.Tensor, costs: torch.Tensor) -> None:
         """Remember the per-sample costs `costs[P, n]` of the pairs `pairs[P, 2]`."""
         keys = self._pairs(pairs, candidates)
-        self.pairs = keys if self.pairs is None else torch.cat([self.pairs, keys])
-        self.costs = costs if self.costs is None else torch.cat([self.costs, costs])
-        self.hashes, self.order = torch.sort(self._hash(self.pairs))
+        hashed = self._hash(keys)
+        if self.pairs is not None:
+            keys, costs, hashed = (
+                torch.cat(pair) for pair in ((self.pairs, keys), (self.costs, costs), (self.hashed, hashed))
+            )
+        self.pairs, self.costs, self.hashed = keys, costs, hashed
+        self.hashes, self.order = torch.sort(hashed)
 
 
 class QFactors(NamedTuple):

@@ -88,16 +88,13 @@ def labelled(task, step: Step, x: torch.Tensor, seeds: torch.Tensor, settings: d
     (`joined`): the rules are the step's own significance, then each of `rivals`."""
     rules = [step.rollout.significance, *rivals]
     shared = {"problem": step.problem, "base_policy": step.base_policy, "settings": settings, "rules": rules}
-    return joined(map_states(task, step, shared, x, seeds, works), len(rules))
+    return joined(map_states(task, step, shared, x, seeds, works))
 
 
-def joined(results: list, rule_count: int) -> list[tuple]:
+def joined(results: list) -> list[tuple]:
     """The chunks' per-rule tuples of tensors `results[chunk][rule]`, concatenated over the chunks:
     one tuple a rule."""
-    return [
-        tuple(torch.cat([chunk[r][i] for chunk in results]) for i in range(len(results[0][r])))
-        for r in range(rule_count)
-    ]
+    return [tuple(torch.cat(parts) for parts in zip(*rule)) for rule in zip(*results)]
 
 
 def multiagent_controls(step: Step, x: torch.Tensor, generator: torch.Generator, works: list[Work], rivals=()):
@@ -136,7 +133,7 @@ def rollout_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
         )
     for controller in controllers:
         controller.work.decisions += len(x)
-    return joined(blocks, len(controllers)), [controller.work for controller in controllers]
+    return joined(blocks), [controller.work for controller in controllers]
 
 
 def complete(policy, x: torch.Tensor, u: torch.Tensor, start: int) -> torch.Tensor:
@@ -186,7 +183,7 @@ def reformulated_chunk(shared: dict, chunk) -> tuple[list, list[Work]]:
                 for z, work in zip(shared["rules"], works)
             ]
         )
-    return joined(blocks, len(works)), works
+    return joined(blocks), works
 
 
 def reformulated_block(
