@@ -11,10 +11,10 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from marl_api.evaluation import ControllerResult
+from marl_api.evaluation import ControllerResult, clearly_better
 from marl_api.policies.networks import NetworkPolicy, PolicyNetwork, policy_features
 from marl_api.problems import SpidersAndFlies
-from marl_api.training.deferral import chosen_deferral, clearly_better
+from marl_api.training.deferral import chosen_deferral
 from marl_api.training.export import export_program, programs
 from marl_api.training.state import value_network
 

@@ -1,8 +1,9 @@
 """The labels' significance rule is chosen by the networks it distils (`loop.chosen_rule`): each
 rule of `trainer.alternative_significance` labels the same states with the same Q-factor samples,
 its network is distilled from the same warm start, and the one that plays best alone on fresh
-paired episodes goes on; an alternative only when it is clearly better. Under a rule z > 0 the
-soft targets weigh each rival of the kept control by z standard errors (`rollout.base.weighed`)."""
+paired episodes goes on; an alternative only when it is clearly better (`evaluation.clearly_better`,
+as for the deferral). Under a rule z > 0 the soft targets weigh each rival of the kept control by
+z standard errors (`rollout.base.weighed`)."""
 
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ trainer:
   chunk: 4096         # states a rollout call (one progress step)
   improve_samples: [8, 8, 16]  # samples a Q-factor of the improvement step at iterations 0, 1, .. (the last repeats)
   improve_significance: [0.0]  # significance rule of the improvement step at iterations 0, 1, .. (rollout.significance: the evaluation's)
-  alternative_significance: [2.0]  # rules also tried: their labels distilled too, the network that plays best alone on label_episodes fresh episodes kept ([]: none)
+  alternative_significance: [2.0]  # rules also tried: their labels distilled too, each replacing the network chosen so far only when it plays clearly better alone on label_episodes fresh episodes ([]: none)
   terminal_cost: true  # J~_k as the terminal cost of truncated rollout
   revisit: 0.25        # states sampled again from mu^(k+1), as a fraction of states, labelled by rollout of mu^k and distilled with the rest
   defer_below: [0.5, 0.7, 0.9]  # mu^(k+1) plays the heuristic's control where its network's most probable control is below this; tried on policy_episodes fresh episodes against never deferring, one kept only when clearly better ([]: never)

@@ -22,22 +22,8 @@ import copy
 
 import torch
 
-from marl_api.evaluation import InitialStates, evaluate, interval95
+from marl_api.evaluation import InitialStates, clearly_better, evaluate
 from marl_api.policies.networks import NetworkPolicy
-
-
-def clearly_better(result, than, discount: float) -> bool:
-    """Whether `result` is clearly better than `than` on the same episodes (`ControllerResult`s):
-    without discount, when it finishes clearly more of them (the 95% interval of the paired
-    difference in episodes finished above 0; clearly fewer: not better, whatever its capped cost);
-    otherwise, when its paired cost difference's 95% interval lies below 0."""
-    if discount == 1:
-        low, high = interval95(result.finished.double() - than.finished.double())
-        if low > 0:
-            return True
-        if high < 0:
-            return False
-    return interval95(result.costs - than.costs)[1] < 0
 
 
 def chosen_deferral(problem, network, thresholds, episodes: int, settings, generator, backend=None, progress=None):

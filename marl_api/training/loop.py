@@ -48,7 +48,7 @@ import torch
 from omegaconf import OmegaConf
 
 from marl_api.backends import BackendError, make_backend
-from marl_api.evaluation import evaluate
+from marl_api.evaluation import clearly_better, evaluate
 from marl_api.policies.networks import NetworkPolicy, TerminalCost, policy_features
 from marl_api.rollout.qfactors import Work
 from marl_api.rollout.settings import present
@@ -252,8 +252,9 @@ def chosen_rule(
     labelled the same states under each rule of `alternative_rules` too (`rivals`, from the same
     samples: `improved`), each rival's network is distilled from the same warm start `start`
     (mu^k's weights and optimizer), and the networks alone play `trainer.label_episodes` fresh paired
-    episodes. An alternative replaces the first rule's network only when it is cheaper there with
-    the 95% interval of the paired difference below 0 and finishes as many episodes."""
+    episodes; in turn each alternative replaces the network chosen so far only when it plays
+    clearly better (`clearly_better`: without discount, finishing clearly more episodes, else a
+    paired cost difference whose 95% interval lies below 0), as the deferral is chosen."""
     cfg, state, problem = it.cfg, it.state, it.problem
     if not rivals:
         return (*first, None)
@@ -273,9 +274,15 @@ def chosen_rule(
         network = copy.deepcopy(state.policy)
         network.load_state_dict(weights[0])
         controllers[f"rule_{i}"] = NetworkPolicy(problem, network)
-    results = evaluate(problem, controllers, states, cfg.eval.max_steps, seed, backend=it.backend, progress=it.bar)
-    report, chosen = {"episodes": len(states), "tried": []}, 0
-    for i, (result, option) in enumerate(zip(results.values(), tried)):
+    results = list(
+        evaluate(problem, controllers, states, cfg.eval.max_steps, seed, backend=it.backend, progress=it.bar).values()
+    )
+    chosen = 0
+    for i, result in enumerate(results[1:], 1):
+        if clearly_better(result, results[chosen], problem.discount):
+            chosen = i
+    report = {"episodes": len(states), "tried": [], "chosen": chosen}
+    for result, option in zip(results, tried):
         diff = result.to_json().get("paired_diff", {"mean": 0.0, "ci95": [0.0, 0.0]})  # none for the first
         report["tried"].append(
             {
@@ -285,11 +292,6 @@ def chosen_rule(
                 "terminated": result.terminated,
             }
         )
-        ci95 = diff["ci95"]  # null with one episode: nothing is clear
-        clear = i > 0 and ci95 is not None and ci95[1] < 0 and result.terminated >= results["rule_0"].terminated
-        if clear and result.mean < report["tried"][chosen]["mean_cost"]:
-            chosen = i
-    report["chosen"] = chosen
     state.policy.load_state_dict(networks[chosen][0])
     state.policy_optimizer.load_state_dict(networks[chosen][1])
     return (*tried[chosen], report)
