@@ -35,7 +35,9 @@ intact there too, and the run resumes.
 from __future__ import annotations
 
 import logging
+import signal
 import socket
+import threading
 from collections import Counter, OrderedDict
 
 import ray
@@ -133,6 +135,7 @@ class RayBackend:
         if self.started:
             if endpoint is not None:
                 check_reachable(address, *endpoint)
+            stops = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
             try:
                 if address == "local":  # a new instance, even where `ray start` runs a cluster on this machine
                     ray.init(address="local", num_cpus=num_workers, include_dashboard=False)
@@ -143,6 +146,10 @@ class RayBackend:
                     f"backend.address={address!r}: cannot connect to a Ray cluster there ({err}); "
                     f"start one with `ray start --head` or use backend.address=local"
                 ) from err
+            finally:  # ray.init sets its own SIGTERM handler: the command's stops stay (`cli.signals`)
+                if threading.current_thread() is threading.main_thread():
+                    for signum, handler in stops.items():
+                        signal.signal(signum, handler)
         self.max_retries = max_retries
         options = {"num_cpus": 1, "max_restarts": -1, "max_task_retries": max_retries}
         self.workers = [remote_worker.options(**options).remote() for _ in range(num_workers)]

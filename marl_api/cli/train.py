@@ -62,11 +62,16 @@ def stopped_message(err: Stopped, folder: Path, iteration: int) -> str:
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """The console script, holding the run folder's lock (`run_lock`) throughout; a config,
-    checkpoint, lock or divergence error exits with its message, and a launch refused before any
-    work removes the folder it would have made. SIGINT and SIGTERM stop the run at once with one
-    line saying where it stopped and how to resume it (exit status 128 + the signal's number)."""
-    signals.stop_on_signals()
+    """The console script: `run`, with SIGINT and SIGTERM stopping it (`signals.stop_on_signals`)."""
+    with signals.stop_on_signals():
+        run(cfg)
+
+
+def run(cfg: DictConfig) -> None:
+    """The run, holding the run folder's lock (`run_lock`) throughout; a config, checkpoint, lock or
+    divergence error exits with its message, and a launch refused before any work removes the
+    folder it would have made. SIGINT and SIGTERM stop the run at once with one line saying where
+    it stopped and how to resume it (exit status 128 + the signal's number)."""
     hydra_cfg = HydraConfig.get()
     out_dir = Path(hydra_cfg.runtime.output_dir)
     made = [out_dir / name for name in (LOCK, "train.log") if not (out_dir / name).exists()]
