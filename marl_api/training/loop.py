@@ -16,8 +16,8 @@ Iteration k, with base policy mu^k (mu^0 the problem's heuristic):
    of `trainer.alternative_significance` from the same trajectories;
 4. distil them into the policy network, warm-started from mu^k: mu^{k+1} (`distil`), with the
    Q-factors in the problem's unit of cost (`sample.cost_unit`); the same for the labels under
-   each alternative rule, the network that plays best alone on fresh
-   episodes going on (`chosen_rule`); after a second pass on the states mu^{k+1} reaches
+   each alternative rule, an alternative's network going on only when it plays clearly better
+   alone on fresh episodes (`chosen_rule`); after a second pass on the states mu^{k+1} reaches
    (`trainer.revisit`), the threshold below which mu^{k+1} defers to the heuristic
    (`marl_api.training.deferral`);
 5. paired evaluation on the fixed evaluation episodes (`assess`; the multiagent rollout of mu^k
